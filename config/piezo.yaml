@@ -1,0 +1,1 @@
+trajectory: {ros__parameters: {}}

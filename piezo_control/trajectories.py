@@ -1,0 +1,152 @@
+"""Desired trajectories y_d (µm), seed 000 Eqs. 12 and 14, plus step, staircase, chirp and multisine.
+
+All shapes span ``[offset, offset + 2*amplitude]`` so that ``amplitude`` means the same thing (half the
+stroke) for every shape:
+
+* sine (Eq. 12): ``y = A sin(phi - pi/2) + A + offset`` — starts at the minimum.
+* triangle (Eq. 14): the printed Eq. 14, ``2A |t/T - floor(t/T + 1/2)|``, spans only [0, A], half the
+  stroke of Eq. 12's sine; we use ``4A |.|`` so both span 2A.  The printed curve is amplitude A/2.
+* step: ``offset`` until ``step_time_s``, then ``offset + 2A``.
+* staircase: ``steps`` levels up from offset to offset + 2A and back down, each held ``1/frequency`` s.
+* chirp: the sine of Eq. 12 with a linear frequency sweep from ``chirp_start_hz`` to ``frequency`` over
+  ``chirp_duration_s`` (then it holds the end frequency) — the 1–1000 Hz sweep of seed 000 §2.4.
+* multisine: ``harmonics`` cosines at k*frequency with Schroeder phases, scaled to the same span and
+  starting at its minimum; periodic with period 1/frequency.
+
+The phase is accumulated sample by sample (phi += 2 pi f T), so a frequency change at run time is
+continuous in phase; the generator is a small stateful object with ``step()`` and ``run(n)``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+SHAPES = ("sine", "triangle", "step", "staircase", "chirp", "multisine")
+PERIODIC_SHAPES = ("sine", "triangle", "multisine")
+
+
+@dataclass(frozen=True)
+class TrajectorySpec:
+    shape: str = "sine"
+    amplitude: float = 4.5          # µm, half the stroke
+    offset: float = 1.5             # µm, the minimum
+    frequency: float = 100.0        # Hz (sine/triangle/multisine fundamental, chirp end, staircase level rate)
+    steps: int = 5                  # staircase levels
+    step_time_s: float = 1e-3
+    chirp_start_hz: float = 1.0
+    chirp_duration_s: float = 1.0
+    harmonics: int = 5
+
+    def validate(self, sample_rate_hz: float) -> "TrajectorySpec":
+        if self.shape not in SHAPES:
+            raise ValueError(f"unknown shape '{self.shape}' (one of {', '.join(SHAPES)})")
+        for name in ("amplitude", "offset", "frequency", "step_time_s", "chirp_start_hz", "chirp_duration_s"):
+            v = getattr(self, name)
+            if not math.isfinite(v):
+                raise ValueError(f"{name} must be finite")
+        if self.amplitude < 0:
+            raise ValueError("amplitude must be >= 0")
+        nyq = sample_rate_hz / 2
+        if not (0 < self.frequency < nyq):
+            raise ValueError(f"frequency {self.frequency} Hz out of range (0, {nyq:g}) Hz for {sample_rate_hz:g} Hz sampling")
+        if self.shape == "multisine" and self.harmonics * self.frequency >= nyq:
+            raise ValueError(f"multisine: {self.harmonics} harmonics of {self.frequency} Hz exceed the Nyquist frequency")
+        if self.steps < 1:
+            raise ValueError("steps must be >= 1")
+        if self.harmonics < 1:
+            raise ValueError("harmonics must be >= 1")
+        if not (0 < self.chirp_start_hz < nyq) or self.chirp_duration_s <= 0:
+            raise ValueError("chirp needs 0 < chirp_start_hz < Nyquist and chirp_duration_s > 0")
+        return self
+
+    @property
+    def periodic(self) -> bool:
+        return self.shape in PERIODIC_SHAPES
+
+
+def schroeder_phases(n: int) -> np.ndarray:
+    k = np.arange(1, n + 1)
+    return -np.pi * k * (k - 1) / n
+
+
+class TrajectoryGenerator:
+    """y_d(k T) for k = 0, 1, 2, ... ; ``step()`` returns the next sample, ``run(n)`` a block."""
+
+    def __init__(self, spec: TrajectorySpec, sample_rate_hz: float):
+        self.fs = float(sample_rate_hz)
+        self.spec = spec.validate(self.fs)
+        self._multisine_norm()
+        self.reset()
+
+    def reset(self):
+        self.k = 0
+        self.phase = 0.0      # cycles of the fundamental (for chirp: accumulated cycles)
+        self.t = 0.0
+
+    def update(self, **changes) -> None:
+        """Change parameters at run time; the phase carries on (no jump in phase)."""
+        new = replace(self.spec, **changes).validate(self.fs)
+        self.spec = new
+        self._multisine_norm()
+
+    def _multisine_norm(self):
+        s = self.spec
+        if s.shape == "multisine":
+            ph = schroeder_phases(s.harmonics)
+            x = np.linspace(0, 1, 4096, endpoint=False)
+            sig = np.cos(2 * np.pi * np.outer(x, np.arange(1, s.harmonics + 1)) + ph).sum(axis=1)
+            self._ms = (ph, float(sig.min()), float(sig.max()), float(x[np.argmin(sig)]))
+        else:
+            self._ms = None
+
+    def value_at_phase(self, cycles: float) -> float:
+        """The shape as a function of the phase in cycles (fraction of the period)."""
+        s = self.spec
+        A, off = s.amplitude, s.offset
+        if s.shape in ("sine", "chirp"):
+            return A * math.sin(2 * math.pi * cycles - math.pi / 2) + A + off          # Eq. 12
+        if s.shape == "triangle":
+            return 4 * A * abs(cycles - math.floor(cycles + 0.5)) + off                # Eq. 14 (x2, see above)
+        if s.shape == "multisine":
+            ph, lo, hi, c0 = self._ms
+            c = cycles + c0
+            v = sum(math.cos(2 * math.pi * (i + 1) * c + p) for i, p in enumerate(ph))
+            return off + 2 * A * (v - lo) / (hi - lo)
+        raise AssertionError(s.shape)
+
+    def step(self) -> float:
+        s = self.spec
+        t = self.k / self.fs
+        if s.shape == "step":
+            y = s.offset + (2 * s.amplitude if t >= s.step_time_s else 0.0)
+        elif s.shape == "staircase":
+            # index of the level held now: 0..steps-1..0, each for 1/frequency s
+            n = s.steps
+            j = int(math.floor(self.phase)) % (2 * n) if n > 1 else 0
+            level = j if j < n else 2 * n - 1 - j
+            y = s.offset + (2 * s.amplitude * level / (n - 1) if n > 1 else 0.0)
+        else:
+            y = self.value_at_phase(self.phase)
+        # advance the phase for the next sample
+        if s.shape == "chirp":
+            f = s.chirp_start_hz + (s.frequency - s.chirp_start_hz) * min(t / s.chirp_duration_s, 1.0)
+        else:
+            f = s.frequency
+        self.phase += f / self.fs
+        self.k += 1
+        return y
+
+    def run(self, n: int) -> np.ndarray:
+        return np.array([self.step() for _ in range(int(n))])
+
+
+def trajectory_from_params(params: dict, sample_rate_hz: float) -> TrajectoryGenerator:
+    fields = TrajectorySpec.__dataclass_fields__
+    kw = {k: params[k] for k in fields if k in params}
+    if "steps" in kw:
+        kw["steps"] = int(kw["steps"])
+    if "harmonics" in kw:
+        kw["harmonics"] = int(kw["harmonics"])
+    return TrajectoryGenerator(TrajectorySpec(**kw), sample_rate_hz)
