@@ -97,7 +97,10 @@ class BagError(Exception):
 
 def encode_float64(x: float) -> bytes:
     """CDR (little endian) bytes of a std_msgs/msg/Float64."""
-    return _CDR_LE + struct.pack("<d", x)
+    try:
+        return _CDR_LE + struct.pack("<d", x)
+    except struct.error:
+        raise BagError(f"Float64 value must be a real number, got {type(x).__name__}") from None
 
 
 def decode_float64(b: bytes) -> float:
@@ -394,13 +397,17 @@ class BagWriter:
         log_time_ns = _as_int(log_time_ns, "log_time_ns")
         publish_time_ns = log_time_ns if publish_time_ns is None else _as_int(publish_time_ns,
                                                                                "publish_time_ns")
-        if not 0 <= log_time_ns < 2**64 or not 0 <= publish_time_ns < 2**64:
-            raise BagError(f"{self.path}: topic {topic}: times must be in [0, 2**64) ns")
+        # rosbag2 keeps times as int64 nanoseconds; MCAP's uint64 could hold more than it reads.
+        if not 0 <= log_time_ns < 2**63 or not 0 <= publish_time_ns < 2**63:
+            raise BagError(f"{self.path}: topic {topic}: times must be in [0, 2**63) ns")
         if not isinstance(data, (bytes, bytearray, memoryview)):
             raise BagError(f"{self.path}: topic {topic}: data must be bytes, got {type(data).__name__}")
         data = bytes(data)
         with self._op():
             t = self._topic(topic)
+            if t.msgtype == FLOAT64 and (len(data) < 12 or data[0] != 0 or data[1] > 1):
+                # Caught here, not at read time where it would make the whole bag unreadable.
+                raise BagError(f"{self.path}: topic {topic}: data is not a CDR {FLOAT64}")
             self._mcap.add_message(t.channel_id, log_time_ns, data, publish_time_ns,
                                    t.seq & 0xFFFFFFFF)
             t.seq += 1
@@ -414,14 +421,17 @@ class BagWriter:
 
     def write_many_float64(self, topic: str, values, times_ns):
         """Write many Float64 messages at once (vectorised; ~1e6 messages per second or better)."""
-        values = np.asarray(values, dtype=np.float64).ravel()
+        try:
+            values = np.asarray(values, dtype=np.float64).ravel()
+        except (TypeError, ValueError) as exc:
+            raise BagError(f"{self.path}: topic {topic}: values: {_one_line(exc)}") from None
         times = np.asarray(times_ns).ravel()
         if values.shape != times.shape:
             raise BagError(f"{self.path}: topic {topic}: {values.size} values but {times.size} times")
         if times.size and not np.issubdtype(times.dtype, np.integer):
             raise BagError(f"{self.path}: topic {topic}: times_ns must be integers, got {times.dtype}")
-        if times.size and times.min() < 0:
-            raise BagError(f"{self.path}: topic {topic}: times must be >= 0 ns")
+        if times.size and (times.min() < 0 or times.max() >= 2**63):
+            raise BagError(f"{self.path}: topic {topic}: times must be in [0, 2**63) ns")
         self._check_float64_topic(topic)
         if values.size == 0:
             return
@@ -430,16 +440,19 @@ class BagWriter:
             t = self._topic(topic)
             n = values.size
             if self._mcap.bulk_ok:
-                rec = np.empty(n, dtype=_F64_RECORD)
-                rec["op"] = int(Opcode.MESSAGE)
-                rec["len"] = _F64_RECORD.itemsize - 9
-                rec["channel"] = t.channel_id
-                rec["seq"] = (t.seq + np.arange(n, dtype=np.uint64)) & 0xFFFFFFFF
-                rec["log"] = times
-                rec["pub"] = times
-                rec["cdr"] = struct.unpack("<I", _CDR_LE)[0]
-                rec["value"] = values
-                self._mcap.add_records_bulk(t.channel_id, rec, times)
+                block = 1 << 20  # records are built per block: 43 MB at most, whatever n is
+                for s in range(0, n, block):
+                    e = min(n, s + block)
+                    rec = np.empty(e - s, dtype=_F64_RECORD)
+                    rec["op"] = int(Opcode.MESSAGE)
+                    rec["len"] = _F64_RECORD.itemsize - 9
+                    rec["channel"] = t.channel_id
+                    rec["seq"] = (t.seq + np.arange(s, e, dtype=np.uint64)) & 0xFFFFFFFF
+                    rec["log"] = times[s:e]
+                    rec["pub"] = times[s:e]
+                    rec["cdr"] = struct.unpack("<I", _CDR_LE)[0]
+                    rec["value"] = values[s:e]
+                    self._mcap.add_records_bulk(t.channel_id, rec, times[s:e])
             else:
                 for i, (v, ts_) in enumerate(zip(values.tolist(), times.tolist())):
                     self._mcap.add_message(t.channel_id, ts_, encode_float64(v), ts_,
@@ -527,12 +540,16 @@ class BagWriter:
         }
 
     def _finish(self):
+        if self._closed:  # a signal handler may already have finished it
+            return
         self._closed = True
         info = self._metadata()
         try:
             # rosbag2's mcap plugin embeds the same metadata; `ros2 bag reindex` reads it back.
-            self._mcap.add_metadata("rosbag2", {"serialized_metadata": yaml.safe_dump(
-                info, sort_keys=False, default_flow_style=False)})
+            self._mcap.add_metadata("rosbag2", {
+                "ROS_DISTRO": ROS_DISTRO,
+                "serialized_metadata": yaml.safe_dump(info, sort_keys=False, default_flow_style=False),
+            })
             self._mcap.finish()
             self._file.flush()
             os.fsync(self._file.fileno())
@@ -593,10 +610,13 @@ class _Operation:
     def __enter__(self):
         w = self.w
         w._lock.acquire()
+        # _busy first, then the check: a handler's close() landing in between finishes the bag
+        # and this write is refused; landing after, it is deferred to __exit__.
+        w._busy = True
         if w._closed:
+            w._busy = False
             w._lock.release()
             raise BagError(f"{w.path}: bag writer is closed")
-        w._busy = True
 
     def __exit__(self, exc_type, exc, tb):
         w = self.w
@@ -672,7 +692,7 @@ def _load_metadata(meta_path: Path) -> dict:
     except yaml.YAMLError as exc:
         raise BagError(f"{meta_path}: not valid YAML: {_one_line(exc)}") from None
     except (KeyError, TypeError) as exc:
-        raise BagError(f"{meta_path}: not rosbag2 metadata (missing {_one_line(exc)})") from None
+        raise BagError(f"{meta_path}: not rosbag2 metadata (bad or missing {_one_line(exc)})") from None
     if storage != "mcap":
         raise BagError(f"{meta_path}: storage {storage!r} is not supported (only mcap)")
     if info.get("compression_mode") not in (None, "", "none", "NONE"):
@@ -788,7 +808,10 @@ class _Mcap:
         for _, channel, msg in self.reader.iter_messages(topics=list(set(cids.values()))):
             if channel.id in acc:
                 acc[channel.id][0].append(msg.log_time)
-                acc[channel.id][1].append(decode_float64(msg.data))
+                try:
+                    acc[channel.id][1].append(decode_float64(msg.data))
+                except BagError as exc:
+                    raise BagError(f"{self.path}: {channel.topic}: {exc}") from None
         out = {}
         for cid, (t, v) in acc.items():
             out.setdefault(cids[cid], []).append((np.array(t, np.int64), np.array(v, np.float64)))
@@ -855,18 +878,19 @@ def _gather(buf: np.ndarray, offsets: np.ndarray, width: int) -> np.ndarray:
 
 def _float64_at(buf: np.ndarray, offs: np.ndarray, cid: int):
     """Vectorised decode of the Float64 message records starting at ``offs`` in chunk ``buf``."""
+    # ValueError, not BagError: the caller wraps it with the file name.
     if offs.min() < 0 or offs.max() + 43 > len(buf):
-        raise BagError("message offset outside its chunk")
+        raise ValueError("message offset outside its chunk")
     if np.any(buf[offs] != Opcode.MESSAGE):
-        raise BagError("message index points at a non-message record")
+        raise ValueError("message index points at a non-message record")
     rec_len = _gather(buf, offs + 1, 8).view("<u8").ravel()
     channel = _gather(buf, offs + 9, 2).view("<u2").ravel()
     if np.any(channel != cid) or np.any(rec_len < 22 + 12) or np.any(offs + 9 + rec_len > len(buf)):
-        raise BagError("malformed Float64 message record")
+        raise ValueError("malformed Float64 message record")
     log = _gather(buf, offs + 15, 8).view("<u8").ravel().astype(np.int64)
     enc = buf[offs + 32]  # second CDR header byte: 1 little endian, 0 big endian
     if np.any(buf[offs + 31] != 0) or np.any(enc > 1):
-        raise BagError("Float64 message is not plain CDR")
+        raise ValueError("Float64 message is not plain CDR")
     raw = _gather(buf, offs + 35, 8)
     big = enc == 0
     if big.any():

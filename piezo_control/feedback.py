@@ -76,9 +76,9 @@ class UKFSettings:
     sigma: float = 1e-3       # sigma points spread (Eq. 17), 1e-4 <= sigma <= 1
     vartheta: float = 2.0     # Gaussian prior (Eq. 17)
     kappa: float = 2.0        # kappa + n = 3 with n = 1
-    q: float = 1.0e4          # process noise variance of Ki per sample (Ki^2)
+    q: float = 1.0e-2         # process noise variance of Ki per sample (Ki^2)
     r: float = 1.0e-4         # "measurement" noise variance R (V^2)
-    p0: float = 1.0e4         # initial variance of Ki
+    p0: float = 100.0         # initial variance of Ki
     ki_min: float = 100.0
     ki_max: float = 2000.0
 

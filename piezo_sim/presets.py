@@ -114,7 +114,7 @@ def derive(out_dir: Path | None = None) -> tuple[dict, dict]:
             {"type": "mpi", **stage_mpi(fwd).to_dict(), "temperature_c": 25.0, "reference_temperature_c": 25.0,
              "gain_tc_per_k": 0.002, "width_tc_per_k": 0.01},
             {"type": "creep", "gains": [0.006, 0.006, 0.01], "time_constants_s": [0.02, 0.5, 10.0]},
-            {"type": "sensor", "lowpass_hz": 10000.0, "order": 2, "noise_std_um": 0.004},
+            {"type": "sensor", "lowpass_hz": 5000.0, "order": 1, "noise_std_um": 0.004},
         ],
         "limits": {k: list(v) for k, v in LIMITS.items()},
         "provenance": (
@@ -123,8 +123,8 @@ def derive(out_dir: Path | None = None) -> tuple[dict, dict]:
             "gain 15.0 V/V (nominal Eq. 8: 14.93) with Eq. 8's poles; hysteresis weights perturbed 4 % rms "
             "(seed 7) and c1 +2 %; creep 0.6 %/0.6 %/1.0 % at 20 ms/0.5 s/10 s (about 2.2 % of a step in 10 s); "
             "temperature dependence +0.2 %/K gain and +1 %/K hysteretic weight (assumed; seed 000 Table 5 only "
-            "reports that RMSE grows with temperature), reference 25 C; 2nd-order 10 kHz Butterworth anti-alias "
-            "filter and 4 nm rms noise on the sensor (assumed; the paper gives neither)."),
+            "reports that RMSE grows with temperature), reference 25 C; a 5 kHz first-order strain-gauge conditioner "
+            "(its bandwidth also keeps the paper gains Kp 0.8, Ki 500 clear of a limit cycle) and 4 nm rms noise on the sensor (assumed; the paper gives neither)."),
     }
     if out_dir is not None:
         dump_model(nominal, Path(out_dir) / "model_seed000_nominal.yaml")

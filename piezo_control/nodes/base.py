@@ -1,0 +1,198 @@
+"""What every node shares: parameters from piezo_control.params (descriptors + validation), the
+Float64 fast path, QoS, and main() with one-line start-up errors.
+
+Performance note: messages are std_msgs/Float64 on the wire, but the nodes publish pre-serialised CDR
+bytes and subscribe with ``raw=True`` (both standard rclpy API).  That skips the Python message
+objects and roughly halves the per-message cost, which is what limits the lock-step rate.
+"""
+from __future__ import annotations
+
+import math
+import struct
+import sys
+import time
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64
+
+from ..modelfile import ModelFileError
+from ..params import NODE_PARAMS, ParamSpec
+
+_F64 = struct.Struct("<d")
+_CDR_LE = b"\x00\x01\x00\x00"
+
+# Lock-step needs every sample delivered: reliable, deep enough that a slow reader never drops one.
+LOOP_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+
+
+def f64_bytes(x: float) -> bytes:
+    return _CDR_LE + _F64.pack(x)
+
+
+def f64_value(raw: bytes) -> float:
+    if raw[1] == 1:
+        return _F64.unpack_from(raw, 4)[0]
+    return struct.unpack_from(">d", raw, 4)[0]
+
+
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+    if spec.kind is float and (spec.lo is not None or spec.hi is not None):
+        d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo if spec.lo is not None else -1e308),
+                                                     to_value=float(spec.hi if spec.hi is not None else 1e308),
+                                                     step=0.0)]
+    elif spec.kind is int and (spec.lo is not None or spec.hi is not None):
+        d.integer_range = [IntegerRange(from_value=int(spec.lo if spec.lo is not None else -2**63),
+                                        to_value=int(spec.hi if spec.hi is not None else 2**63 - 1), step=1)]
+    if spec.choices:
+        d.additional_constraints = "one of: " + ", ".join(spec.choices)
+    return d
+
+
+class PiezoNode(Node):
+    """A node whose parameters come from a spec table; subclasses implement ``apply_params``."""
+
+    NODE = ""   # key in piezo_control.params.NODE_PARAMS
+
+    def __init__(self, name: str | None = None, **kw):
+        super().__init__(name or self.NODE, **kw)
+        self.specs = {s.name: s for s in NODE_PARAMS[self.NODE]}
+        self._started = False
+        # Register validation first, then declare (ros2/demos set_parameters_callback.py): the
+        # initial values from a params file go through the same checks as run-time changes.
+        self.add_on_set_parameters_callback(self._on_set)
+        for s in self.specs.values():
+            # FloatingPointRange is inclusive; open lower bounds (frequency > 0) are checked by the spec
+            self.declare_parameter(s.name, s.default, descriptor(s))
+        self.p = {n: self.get_parameter(n).value for n in self.specs}
+        for n, s in self.specs.items():
+            self.p[n] = s.check(self.p[n])
+        self.clock_mode = self.p["clock"]
+        self.fs = self.p["sample_rate_hz"] if self.clock_mode == "sim" else self.p["wall_rate_hz"]
+        self.core_params = dict(self.p, sample_rate_hz=self.fs)
+
+    # --- parameters ----------------------------------------------------------------------
+    def _on_set(self, params) -> SetParametersResult:
+        changes = {}
+        for prm in params:
+            spec = self.specs.get(prm.name)
+            if spec is None:
+                return SetParametersResult(successful=False, reason=f"unknown parameter '{prm.name}'")
+            try:
+                changes[prm.name] = spec.check(prm.value)
+            except ValueError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        if not self._started:
+            return SetParametersResult(successful=True)
+        try:
+            self.apply_params(changes)        # must raise ValueError without changing anything
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.p.update(changes)
+        return SetParametersResult(successful=True)
+
+    def apply_params(self, changes: dict) -> None:
+        """Apply validated run-time changes to the core (between samples)."""
+
+    # --- topics ---------------------------------------------------------------------------
+    def pub(self, topic: str):
+        return self.create_publisher(Float64, topic, LOOP_QOS)
+
+    def sub(self, topic: str, cb):
+        return self.create_subscription(Float64, topic, cb, LOOP_QOS, raw=True)
+
+    def warn_throttled(self, key: str, text: str, period_s: float = 1.0):
+        now = time.monotonic()
+        last = getattr(self, "_warned", {})
+        if now - last.get(key, -1e9) >= period_s:
+            last[key] = now
+            self._warned = last
+            self.get_logger().warning(text)
+
+
+class MissedPeriodCounter:
+    """clock: wall — counts timer periods that were skipped (the executor fell behind)."""
+
+    def __init__(self, period_s: float):
+        self.period = period_s
+        self.last = None
+        self.missed = 0
+        self.ticks = 0
+        self.errors = []      # |actual - nominal| / nominal of each period (for the benchmark)
+
+    def tick(self) -> int:
+        now = time.perf_counter()
+        missed = 0
+        if self.last is not None:
+            dt = now - self.last
+            self.errors.append(abs(dt - self.period) / self.period)
+            if len(self.errors) > 100000:
+                del self.errors[:50000]
+            missed = max(0, int(round(dt / self.period)) - 1)
+            self.missed += missed
+        self.last = now
+        self.ticks += 1
+        return missed
+
+
+def spin(nodes, stop=None):
+    """Spin on the EventsExecutor (falls back to SingleThreadedExecutor) until ``stop`` or Ctrl-C.
+
+    The EventsExecutor's spin() without a timeout busy-waits and ignores SIGINT (rclpy 7.1), so we
+    spin in 0.1 s slices.
+    """
+    from rclpy.task import Future
+    try:
+        from rclpy.experimental import EventsExecutor
+        ex = EventsExecutor()
+    except ImportError:   # pragma: no cover
+        ex = rclpy.executors.SingleThreadedExecutor()
+    for n in nodes:
+        ex.add_node(n)
+    stop = stop or Future()
+    try:
+        while rclpy.ok() and not stop.done():
+            ex.spin_until_future_complete(stop, timeout_sec=0.1)
+    except KeyboardInterrupt:
+        pass
+    except rclpy.executors.ExternalShutdownException:
+        pass
+    return ex
+
+
+def run_node(cls, args=None):
+    """main(): init, construct (one clear line and exit 1 on a bad config), spin, clean shutdown."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = cls()
+        spin([node])
+    except (ModelFileError, ValueError) as exc:
+        print(f"[{cls.NODE}] error: {exc}", file=sys.stderr)
+        code = 1
+    except rclpy.exceptions.InvalidParameterValueException as exc:
+        msg = str(exc).splitlines()[-1] if str(exc) else repr(exc)
+        print(f"[{cls.NODE}] error: invalid parameter: {msg}", file=sys.stderr)
+        code = 1
+    except rclpy.exceptions.ParameterException as exc:
+        print(f"[{cls.NODE}] error: {exc}", file=sys.stderr)
+        code = 1
+    finally:
+        if node is not None:
+            try:
+                node.shutdown()
+            except Exception as exc:   # report, but keep shutting down
+                print(f"[{cls.NODE}] error during shutdown: {exc}", file=sys.stderr)
+                code = code or 1
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code
+
+
+def finite(x: float) -> bool:
+    return math.isfinite(x)
