@@ -41,5 +41,16 @@ def feedback_limits(p: dict) -> tuple[VoltageLimits, dict]:
 
 
 def make_feedback(p: dict) -> FeedbackController:
-    limits, _ = feedback_limits(p)
+    """The limits are the model file's, narrowed by the node's limit parameters (never widened)."""
+    limits, lim = feedback_limits(p)
+    for key, name in (("amplifier_input_v", "amplifier_input_limits_v"), ("pea_v", "pea_voltage_limits_v")):
+        given = p.get(name)
+        if given is None:
+            continue
+        lo, hi = float(given[0]), float(given[1])
+        if len(given) != 2 or not lo < hi:
+            raise ValueError(f"{name} must be [min, max] with min < max")
+        if lo < lim[key][0] or hi > lim[key][1]:
+            raise ValueError(f"{name} {list(given)} is wider than the model file's {lim[key]}")
+        setattr(limits, key, (lo, hi))
     return FeedbackController(p["sample_rate_hz"], p["mode"], gains_of(p), ukf_of(p), limits)

@@ -135,8 +135,8 @@ PLANT = _common() + [
     ParamSpec("max_samples", 0, "Stop after this many samples (0: run until stopped)", lo=0, hi=2**62, integer=True),
     ParamSpec("watchdog_s", 2.0, "Steady-clock watchdog: report a stalled lock-step graph after this many seconds",
               lo=0.1, hi=3600.0),
-    ParamSpec("expected_subscribers", 2, "Lock-step start: subscribers of /piezo/displacement to wait for",
-              lo=1, hi=100, integer=True, read_only=True),
+    ParamSpec("recorders", 0, "Lock-step start: number of recorders that must be listening before sample 0",
+              lo=0, hi=10, integer=True, read_only=True),
 ]
 
 RECORDER = _common() + [

@@ -64,9 +64,11 @@ class PiezoNode(Node):
         # Register validation first, then declare (ros2/demos set_parameters_callback.py): the
         # initial values from a params file go through the same checks as run-time changes.
         self.add_on_set_parameters_callback(self._on_set)
+        declared = {}
         for s in self.specs.values():
             # FloatingPointRange is inclusive; open lower bounds (frequency > 0) are checked by the spec
-            self.declare_parameter(s.name, s.default, descriptor(s))
+            default = self.default_for(s, declared)
+            declared[s.name] = self.declare_parameter(s.name, default, descriptor(s)).value
         self.p = {n: self.get_parameter(n).value for n in self.specs}
         for n, s in self.specs.items():
             self.p[n] = s.check(self.p[n])
@@ -93,6 +95,10 @@ class PiezoNode(Node):
             return SetParametersResult(successful=False, reason=str(exc))
         self.p.update(changes)
         return SetParametersResult(successful=True)
+
+    def default_for(self, spec: ParamSpec, declared: dict):
+        """Default of a parameter, possibly derived from those declared before it (e.g. a model file)."""
+        return spec.default
 
     def apply_params(self, changes: dict) -> None:
         """Apply validated run-time changes to the core (between samples)."""
@@ -163,14 +169,32 @@ def spin(nodes, stop=None):
     return ex
 
 
+def install_stop_handlers():
+    """SIGINT/SIGTERM end the spin loop instead of tearing the context down under us, so a node can
+    finish its work (the recorder drains and closes its bag) before rclpy shuts down."""
+    import signal
+    from rclpy.task import Future
+    stop = Future()
+
+    def handler(signum, frame):
+        if not stop.done():
+            stop.set_result(signum)
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return stop
+
+
 def run_node(cls, args=None):
     """main(): init, construct (one clear line and exit 1 on a bad config), spin, clean shutdown."""
-    rclpy.init(args=args)
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = install_stop_handlers()
     node = None
     code = 0
     try:
         node = cls()
-        spin([node])
+        spin([node], stop)
     except (ModelFileError, ValueError) as exc:
         print(f"[{cls.NODE}] error: {exc}", file=sys.stderr)
         code = 1

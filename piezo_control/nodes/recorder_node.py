@@ -1,0 +1,137 @@
+"""recorder: every /piezo/* topic and /parameter_events into a rosbag2-compatible MCAP bag.
+
+The subscriptions live on a hidden helper node (``_recorder_sink``) that is *not* on the executor:
+messages wait in deep reliable reader queues and a 20 ms timer of /recorder takes them in batches
+and writes them with the bag's batch path.  Per-message callbacks would cost more than the rest of
+the lock-step loop together.
+
+Stamps: clock sim — message j of a topic is sample j, stamped j / sample_rate_hz (simulated time, so
+the same run gives the same bag); parameter events get the sample at which they were published (from
+the displacement messages' source timestamps).  clock wall — the receive time.
+
+On SIGINT/SIGTERM the queues are drained and the bag is finished: nothing received is lost.
+"""
+from __future__ import annotations
+
+import bisect
+import time
+from pathlib import Path
+
+import numpy as np
+from rcl_interfaces.msg import ParameterEvent
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64
+
+from ..bag import FLOAT64, PARAMETER_EVENT, BagWriter, qos_yaml
+from .base import PiezoNode, run_node
+
+SINK_QOS = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+FIXED_TOPICS = ("/piezo/reference", "/piezo/reference_lead", "/piezo/u_ff", "/piezo/u", "/piezo/u_fb",
+                "/piezo/error", "/piezo/integral_gain", "/piezo/mode", "/piezo/displacement",
+                "/piezo/amplified_voltage")
+
+
+class RecorderNode(PiezoNode):
+    NODE = "recorder"
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.writer = BagWriter(Path(self.p["bag_dir"]), overwrite=self.p["overwrite"])
+        self.sink = Node("_recorder_sink", context=self.context)
+        self.subs = {}
+        self.counts = {}
+        self.d_src_ts = []              # source timestamps of /piezo/displacement, for event stamps
+        self.t_start_wall = time.time_ns()
+        for t in FIXED_TOPICS:
+            self._add(t)
+        self.ev_sub = self.sink.create_subscription(ParameterEvent, "/parameter_events", lambda m: None, SINK_QOS, raw=True)
+        self.writer.add_topic("/parameter_events", PARAMETER_EVENT, qos_yaml(depth=1000))
+        self.events = 0
+        self.create_timer(0.02, self.drain)
+        self.create_timer(0.5, self.scan)
+        self.finished = False
+        self._started = True
+
+    def _add(self, topic):
+        self.subs[topic] = self.sink.create_subscription(Float64, topic, lambda m: None, SINK_QOS, raw=True)
+        self.counts[topic] = 0
+        self.writer.add_topic(topic, FLOAT64, qos_yaml(depth=1000))
+
+    def scan(self):
+        """Record /piezo/* Float64 topics that appear later (e.g. a hardware driver's extras)."""
+        for name, types in self.get_topic_names_and_types():
+            if name.startswith("/piezo/") and name not in self.subs and FLOAT64 in types:
+                self._add(name)
+
+    def _take_all(self, sub):
+        h = sub.handle
+        out = []
+        while True:
+            r = h.take_message(Float64, True)
+            if r is None:
+                return out
+            out.append(r)
+
+    def drain(self):
+        if self.finished:
+            return
+        sim = self.clock_mode == "sim"
+        dt_ns = 1e9 / self.fs
+        # displacement first: its source timestamps place the parameter events
+        order = ["/piezo/displacement"] + [t for t in self.subs if t != "/piezo/displacement"]
+        for topic in order:
+            msgs = self._take_all(self.subs[topic])
+            if not msgs:
+                continue
+            raw = [m[0] for m in msgs]
+            if sim:
+                k0 = self.counts[topic]
+                t_ns = np.round((np.arange(k0, k0 + len(raw))) * dt_ns).astype(np.int64)
+            else:
+                t_ns = np.array([m[1]["received_timestamp"] for m in msgs], dtype=np.int64)
+            if topic == "/piezo/displacement":
+                self.d_src_ts.extend(m[1]["source_timestamp"] for m in msgs)
+            buf = np.frombuffer(b"".join(raw), dtype=np.uint8).reshape(len(raw), -1)
+            vals = buf[:, 4:12].copy().view("<f8").ravel() if np.all(buf[:, 1] == 1) else \
+                np.array([_decode(b) for b in raw])
+            self.writer.write_many_float64(topic, vals, t_ns)
+            self.counts[topic] += len(raw)
+        for data, info in self._take_all(self.ev_sub):
+            if sim:
+                k = bisect.bisect_right(self.d_src_ts, info["source_timestamp"])
+                t = int(round(max(k - 1, 0) * dt_ns))
+            else:
+                t = int(info["received_timestamp"])
+            self.writer.write("/parameter_events", data, t)
+            self.events += 1
+
+    def finish(self):
+        """Drain what is queued and close the bag (idempotent)."""
+        if self.finished:
+            return
+        self.drain()
+        self.finished = True
+        self.writer.close()
+        n = sum(self.counts.values())
+        self.get_logger().info(f"bag complete: {self.p['bag_dir']} ({n} samples on {len(self.counts)} topics, "
+                               f"{self.events} parameter events)")
+
+    def shutdown(self):
+        try:
+            self.finish()
+        finally:
+            self.sink.destroy_node()
+
+
+def _decode(b: bytes) -> float:
+    from ..bag import decode_float64
+    return decode_float64(b)
+
+
+def main(args=None):
+    return run_node(RecorderNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

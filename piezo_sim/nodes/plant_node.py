@@ -1,0 +1,156 @@
+"""plant: /piezo/u (V) -> /piezo/displacement (µm), /piezo/amplified_voltage (V); also /clock.
+
+clock: sim — the plant is the lock-step's tick: once every node of the loop is matched it publishes the
+reading d_0, and then one reading per command received, so one sample goes once around
+trajectory -> feedforward -> feedback -> plant.  Simulated time is k / sample_rate_hz; /clock is
+published every 10 ms of simulated time (not per sample: that would cost more than the loop).
+A steady-clock watchdog reports a stalled graph.
+clock: wall — the stage is advanced by a fixed-rate wall timer with the latest command.
+"""
+from __future__ import annotations
+
+import time
+
+from rclpy.clock import Clock, ClockType
+from rclpy.qos import QoSProfile
+from rclpy.task import Future
+from rosgraph_msgs.msg import Clock as ClockMsg
+
+from piezo_control.nodes.base import MissedPeriodCounter, PiezoNode, f64_bytes, f64_value, run_node
+
+from ..plant_factory import make_plant
+
+# who must be listening before sample 0 (topic -> subscribers); the recorder adds one to each
+LOOP_SUBSCRIBERS = {"/piezo/displacement": 2, "/piezo/reference": 2, "/piezo/u_ff": 1, "/piezo/u": 1}
+ALL_TOPICS = ("/piezo/reference", "/piezo/reference_lead", "/piezo/u_ff", "/piezo/u", "/piezo/u_fb",
+              "/piezo/error", "/piezo/integral_gain", "/piezo/mode", "/piezo/displacement",
+              "/piezo/amplified_voltage")
+
+
+class PlantNode(PiezoNode):
+    NODE = "plant"
+
+    def __init__(self, recorders: int | None = None, **kw):
+        super().__init__(**kw)
+        self.core = make_plant(self.core_params)
+        self.pub_d = self.pub("/piezo/displacement")
+        self.pub_U = self.pub("/piezo/amplified_voltage")
+        self.pub_clock = self.create_publisher(ClockMsg, "/clock", QoSProfile(depth=10))
+        self.recorders = self.p["recorders"] if recorders is None else recorders
+        self.k = 0
+        self.running = False
+        self.done = Future()
+        self.pause_at = None            # the launcher's hook for exact, deterministic schedules
+        self.paused = Future()
+        self.u_latest = 0.0
+        self.clock_every = max(1, int(round(self.fs * 0.01)))
+        if self.clock_mode == "sim":
+            self.sub("/piezo/u", self.on_command)
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            self._ready_timer = self.create_timer(0.05, self.try_start, clock=steady)
+            self._last_k, self._last_progress = -1, time.monotonic()
+            self.create_timer(0.5, self.watchdog, clock=steady)
+            self._matched_at = None
+        else:
+            self.sub("/piezo/u", self.on_command_latest)
+            self.missed = MissedPeriodCounter(1.0 / self.fs)
+            self.d, self.U = self.core.initial_output()
+            self.create_timer(1.0 / self.fs, self.on_timer)
+        self._started = True
+
+    def apply_params(self, changes):
+        if set(changes) - {"max_samples", "watchdog_s"}:
+            raise ValueError(f"{', '.join(sorted(set(changes) - {'max_samples', 'watchdog_s'}))} cannot change at run time")
+
+    # --- lock-step start: wait until every endpoint is matched --------------------------------
+    def ready(self) -> bool:
+        need = {t: n + self.recorders for t, n in LOOP_SUBSCRIBERS.items()}
+        if self.recorders:
+            for t in ALL_TOPICS:
+                need.setdefault(t, self.recorders)
+        return all(self.count_subscribers(t) >= n for t, n in need.items()) and \
+            self.pub_d.get_subscription_count() >= need["/piezo/displacement"]
+
+    def try_start(self):
+        if self.running:
+            return
+        if not self.ready():
+            self._matched_at = None
+            return
+        # the graph is discovered; give the DDS endpoints a moment to finish matching
+        if self._matched_at is None:
+            self._matched_at = time.monotonic()
+            return
+        if time.monotonic() - self._matched_at < 0.3:
+            return
+        self._ready_timer.cancel()
+        self.running = True
+        self.get_logger().info(f"lock-step start at {self.fs:g} Hz"
+                               + (f", {self.p['max_samples']} samples" if self.p["max_samples"] else ""))
+        d0, U0 = self.core.initial_output()
+        self._publish(d0, U0)
+
+    def _publish(self, d, U):
+        if self.k % self.clock_every == 0:
+            ns = int(round(self.k * 1e9 / self.fs))
+            msg = ClockMsg()
+            msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
+            self.pub_clock.publish(msg)
+        self.pub_d.publish(f64_bytes(d))
+        self.pub_U.publish(f64_bytes(U))
+
+    def on_command(self, raw):
+        d, U = self.core.step(f64_value(raw))     # NaN/inf commands are held by the core
+        self.k += 1
+        n = self.p["max_samples"]
+        if n and self.k >= n:
+            self.running = False
+            if not self.done.done():
+                self.get_logger().info(f"done: {self.k} samples ({self.k / self.fs:.4g} s simulated)")
+                self.done.set_result(self.k)
+            return
+        if self.pause_at is not None and self.k >= self.pause_at:
+            self._held = (d, U)
+            self.pause_at = None
+            self.paused.set_result(self.k)
+            return
+        self._publish(d, U)
+
+    def resume(self):
+        """Continue after a pause (the launcher applied its scheduled parameter changes)."""
+        self.paused = Future()
+        d, U = self._held
+        self._publish(d, U)
+
+    def watchdog(self):
+        if not self.running:
+            return
+        now = time.monotonic()
+        if self.k != self._last_k:
+            self._last_k, self._last_progress = self.k, now
+        elif now - self._last_progress > self.p["watchdog_s"] and self.pause_at is None and not self.paused.done():
+            self.warn_throttled("stall", f"lock-step graph stalled at sample {self.k}: no /piezo/u for "
+                                         f"{now - self._last_progress:.1f} s", period_s=self.p["watchdog_s"])
+
+    # --- wall -------------------------------------------------------------------------------
+    def on_command_latest(self, raw):
+        self.u_latest = f64_value(raw)
+
+    def on_timer(self):
+        if self.missed.tick():
+            self.warn_throttled("missed", f"{self.missed.missed} timer periods missed so far")
+        self._publish(self.d, self.U)
+        self.d, self.U = self.core.step(self.u_latest)
+        self.k += 1
+
+    def shutdown(self):
+        if self.clock_mode == "wall" and self.missed.missed:
+            self.get_logger().warning(f"missed {self.missed.missed} of {self.missed.ticks} periods")
+
+
+def main(args=None):
+    return run_node(PlantNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
