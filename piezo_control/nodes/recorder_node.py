@@ -38,7 +38,9 @@ class RecorderNode(PiezoNode):
     def __init__(self, **kw):
         super().__init__(**kw)
         self.writer = BagWriter(Path(self.p["bag_dir"]), overwrite=self.p["overwrite"])
-        self.sink = Node("_recorder_sink", context=self.context)
+        # not affected by the process-wide __node remap, and no rosout of its own
+        self.sink = Node("_recorder_sink", context=self.context, use_global_arguments=False, enable_rosout=False,
+                         start_parameter_services=False)
         self.subs = {}
         self.counts = {}
         self.d_src_ts = []              # source timestamps of /piezo/displacement, for event stamps
