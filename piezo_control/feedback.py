@@ -182,6 +182,7 @@ class FeedbackController:
         if mode not in MODES:
             raise ValueError(f"unknown mode '{mode}' (one of {', '.join(MODES)})")
         if mode == self.mode:
+            self.__dict__.pop("_pending_mode", None)     # cancels an earlier request not yet applied
             return
         self._pending_mode = mode
 
@@ -199,7 +200,7 @@ class FeedbackController:
     def _apply_pending_mode(self, u_ff: float, e: float):
         mode = self.__dict__.pop("_pending_mode", None)
         if mode is None:
-            return
+            return False
         old_u = self.u
         self.mode = mode
         if mode == "FF+PID+UKF":
@@ -212,6 +213,7 @@ class FeedbackController:
                 # step() then adds e T to the integral before forming Kp e + Ki I
                 self.pid.integral = (old_u - base - self.gains.kp * e) / ki - e * self.pid.T
             self.pid.e_prev = None
+        return True
 
     def reset(self):
         self.pid.reset()
@@ -226,7 +228,7 @@ class FeedbackController:
             self.nonfinite_count += 1
             return self.u, self.u_fb, self.e, self.ki
         e = y_d - d                                   # e = y_d - d (seed 000 §3.2)
-        self._apply_pending_mode(u_ff, e)
+        switched = self._apply_pending_mode(u_ff, e)
         mode = self.mode
         if mode == "FF":
             u_fb = 0.0
@@ -234,8 +236,11 @@ class FeedbackController:
             u = u_ff
         else:
             self.pid.accumulate(e)                    # I_k includes e_k (Eq. 16: sum to k)
-            if mode == "FF+PID+UKF":
+            if mode == "FF+PID+UKF" and not switched:
+                # (on the switching sample the transferred integral assumes the initial Ki: bumpless)
                 ki = self.ukf.update(self.gains.kp, e, self.pid.integral)   # Eqs. 17–20
+            elif mode == "FF+PID+UKF":
+                ki = self.ukf.x
             else:
                 ki = self.gains.ki
             u_fb = self.pid.output(e, ki)             # Eq. 21 / Eq. 22

@@ -37,7 +37,7 @@ MODULES = {
 }
 
 
-def write_params(sc: Scenario, path: Path, bag_dir: Path, record: bool):
+def write_params(sc: Scenario, path: Path, bag_dir: Path, record: bool, listeners: int = 0):
     out = {}
     for node in GRAPH_NODES:
         if node == "recorder" and not record:
@@ -46,6 +46,7 @@ def write_params(sc: Scenario, path: Path, bag_dir: Path, record: bool):
         if node == "plant":
             p["max_samples"] = sc.n_samples
             p["recorders"] = 1 if record else 0
+            p["listeners"] = listeners          # the launcher's progress monitor (process layout)
         if node == "recorder":
             p["bag_dir"] = str(bag_dir)
         out[node] = {"ros__parameters": p}
@@ -138,7 +139,6 @@ def run_processes(sc: Scenario, params_file: Path, record: bool, log=print, stal
     from rclpy.signals import SignalHandlerOptions
 
     from .nodes.base import f64_value, install_stop_handlers
-    from .nodes.base import LOOP_QOS
     from .paramclient import ParamClient
     from std_msgs.msg import Float64
 
@@ -149,9 +149,16 @@ def run_processes(sc: Scenario, params_file: Path, record: bool, log=print, stal
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop = install_stop_handlers()
     monitor = rclpy.create_node(LAUNCHER)
+    # progress is counted by taking /piezo/displacement in batches from a deep queue (one callback
+    # per message could not keep up with the loop and would drop samples)
+    from .nodes.recorder_node import SINK_QOS
+    sink = rclpy.create_node("_piezo_launch_sink", enable_rosout=False, start_parameter_services=False)
+    progress = sink.create_subscription(Float64, "/piezo/displacement", lambda m: None, SINK_QOS, raw=True)
     count = [0]
-    monitor.create_subscription(Float64, "/piezo/displacement", lambda raw: count.__setitem__(0, count[0] + 1),
-                                LOOP_QOS, raw=True)
+
+    def take_progress():
+        while progress.handle.take_message(Float64, True) is not None:
+            count[0] += 1
     clients = {}
     code = 0
     try:
@@ -167,7 +174,8 @@ def run_processes(sc: Scenario, params_file: Path, record: bool, log=print, stal
         last, last_t, t0 = -1, time.monotonic(), None
         n_target = sc.n_samples
         while not stop.done():
-            rclpy.spin_once(monitor, timeout_sec=0.02)
+            rclpy.spin_once(monitor, timeout_sec=0.01)
+            take_progress()
             k = count[0]
             if k and t0 is None:
                 t0 = time.perf_counter()
@@ -207,6 +215,7 @@ def run_processes(sc: Scenario, params_file: Path, record: bool, log=print, stal
                 log(f"[piezo-launch] error: {name} exited with code {rc}")
                 code = 2
         monitor.destroy_node()
+        sink.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
     return code
@@ -249,7 +258,7 @@ def main(argv=None) -> int:
         shutil.rmtree(bag)
     out.mkdir(parents=True, exist_ok=True)
     params_file = out / "params.yaml"
-    params = write_params(sc, params_file, bag, record)
+    params = write_params(sc, params_file, bag, record, listeners=1 if a.processes else 0)
     print(f"[piezo-launch] {'processes' if a.processes else 'composed'}: {sc.n_samples} samples "
           f"({sc.duration_s:g} s at {sc.fs:g} Hz), bag -> {bag if record else '(none)'}", flush=True)
     if a.processes:

@@ -137,6 +137,8 @@ PLANT = _common() + [
               lo=0.1, hi=3600.0),
     ParamSpec("recorders", 0, "Lock-step start: number of recorders that must be listening before sample 0",
               lo=0, hi=10, integer=True, read_only=True),
+    ParamSpec("listeners", 0, "Lock-step start: extra subscribers of /piezo/displacement to wait for (e.g. a monitor)",
+              lo=0, hi=10, integer=True, read_only=True),
 ]
 
 RECORDER = _common() + [

@@ -88,7 +88,14 @@ class Plant:
 
     def run(self, us) -> tuple[np.ndarray, np.ndarray]:
         """Open-loop: d_1..d_T and U_1..U_T for u_0..u_{T-1} (vectorised where the blocks allow)."""
-        us = np.clip(np.asarray(us, dtype=float), self.u_min, self.u_max)
+        us = np.asarray(us, dtype=float).copy()
+        bad = ~np.isfinite(us)
+        if bad.any():   # hold the last good command, as step() does
+            idx = np.where(bad, 0, np.arange(len(us)))
+            np.maximum.accumulate(idx, out=idx)
+            first = getattr(self, "_last_u", 0.0)
+            us = np.where(bad & (np.cumsum(~bad) == 0), first, us[idx])
+        us = np.clip(us, self.u_min, self.u_max)
         if self._d0 is None:
             self.initial_output()
         if self.linear is not None:

@@ -57,7 +57,7 @@ class PlayOperatorBank:
                 hi = w + ri
                 hp = hl[i]
                 hl[i] = lo if hp < lo else (hi if hp > hi else hp)
-            return hl
+            return list(hl)          # a copy: callers may keep outputs of several samples
         w = np.asarray(w, dtype=float)
         if self._batch is None or self._batch.shape[0] != w.shape[0]:
             self._batch = np.tile(np.asarray(self._hl), (w.shape[0], 1))

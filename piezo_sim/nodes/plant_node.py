@@ -65,6 +65,7 @@ class PlantNode(PiezoNode):
     # --- lock-step start: wait until every endpoint is matched --------------------------------
     def ready(self) -> bool:
         need = {t: n + self.recorders for t, n in LOOP_SUBSCRIBERS.items()}
+        need["/piezo/displacement"] += self.p["listeners"]
         if self.recorders:
             for t in ALL_TOPICS:
                 need.setdefault(t, self.recorders)

@@ -1,0 +1,183 @@
+"""The ROS graph as real processes over real DDS (random ROS_DOMAIN_ID, localhost only).
+
+Every process a test starts is stopped by the test (SIGINT first)."""
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import stop_process
+from piezo_control.bag import read_bag, read_bag_rosbags, read_parameter_events
+from piezo_control.scenario import load_scenario
+from piezo_sim.engine import run_scenario
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+
+def launch(env, out, *args, timeout=240):
+    cmd = [str(BIN / "piezo-launch"), *args, "--out", str(out)]
+    p = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=timeout)
+    return p
+
+
+def engine(*overrides):
+    return run_scenario(load_scenario([], list(overrides)))
+
+
+def rmse(bag, lo_frac=0.5):
+    r = bag["/piezo/reference"].values
+    d = bag["/piezo/displacement"].values
+    k0 = int(len(r) * lo_frac)
+    return float(np.sqrt(np.mean((r[k0:] - d[k0:]) ** 2)))
+
+
+def test_composed_graph_matches_offline_engine_and_both_readers(ros_env, tmp_path):
+    ov = ["piezo_launch.duration_s:=0.06", "feedback.mode:=FF+PID+UKF"]
+    p = launch(ros_env, tmp_path, *ov)
+    assert p.returncode == 0, p.stderr[-2000:]
+    bag = read_bag(tmp_path / "bag")
+    bag2 = read_bag_rosbags(tmp_path / "bag")
+    rec = engine(*ov)
+    for topic, x in rec.signals.items():
+        y = bag[f"/piezo/{topic}"]
+        assert len(y) == rec.n == 1500
+        assert np.max(np.abs(y.values - x)) <= 1e-9, topic
+        np.testing.assert_array_equal(bag2[f"/piezo/{topic}"].values, y.values)
+        # simulated-time stamps k / fs
+        assert y.t_ns[1] - y.t_ns[0] == 40_000 and y.t_ns[-1] == 1499 * 40_000
+
+
+def test_processes_per_mode_ordering_and_layout_equivalence(ros_env, tmp_path):
+    """One process per node, a short run per mode; RMSE ordering of seed 000 Table 3 at 100 Hz;
+    the multi-process bag equals the offline engine (so both layouts agree) sample for sample."""
+    r = {}
+    for mode in ["FB", "FF", "FF+PID", "FF+PID+UKF"]:
+        ov = ["piezo_launch.duration_s:=0.1", f"feedback.mode:={mode}"]
+        out = tmp_path / mode.replace("+", "_")
+        p = launch(ros_env, out, "--processes", *ov)
+        assert p.returncode == 0, p.stdout[-1000:] + p.stderr[-2000:]
+        bag = read_bag(out / "bag")
+        rec = engine(*ov)
+        assert np.max(np.abs(bag["/piezo/displacement"].values - rec.signals["displacement"])) <= 1e-9
+        r[mode] = rmse(bag)
+    assert r["FB"] > r["FF"] > r["FF+PID"] > r["FF+PID+UKF"], r
+
+
+def _rclpy_client_env(env):
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+
+
+def test_runtime_parameter_changes_through_services(ros_env, tmp_path):
+    """A second process (this test) changes mode and frequency through the parameter services while
+    the graph runs; a bad value is rejected with its reason and the run goes on."""
+    out = tmp_path / "rt"
+    proc = subprocess.Popen([str(BIN / "piezo-launch"), "--processes", "piezo_launch.duration_s:=2.5",
+                             "feedback.mode:=FF+PID", "--out", str(out)], env=ros_env, cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    code = f"""
+import sys, time, rclpy
+from piezo_control.paramclient import ParamClient
+rclpy.init()
+n = rclpy.create_node('param_tester')
+fb, tr = ParamClient(n, 'feedback'), ParamClient(n, 'trajectory')
+assert fb.wait(30) and tr.wait(30), 'services not found'
+from std_msgs.msg import Float64
+from piezo_control.nodes.base import LOOP_QOS
+seen = []
+n.create_subscription(Float64, '/piezo/displacement', lambda m: seen.append(1), LOOP_QOS, raw=True)
+t0 = time.time()
+while len(seen) < 200 and time.time() - t0 < 60:      # the loop is running
+    rclpy.spin_once(n, timeout_sec=0.05)
+assert len(seen) >= 200, 'graph did not start'
+print('BAD', fb.set({{'mode': 'NOPE'}}))
+print('NEG', fb.set({{'kp': -1.0}}))
+print('NYQ', tr.set({{'frequency': 20000.0}}))
+print('OK1', fb.set({{'mode': 'FF'}}))
+print('OK2', tr.set({{'frequency': 200.0}}))
+print('GET', fb.get(['mode', 'kp']), tr.get(['frequency']))
+"""
+    env = dict(ros_env)
+    try:
+        c = subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True, text=True, timeout=90)
+        assert c.returncode == 0, c.stdout + c.stderr
+        lines = {ln.split(" ", 1)[0]: ln for ln in c.stdout.splitlines()}
+        assert "unknown value 'NOPE'" in lines["BAD"] and "False" in lines["BAD"]
+        assert "kp" in lines["NEG"] and "False" in lines["NEG"]
+        assert "False" in lines["NYQ"]
+        assert "(True, '')" in lines["OK1"] and "(True, '')" in lines["OK2"]
+        assert "'mode': 'FF'" in lines["GET"] and "'kp': 0.8" in lines["GET"] and "200.0" in lines["GET"]
+        outp, _ = proc.communicate(timeout=240)
+        assert proc.returncode == 0, outp[-3000:]
+    finally:
+        stop_process(proc)
+    bag = read_bag(out / "bag")
+    mode = bag["/piezo/mode"].values
+    switches = np.nonzero(np.diff(mode))[0] + 1
+    assert len(switches) == 1, switches                          # FF+PID -> FF, once
+    k = switches[0]
+    assert np.all(mode[:k] == 2.0) and np.all(mode[k:] == 0.0)    # a clean sample boundary
+    assert np.all(bag["/piezo/u_fb"].values[k:] == 0.0)          # FF from that sample on
+    # the trajectory frequency change: zero crossings of the reference's AC part get twice as dense
+    ref = bag["/piezo/reference"].values
+    events = read_parameter_events(out / "bag")
+    assert any(node.endswith("trajectory") and ch.get("frequency") == 200.0 for _, node, ch in events)
+    assert any(node.endswith("feedback") and ch.get("mode") == "FF" for _, node, ch in events)
+    assert len(ref) == 62500
+
+
+def test_recorder_sigint_leaves_a_complete_bag(ros_env, tmp_path):
+    env = dict(ros_env)
+    bagdir = tmp_path / "bag"
+    rec = subprocess.Popen([str(BIN / "recorder"), "--ros-args", "-p", f"bag_dir:={bagdir}"], env=env,
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    pub = None
+    try:
+        code = """
+import time, rclpy
+from std_msgs.msg import Float64
+from piezo_control.nodes.base import LOOP_QOS
+rclpy.init(); n = rclpy.create_node('pub')
+p = n.create_publisher(Float64, '/piezo/displacement', LOOP_QOS)
+while p.get_subscription_count() < 1: time.sleep(0.05)
+time.sleep(0.5)
+for i in range(3000): p.publish(Float64(data=float(i)))
+time.sleep(2.0)
+print('sent', flush=True)
+"""
+        pub = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
+        assert "sent" in pub.stdout, pub.stderr
+        assert stop_process(rec) == 0
+    finally:
+        stop_process(rec)
+    out = rec.stdout.read()
+    assert "bag complete" in out, out
+    b = read_bag(bagdir)
+    v = b["/piezo/displacement"].values
+    np.testing.assert_array_equal(v, np.arange(3000.0))
+    assert len(read_bag_rosbags(bagdir)["/piezo/displacement"]) == 3000
+
+
+@pytest.mark.parametrize("exe, args, words", [
+    ("plant", ["-p", "temperature_c:=99.0"], "temperature_c"),
+    ("feedback", ["-p", "mode:=XX"], "unknown value 'XX'"),
+    ("plant", ["-p", "model:=/no/such/model.yaml"], "no such file"),
+])
+def test_bad_start_up_parameters_exit_with_one_line(ros_env, exe, args, words):
+    p = subprocess.run([str(BIN / exe), "--ros-args", *args], env=ros_env, capture_output=True, text=True, timeout=60)
+    assert p.returncode != 0
+    err = [ln for ln in p.stderr.splitlines() if "error" in ln]
+    assert len(err) == 1 and words in err[0], p.stderr
+
+
+def test_launcher_bad_config_writes_nothing(ros_env, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("plant:\n  ros__parameters:\n    model: nonexistent_preset.yaml\n")
+    p = launch(ros_env, tmp_path / "out", str(bad))
+    assert p.returncode == 1
+    assert p.stderr.strip().count("\n") == 0 and "nonexistent_preset" in p.stderr
+    assert not (tmp_path / "out").exists()

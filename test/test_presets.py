@@ -1,0 +1,228 @@
+"""The seed-000 presets: derivation vs committed config files, physical targets, Plant and blocks."""
+import copy
+import math
+
+import numpy as np
+import pytest
+
+from piezo_control.modelfile import find_block, load_model
+from piezo_control.models.linear import SecondOrder
+from piezo_control.models.prandtl_ishlinskii import MPIParams, ModifiedPI
+from piezo_sim import presets
+from piezo_sim.blocks import MPIHysteresis, build_block
+from piezo_sim.plant import Plant
+
+K2 = 5.7042e14 / 5.8060e14
+FS = 25000.0
+
+
+@pytest.fixture(scope="module")
+def derived():
+    return presets.derive()
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    return load_model("config/model_seed000_nominal.yaml")
+
+
+@pytest.fixture(scope="module")
+def stage():
+    return load_model("config/stage_seed000.yaml")
+
+
+def _mpi(d):
+    return MPIParams(list(d["thresholds"]), list(d["weights"]), dict(d["poly"]))
+
+
+def assert_close_tree(a, b, path="", rel=1e-9):
+    if isinstance(a, dict):
+        assert isinstance(b, dict), path
+        assert set(map(str, a)) == set(map(str, b)), f"{path}: keys {sorted(map(str, a))} vs {sorted(map(str, b))}"
+        bb = {str(k): v for k, v in b.items()}
+        for k, v in a.items():
+            assert_close_tree(v, bb[str(k)], f"{path}.{k}", rel)
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_close_tree(x, y, f"{path}[{i}]", rel)
+    elif isinstance(a, (int, float)) and not isinstance(a, bool):
+        assert float(b) == pytest.approx(float(a), rel=rel, abs=1e-300), path
+    else:
+        assert a == b, path
+
+
+def test_derive_reproduces_committed_configs(derived, nominal, stage):
+    nom_d, stage_d = derived
+    assert_close_tree(nom_d["blocks"], nominal["blocks"], "nominal.blocks")
+    assert_close_tree(nom_d["inverse"], nominal["inverse"], "nominal.inverse")
+    assert_close_tree(stage_d["blocks"], stage["blocks"], "stage.blocks")
+    assert_close_tree(nom_d["limits"], nominal["limits"], "nominal.limits")
+    assert nom_d["sample_rate_hz"] == nominal["sample_rate_hz"] == FS
+
+
+def _virgin_peak(params, u_max=150.0, n=3000):
+    return float(ModifiedPI(params).run(np.linspace(0.0, u_max * K2, n))[-1])
+
+
+def test_nominal_mpi_stroke_at_150V(nominal):
+    p = _mpi(find_block(nominal, "mpi"))
+    assert _virgin_peak(p) == pytest.approx(17.4, abs=0.05)
+    # closed form of the virgin curve: h_i = max(W - r_i, 0) at W = 150 k2
+    W = 150.0 * K2
+    x = sum(w * max(W - r, 0.0) for w, r in zip(p.weights, p.thresholds))
+    assert sum(c * x**j for j, c in p.poly.items()) == pytest.approx(17.4, abs=0.05)
+
+
+def _major_loop_width(params):
+    Wm = 150.0 * K2
+    up = np.linspace(0.0, Wm, 1501)
+    cyc = np.concatenate([up, up[::-1][1:]])
+    m = ModifiedPI(params)
+    m.run(np.tile(cyc, 2))
+    y_up = m.run(up)
+    y_dn = m.run(up[::-1])[::-1]
+    gap = np.max(y_dn - y_up)
+    return gap / (max(y_up.max(), y_dn.max()) - min(y_up.min(), y_dn.min())), y_up, y_dn
+
+
+def test_nominal_major_loop_width(nominal):
+    width, y_up, y_dn = _major_loop_width(_mpi(find_block(nominal, "mpi")))
+    assert 0.12 <= width <= 0.15
+    assert np.all(y_dn[1:-1] > y_up[1:-1])             # counter-clockwise loop
+
+
+def test_nominal_inverse_tracks_forward(nominal):
+    fwd = ModifiedPI(_mpi(find_block(nominal, "mpi")))
+    inv = ModifiedPI(_mpi(nominal["inverse"]))
+    t = np.arange(int(0.03 * FS)) / FS
+    yd = 4.5 * np.sin(2 * np.pi * 100.0 * t - np.pi / 2) + 4.5 + 1.5
+    d = fwd.run(inv.run(yd))
+    rmse = float(np.sqrt(np.mean((d - yd) ** 2)))
+    assert rmse < 0.03
+    # without the inverse (a linear scaling by the stroke) the error is far larger
+    d_lin = ModifiedPI(_mpi(find_block(nominal, "mpi"))).run(yd * (150.0 * K2 / 17.4))
+    assert np.sqrt(np.mean((d_lin - yd) ** 2)) > 10 * rmse
+
+
+def test_stage_differs_from_nominal(nominal, stage):
+    amp_s = SecondOrder.from_dict(find_block(stage, "amplifier"))
+    amp_n = SecondOrder.from_dict(find_block(nominal, "amplifier"))
+    assert amp_s.gain == pytest.approx(15.0, rel=1e-12)
+    assert amp_n.gain == pytest.approx(2.0078e14 / 1.3445e13, rel=1e-12)
+    assert amp_s.natural_freq_rad_s == pytest.approx(amp_n.natural_freq_rad_s, rel=1e-12)
+    types_s = [b["type"] for b in stage["blocks"]]
+    types_n = [b["type"] for b in nominal["blocks"]]
+    assert "creep" in types_s and "sensor" in types_s
+    assert "creep" not in types_n and "sensor" not in types_n
+    assert find_block(stage, "mpi")["weights"] != find_block(nominal, "mpi")["weights"]
+    assert "inverse" not in stage
+
+
+# --- Plant ------------------------------------------------------------------------------------
+
+def _noise_free(stage):
+    m = copy.deepcopy(stage)
+    find_block(m, "sensor")["noise_std_um"] = 0.0
+    return m
+
+
+def _commands(n=600, seed=3):
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / FS
+    return np.clip(5 + 4 * np.sin(2 * np.pi * 200 * t) + 0.3 * rng.standard_normal(n), 0, 10)
+
+
+def test_plant_step_equals_run_noise_free(stage):
+    m = _noise_free(stage)
+    us = _commands()
+    a, b = Plant(m), Plant(m)
+    assert a.initial_output() == (0.0, 0.0)
+    out = np.array([a.step(u) for u in us])
+    d_run, U_run = b.run(us)
+    np.testing.assert_allclose(out[:, 0], d_run, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(out[:, 1], U_run, rtol=1e-9, atol=1e-9)
+    # U is the amplifier output, at most 15 * 10 V; d reaches a sizeable part of the 17.4 µm stroke
+    assert 0 <= U_run.min() and U_run.max() <= 150.0 + 1e-6
+    assert d_run.max() > 8.0
+
+
+def test_plant_noise_is_seeded(stage):
+    us = _commands(300)
+    d1, _ = Plant(stage, seed=11).run(us)
+    d2, _ = Plant(stage, seed=11).run(us)
+    d3, _ = Plant(stage, seed=12).run(us)
+    np.testing.assert_array_equal(d1, d2)
+    assert np.max(np.abs(d1 - d3)) > 1e-3
+    # the noise has the configured size: compare with the noise-free plant
+    d0, _ = Plant(_noise_free(stage)).run(us)
+    assert np.std(d1 - d0) == pytest.approx(0.004, rel=0.25)
+
+
+def test_plant_nan_command_holds_last_and_stays_finite(stage):
+    m = _noise_free(stage)
+    a, b = Plant(m), Plant(m)
+    for u in _commands(100):
+        a.step(u)
+        b.step(u)
+    last = float(_commands(100)[-1])
+    for _ in range(20):
+        da, Ua = a.step(float("nan"))
+        db, Ub = b.step(last)
+        assert math.isfinite(da) and math.isfinite(Ua)
+        assert da == pytest.approx(db, abs=1e-12) and Ua == pytest.approx(Ub, abs=1e-12)
+
+
+def test_plant_run_nan_command_does_not_propagate(stage):
+    us = _commands(100)
+    us[50] = np.nan
+    d, U = Plant(_noise_free(stage)).run(us)
+    assert np.all(np.isfinite(d)) and np.all(np.isfinite(U))
+
+
+def test_plant_clamps_commands_to_amplifier_input(stage):
+    m = _noise_free(stage)
+    for wild, limit in [(25.0, 10.0), (-5.0, 0.0), (1e9, 10.0)]:
+        a, b = Plant(m), Plant(m)
+        assert (a.u_min, a.u_max) == (0.0, 10.0)
+        for _ in range(50):
+            assert a.step(wild) == b.step(limit)
+        np.testing.assert_array_equal(Plant(m).run(np.full(50, wild))[0], Plant(m).run(np.full(50, limit))[0])
+
+
+# --- MPI block temperature ----------------------------------------------------------------------
+
+def test_mpi_temperature_dependence(stage):
+    spec = find_block(stage, "mpi")
+    gtc, wtc = spec["gain_tc_per_k"], spec["width_tc_per_k"]
+    W = np.linspace(0.0, 150.0 * K2, 2000)
+
+    def stroke(temp, **over):
+        s = {**copy.deepcopy(spec), "temperature_c": temp, **over}
+        return float(build_block(s, FS).run(W)[-1])
+
+    s25, s50 = stroke(25.0), stroke(50.0)
+    assert s50 > s25
+    # gain only (width coefficient off): exactly 1 + gain_tc * 25
+    assert stroke(50.0, width_tc_per_k=0.0) / stroke(25.0, width_tc_per_k=0.0) == pytest.approx(1 + gtc * 25, rel=1e-12)
+    # full model, closed form from the block's spec: hysteretic weights x (1 + width_tc 25), r = 0 weight
+    # takes the difference, polynomial x (1 + gain_tc 25), virgin curve at the top of W
+    r = np.asarray(spec["thresholds"])
+    w = np.asarray(spec["weights"])
+    w50 = np.where(r > 0, w * (1 + wtc * 25), w)
+    w50[r == 0] += w.sum() - w50.sum()
+    x = float(np.sum(w50 * np.maximum(W[-1] - r, 0)))
+    expected = (1 + gtc * 25) * sum(c * x**j for j, c in {int(k): v for k, v in spec["poly"].items()}.items())
+    assert s50 == pytest.approx(expected, rel=1e-9)
+    # the gain term alone gives + gain_tc * 25 = 5 %; the wider hysteresis (weight moved from r = 0 to r > 0
+    # at constant total weight) lowers the virgin-curve end x = W sum w - sum w r, so the net gain is smaller
+    x25 = float(np.sum(w * np.maximum(W[-1] - r, 0)))
+    assert x < x25
+    assert 0 < s50 / s25 - 1 < gtc * 25
+    assert s50 / s25 - 1 == pytest.approx(expected / stroke(25.0) - 1, rel=1e-9)
+
+
+def test_mpi_block_rejects_bad_temperature(stage):
+    spec = {**find_block(stage, "mpi"), "temperature_c": 500.0}
+    with pytest.raises(ValueError, match="temperature_c must be <= 150"):
+        MPIHysteresis(spec, FS)
