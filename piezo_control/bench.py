@@ -1,0 +1,72 @@
+"""piezo-bench graph: throughput of the lock-step graph and per-sample compute of each core.
+
+Prints, for the composed and the multi-process layout (recorder on), simulated samples per wall second
+and the real-time factor at the configured rate, and the µs per sample of each node's core (measured
+on the offline engine's objects, the same code the nodes run).
+"""
+from __future__ import annotations
+
+import argparse
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from .scenario import load_scenario
+
+
+def core_costs(n: int = 20000) -> dict:
+    from piezo_sim.engine import GraphCores
+    out = {}
+    for mode in ("FF", "FB", "FF+PID", "FF+PID+UKF"):
+        g = GraphCores(load_scenario([], [f"feedback.mode:={mode}"]))
+        r = [g.traj.step() for _ in range(n)]
+        t0 = time.perf_counter(); ff = [g.ff.step(x) for x in r]; t_ff = time.perf_counter() - t0
+        d = g.d
+        t_fb = t_pl = 0.0
+        for x, (uff, _) in zip(r, ff):
+            t0 = time.perf_counter(); u = g.fb.step(x, uff, d)[0]; t1 = time.perf_counter()
+            d, _ = g.plant.step(u); t_pl += time.perf_counter() - t1; t_fb += t1 - t0
+        g2 = GraphCores(load_scenario([]))
+        t0 = time.perf_counter()
+        for _ in range(n):
+            g2.traj.step()
+        t_tr = time.perf_counter() - t0
+        out[mode] = {"trajectory": t_tr / n * 1e6, "feedforward": t_ff / n * 1e6, "feedback": t_fb / n * 1e6,
+                     "plant": t_pl / n * 1e6}
+    return out
+
+
+def graph_rate(processes: bool, duration: float) -> tuple[float, float]:
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [str(Path(sys.executable).parent / "piezo-launch"), f"piezo_launch.duration_s:={duration}",
+               "--out", tmp] + (["--processes"] if processes else [])
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        m = re.search(r"(\d+) samples/s, real-time factor ([0-9.]+)", p.stdout + p.stderr)
+        if p.returncode != 0 or not m:
+            raise RuntimeError(f"piezo-launch failed: {p.stderr[-500:]}")
+        return float(m.group(1)), float(m.group(2))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="piezo-bench", description="benchmarks")
+    sub = ap.add_subparsers(dest="what", required=True)
+    g = sub.add_parser("graph", help="lock-step graph throughput and per-node compute")
+    g.add_argument("--duration", type=float, default=0.4, help="simulated seconds per layout")
+    a = ap.parse_args(argv)
+    costs = core_costs()
+    print("per-sample compute of each core (µs), by feedback mode:")
+    print(f"  {'mode':12s} {'trajectory':>10s} {'feedforward':>11s} {'feedback':>9s} {'plant':>7s}")
+    for mode, c in costs.items():
+        print(f"  {mode:12s} {c['trajectory']:10.1f} {c['feedforward']:11.1f} {c['feedback']:9.1f} {c['plant']:7.1f}")
+    for processes in (False, True):
+        rate, rtf = graph_rate(processes, a.duration)
+        print(f"{'multi-process' if processes else 'composed':14s} graph + recorder: {rate:7.0f} samples/s, "
+              f"real-time factor {rtf:.3f} at 25 kHz")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
