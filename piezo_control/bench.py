@@ -22,18 +22,13 @@ def core_costs(n: int = 20000) -> dict:
     out = {}
     for mode in ("FF", "FB", "FF+PID", "FF+PID+UKF"):
         g = GraphCores(load_scenario([], [f"feedback.mode:={mode}"]))
-        r = [g.traj.step() for _ in range(n)]
+        t0 = time.perf_counter(); r = [g.traj.step() for _ in range(n)]; t_tr = time.perf_counter() - t0
         t0 = time.perf_counter(); ff = [g.ff.step(x) for x in r]; t_ff = time.perf_counter() - t0
         d = g.d
         t_fb = t_pl = 0.0
         for x, (uff, _) in zip(r, ff):
             t0 = time.perf_counter(); u = g.fb.step(x, uff, d)[0]; t1 = time.perf_counter()
             d, _ = g.plant.step(u); t_pl += time.perf_counter() - t1; t_fb += t1 - t0
-        g2 = GraphCores(load_scenario([]))
-        t0 = time.perf_counter()
-        for _ in range(n):
-            g2.traj.step()
-        t_tr = time.perf_counter() - t0
         out[mode] = {"trajectory": t_tr / n * 1e6, "feedforward": t_ff / n * 1e6, "feedback": t_fb / n * 1e6,
                      "plant": t_pl / n * 1e6}
     return out

@@ -27,7 +27,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 
 MODES = ("FF", "FB", "FF+PID", "FF+PID+UKF")
 MODE_CODES = {m: float(i) for i, m in enumerate(MODES)}

@@ -77,7 +77,6 @@ class LeadCompensator:
             if D < 1.0:
                 D += self.period
             i0 = int(math.floor(D))
-            frac = D - i0
             # nodes at lags i0-1, i0, i0+1, i0+2 (lag = samples back), evaluate at lag D
             self._lags = [i0 - 1, i0, i0 + 1, i0 + 2]
             self._interp_w = _lagrange_weights(-D, [-float(L) for L in self._lags])

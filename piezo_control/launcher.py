@@ -26,7 +26,7 @@ from pathlib import Path
 import yaml
 
 from .modelfile import ModelFileError
-from .scenario import GRAPH_NODES, LAUNCHER, Scenario, load_scenario
+from .scenario import GRAPH_NODES, LAUNCHER, Scenario, scenario_from_cli
 
 MODULES = {
     "trajectory": "piezo_control.nodes.trajectory_node",
@@ -138,7 +138,7 @@ def run_processes(sc: Scenario, params_file: Path, record: bool, log=print, stal
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from .nodes.base import f64_value, install_stop_handlers
+    from .nodes.base import install_stop_handlers
     from .paramclient import ParamClient
     from std_msgs.msg import Float64
 
@@ -234,12 +234,8 @@ def parse_args(argv):
 
 def main(argv=None) -> int:
     a = parse_args(sys.argv[1:] if argv is None else argv)
-    files = [x for x in a.items if ":=" not in x]
-    overrides = [x for x in a.items if ":=" in x]
-    if a.duration is not None:
-        overrides.append(f"{LAUNCHER}.duration_s:={a.duration}")
     try:
-        sc = load_scenario(files, overrides)
+        sc = scenario_from_cli(a.items, a.duration)
         if sc.params["plant"]["clock"] != "sim":
             raise ModelFileError("piezo-launch runs clock: sim (a simulated duration); start wall-clock nodes with ros2 run")
         # fail fast on model files and cores before starting any process

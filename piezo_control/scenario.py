@@ -94,6 +94,15 @@ def _check(node: str, param: str, value, where: str):
         raise ConfigError(f"{where}: {node}: {exc}") from None
 
 
+def scenario_from_cli(items, duration_s=None) -> Scenario:
+    """Command-line items (YAML files and node.param:=value overrides) and --duration."""
+    files = [x for x in items if ":=" not in x]
+    overrides = [x for x in items if ":=" in x]
+    if duration_s is not None:
+        overrides.append(f"{LAUNCHER}.duration_s:={duration_s}")
+    return load_scenario(files, overrides)
+
+
 def load_scenario(paths=(), overrides=()) -> Scenario:
     params = {n: {p.name: p.default for p in NODE_PARAMS[n]} for n in GRAPH_NODES}
     launcher = dict(LAUNCHER_PARAMS)

@@ -13,17 +13,13 @@ import sys
 from pathlib import Path
 
 from piezo_control.modelfile import ModelFileError
-from piezo_control.scenario import LAUNCHER, load_scenario
+from piezo_control.scenario import scenario_from_cli
 
 
 def cmd_run(a) -> int:
     from .engine import run_scenario, write_recording
-    files = [x for x in a.items if ":=" not in x]
-    overrides = [x for x in a.items if ":=" in x]
-    if a.duration is not None:
-        overrides.append(f"{LAUNCHER}.duration_s:={a.duration}")
     try:
-        sc = load_scenario(files, overrides)
+        sc = scenario_from_cli(a.items, a.duration)
         bag = Path(a.out) / "bag"
         if bag.exists() and not a.overwrite:
             raise ModelFileError(f"{bag} exists (use --overwrite or another --out)")

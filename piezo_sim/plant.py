@@ -46,8 +46,8 @@ class Plant:
         for b in self.blocks:
             b.reset()
         self.k = 0
-        self._U = 0.0
         self._d0 = None
+        self._last_u = 0.0          # held when a command is not finite
 
     def _tail(self, w):
         for b in self.blocks:
@@ -65,7 +65,7 @@ class Plant:
         if np.ndim(u) == 0:
             u = float(u)
             if not math.isfinite(u):
-                u = self._last_u if hasattr(self, "_last_u") else 0.0
+                u = self._last_u
             u = self.u_min if u < self.u_min else (self.u_max if u > self.u_max else u)
             self._last_u = u
         else:
@@ -93,8 +93,7 @@ class Plant:
         if bad.any():   # hold the last good command, as step() does
             idx = np.where(bad, 0, np.arange(len(us)))
             np.maximum.accumulate(idx, out=idx)
-            first = getattr(self, "_last_u", 0.0)
-            us = np.where(bad & (np.cumsum(~bad) == 0), first, us[idx])
+            us = np.where(bad & (np.cumsum(~bad) == 0), self._last_u, us[idx])
         us = np.clip(us, self.u_min, self.u_max)
         if self._d0 is None:
             self.initial_output()

@@ -4,7 +4,6 @@ Every process a test starts is stopped by the test (SIGINT first)."""
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -68,10 +67,6 @@ def test_processes_per_mode_ordering_and_layout_equivalence(ros_env, tmp_path):
     assert r["FB"] > r["FF"] > r["FF+PID"] > r["FF+PID+UKF"], r
 
 
-def _rclpy_client_env(env):
-    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
-
-
 def test_runtime_parameter_changes_through_services(ros_env, tmp_path):
     """A second process (this test) changes mode and frequency through the parameter services while
     the graph runs; a bad value is rejected with its reason and the run goes on."""
@@ -79,7 +74,7 @@ def test_runtime_parameter_changes_through_services(ros_env, tmp_path):
     proc = subprocess.Popen([str(BIN / "piezo-launch"), "--processes", "piezo_launch.duration_s:=2.5",
                              "feedback.mode:=FF+PID", "--out", str(out)], env=ros_env, cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    code = f"""
+    code = """
 import sys, time, rclpy
 from piezo_control.paramclient import ParamClient
 rclpy.init()
@@ -94,11 +89,11 @@ t0 = time.time()
 while len(seen) < 200 and time.time() - t0 < 60:      # the loop is running
     rclpy.spin_once(n, timeout_sec=0.05)
 assert len(seen) >= 200, 'graph did not start'
-print('BAD', fb.set({{'mode': 'NOPE'}}))
-print('NEG', fb.set({{'kp': -1.0}}))
-print('NYQ', tr.set({{'frequency': 20000.0}}))
-print('OK1', fb.set({{'mode': 'FF'}}))
-print('OK2', tr.set({{'frequency': 200.0}}))
+print('BAD', fb.set({'mode': 'NOPE'}))
+print('NEG', fb.set({'kp': -1.0}))
+print('NYQ', tr.set({'frequency': 20000.0}))
+print('OK1', fb.set({'mode': 'FF'}))
+print('OK2', tr.set({'frequency': 200.0}))
 print('GET', fb.get(['mode', 'kp']), tr.get(['frequency']))
 """
     env = dict(ros_env)

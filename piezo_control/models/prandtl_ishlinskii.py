@@ -73,13 +73,6 @@ def odd_poly(coeffs: dict[int, float], x):
     return y
 
 
-def odd_poly_derivative(coeffs: dict[int, float], x):
-    y = 0.0 * x
-    for order, c in coeffs.items():
-        y = y + order * c * x ** (order - 1)
-    return y
-
-
 @dataclass
 class MPIParams:
     """Parameters of a modified PI model (forward, Table 1, or direct inverse, Table 2)."""
@@ -159,13 +152,6 @@ class ModifiedPI:
     def operator_outputs(self, xs) -> np.ndarray:
         """Outputs of every backlash operator for a sequence, shape (T, n) (for least-squares fits)."""
         return run_play_operators(self.bank, np.asarray(xs, dtype=float))
-
-    def local_gain(self, x) -> float:
-        """d(output)/d(input) along the current branch at input x (for diagnostics)."""
-        h = self.bank.state
-        active = np.abs(h - x) >= self.bank.r - 1e-12
-        xpi = float(h @ self.w)
-        return float(odd_poly_derivative(self.params.poly, xpi) * self.w[active].sum())
 
 
 def run_play_operators(bank: PlayOperatorBank, xs: np.ndarray) -> np.ndarray:

@@ -7,7 +7,6 @@ objects and roughly halves the per-message cost, which is what limits the lock-s
 """
 from __future__ import annotations
 
-import math
 import struct
 import sys
 import time
@@ -109,6 +108,24 @@ class PiezoNode(Node):
 
     def sub(self, topic: str, cb):
         return self.create_subscription(Float64, topic, cb, LOOP_QOS, raw=True)
+
+    # --- clock: wall ----------------------------------------------------------------------
+    def start_wall_timer(self, callback):
+        """A fixed-rate wall timer whose skipped periods are counted (and reported at shutdown)."""
+        self.missed = MissedPeriodCounter(1.0 / self.fs)
+
+        def tick():
+            if self.missed.tick():
+                self.warn_throttled("missed", f"{self.missed.missed} timer periods missed so far")
+            callback()
+
+        self.create_timer(1.0 / self.fs, tick)
+
+    def shutdown(self):
+        """Called once before the node is destroyed; subclasses extend it."""
+        missed = getattr(self, "missed", None)
+        if missed is not None and missed.missed:
+            self.get_logger().warning(f"missed {missed.missed} of {missed.ticks} periods")
 
     def warn_throttled(self, key: str, text: str, period_s: float = 1.0):
         now = time.monotonic()
@@ -216,7 +233,3 @@ def run_node(cls, args=None):
         if rclpy.ok():
             rclpy.shutdown()
     return code
-
-
-def finite(x: float) -> bool:
-    return math.isfinite(x)

@@ -14,7 +14,7 @@ from collections import deque
 
 from ..cores import feedback_limits, gains_of, make_feedback
 from ..feedback import MODE_CODES
-from .base import MissedPeriodCounter, PiezoNode, f64_bytes, f64_value, run_node
+from .base import PiezoNode, f64_bytes, f64_value, run_node
 
 RUNTIME = ("mode", "kp", "ki", "kd")
 
@@ -47,8 +47,7 @@ class FeedbackNode(PiezoNode):
             self.sub("/piezo/reference", lambda raw: self.latest.__setitem__("r", f64_value(raw)))
             self.sub("/piezo/u_ff", lambda raw: self.latest.__setitem__("uff", f64_value(raw)))
             self.sub("/piezo/displacement", self._on_d_latest)
-            self.missed = MissedPeriodCounter(1.0 / self.fs)
-            self.create_timer(1.0 / self.fs, self.on_timer)
+            self.start_wall_timer(self.on_timer)
         self._started = True
 
     def default_for(self, spec, declared):
@@ -93,8 +92,6 @@ class FeedbackNode(PiezoNode):
         self.age = 0
 
     def on_timer(self):
-        if self.missed.tick():
-            self.warn_throttled("missed", f"{self.missed.missed} timer periods missed so far")
         self.age += 1
         r, uff, d = self.latest["r"], self.latest["uff"], self.latest["d"]
         if r is None or d is None:
@@ -107,6 +104,7 @@ class FeedbackNode(PiezoNode):
         self._compute(r, uff, d)
 
     def shutdown(self):
+        super().shutdown()
         c = self.core
         if c.nonfinite_count or c.saturated_count:
             self.get_logger().info(f"{c.nonfinite_count} non-finite inputs held, {c.saturated_count} commands clamped")

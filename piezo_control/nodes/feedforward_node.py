@@ -10,7 +10,7 @@ from rcl_interfaces.msg import ParameterEvent
 from rclpy.parameter import Parameter
 
 from ..cores import make_feedforward
-from .base import MissedPeriodCounter, PiezoNode, f64_bytes, f64_value, run_node
+from .base import PiezoNode, f64_bytes, f64_value, run_node
 
 RUNTIME = ("lead", "lead_include_zoh", "trajectory_shape", "trajectory_frequency")
 
@@ -29,8 +29,7 @@ class FeedforwardNode(PiezoNode):
         else:
             self.latest = None
             self.sub("/piezo/reference", self.on_reference_latest)
-            self.missed = MissedPeriodCounter(1.0 / self.fs)
-            self.create_timer(1.0 / self.fs, self.on_timer)
+            self.start_wall_timer(self.on_timer)
         self._started = True
 
     def apply_params(self, changes):
@@ -66,12 +65,11 @@ class FeedforwardNode(PiezoNode):
         self.latest = f64_value(raw)
 
     def on_timer(self):
-        if self.missed.tick():
-            self.warn_throttled("missed", f"{self.missed.missed} timer periods missed so far")
         if self.latest is not None:
             self.on_reference(f64_bytes(self.latest))
 
     def shutdown(self):
+        super().shutdown()
         if self.core.nonfinite_count:
             self.get_logger().warning(f"{self.core.nonfinite_count} non-finite references held")
 

@@ -23,7 +23,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
-from ..bag import FLOAT64, PARAMETER_EVENT, BagWriter, qos_yaml
+from ..bag import FLOAT64, PARAMETER_EVENT, BagWriter, decode_float64, qos_yaml
 from .base import PiezoNode, run_node
 
 SINK_QOS = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
@@ -96,7 +96,7 @@ class RecorderNode(PiezoNode):
                 self.d_src_ts.extend(m[1]["source_timestamp"] for m in msgs)
             buf = np.frombuffer(b"".join(raw), dtype=np.uint8).reshape(len(raw), -1)
             vals = buf[:, 4:12].copy().view("<f8").ravel() if np.all(buf[:, 1] == 1) else \
-                np.array([_decode(b) for b in raw])
+                np.array([decode_float64(b) for b in raw])
             self.writer.write_many_float64(topic, vals, t_ns)
             self.counts[topic] += len(raw)
         for data, info in self._take_all(self.ev_sub):
@@ -120,15 +120,11 @@ class RecorderNode(PiezoNode):
                                f"{self.events} parameter events)")
 
     def shutdown(self):
+        super().shutdown()
         try:
             self.finish()
         finally:
             self.sink.destroy_node()
-
-
-def _decode(b: bytes) -> float:
-    from ..bag import decode_float64
-    return decode_float64(b)
 
 
 def main(args=None):

@@ -6,7 +6,7 @@ of the reference answers reading k.  clock: wall — a fixed-rate wall timer.
 from __future__ import annotations
 
 from ..cores import make_trajectory
-from .base import MissedPeriodCounter, PiezoNode, f64_bytes as _f64, run_node
+from .base import PiezoNode, f64_bytes as _f64, run_node
 
 RUNTIME = ("shape", "amplitude", "offset", "frequency", "steps", "step_time_s", "chirp_start_hz",
            "chirp_duration_s", "harmonics")
@@ -22,8 +22,7 @@ class TrajectoryNode(PiezoNode):
         if self.clock_mode == "sim":
             self.sub("/piezo/displacement", self.on_tick)
         else:
-            self.missed = MissedPeriodCounter(1.0 / self.fs)
-            self.create_timer(1.0 / self.fs, self.on_timer)
+            self.start_wall_timer(self.on_timer)
         self._started = True
 
     def apply_params(self, changes):
@@ -37,14 +36,7 @@ class TrajectoryNode(PiezoNode):
         self.pub_ref.publish(_f64(self.core.step()))
 
     def on_timer(self):
-        n = self.missed.tick()
-        if n:
-            self.warn_throttled("missed", f"{self.missed.missed} timer periods missed so far")
         self.pub_ref.publish(_f64(self.core.step()))
-
-    def shutdown(self):
-        if self.clock_mode == "wall" and self.missed.missed:
-            self.get_logger().warning(f"missed {self.missed.missed} of {self.missed.ticks} periods")
 
 
 

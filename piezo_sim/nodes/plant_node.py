@@ -16,7 +16,7 @@ from rclpy.qos import QoSProfile
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from piezo_control.nodes.base import MissedPeriodCounter, PiezoNode, f64_bytes, f64_value, run_node
+from piezo_control.nodes.base import PiezoNode, f64_bytes, f64_value, run_node
 
 from ..plant_factory import make_plant
 
@@ -30,13 +30,13 @@ ALL_TOPICS = ("/piezo/reference", "/piezo/reference_lead", "/piezo/u_ff", "/piez
 class PlantNode(PiezoNode):
     NODE = "plant"
 
-    def __init__(self, recorders: int | None = None, **kw):
+    def __init__(self, **kw):
         super().__init__(**kw)
         self.core = make_plant(self.core_params)
         self.pub_d = self.pub("/piezo/displacement")
         self.pub_U = self.pub("/piezo/amplified_voltage")
         self.pub_clock = self.create_publisher(ClockMsg, "/clock", QoSProfile(depth=10))
-        self.recorders = self.p["recorders"] if recorders is None else recorders
+        self.recorders = self.p["recorders"]
         self.k = 0
         self.running = False
         self.done = Future()
@@ -53,9 +53,8 @@ class PlantNode(PiezoNode):
             self._matched_at = None
         else:
             self.sub("/piezo/u", self.on_command_latest)
-            self.missed = MissedPeriodCounter(1.0 / self.fs)
             self.d, self.U = self.core.initial_output()
-            self.create_timer(1.0 / self.fs, self.on_timer)
+            self.start_wall_timer(self.on_timer)
         self._started = True
 
     def apply_params(self, changes):
@@ -138,15 +137,9 @@ class PlantNode(PiezoNode):
         self.u_latest = f64_value(raw)
 
     def on_timer(self):
-        if self.missed.tick():
-            self.warn_throttled("missed", f"{self.missed.missed} timer periods missed so far")
         self._publish(self.d, self.U)
         self.d, self.U = self.core.step(self.u_latest)
         self.k += 1
-
-    def shutdown(self):
-        if self.clock_mode == "wall" and self.missed.missed:
-            self.get_logger().warning(f"missed {self.missed.missed} of {self.missed.ticks} periods")
 
 
 def main(args=None):
