@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from piezo_control.models.linear import DiscreteCascade
+from piezo_control.numeric import is_scalar
 from piezo_control.modelfile import ModelFileError, check_model, load_model
 
 from .blocks import Amplifier, build_block
@@ -62,7 +63,8 @@ class Plant:
 
     def step(self, u):
         """Apply u_k (clamped to the amplifier's input range) and return (d_{k+1}, U_{k+1})."""
-        if np.ndim(u) == 0:
+        scalar = is_scalar(u)
+        if scalar:
             u = float(u)
             if not math.isfinite(u):
                 u = self._last_u
@@ -74,7 +76,7 @@ class Plant:
             self.initial_output()
         if self.linear is not None:
             ys = self.linear.step(u)
-            if np.ndim(u) == 0:
+            if scalar:
                 U = ys[self.amp_index] if self.amp_index is not None else u
                 w = ys[-1]
             else:

@@ -226,3 +226,15 @@ def test_mpi_block_rejects_bad_temperature(stage):
     spec = {**find_block(stage, "mpi"), "temperature_c": 500.0}
     with pytest.raises(ValueError, match="temperature_c must be <= 150"):
         MPIHysteresis(spec, FS)
+
+
+def test_plant_step_equals_run_with_noise_in_any_mix(stage):
+    """The per-sample path draws sensor noise ahead in chunks; the stream must stay the run() stream,
+    also when step() and run() alternate (the chunk boundary of 4096 samples is crossed)."""
+    us = _commands(9000)
+    d_run, _ = Plant(stage, seed=5).run(us)
+    p = Plant(stage, seed=5)
+    mixed = [p.step(u)[0] for u in us[:5000]]
+    mixed += list(p.run(us[5000:7000])[0])
+    mixed += [p.step(u)[0] for u in us[7000:]]
+    np.testing.assert_allclose(mixed, d_run, rtol=0, atol=1e-12)

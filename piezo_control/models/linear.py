@@ -11,9 +11,12 @@ second block is driven by the continuous output of the first, not by a held sign
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import mul
 
 import numpy as np
 from scipy import signal
+
+from ..numeric import is_scalar
 
 
 @dataclass(frozen=True)
@@ -114,7 +117,7 @@ class DiscreteCascade:
         A, B, C = cascade_state_space(self.blocks)
         Ad, Bd, *_ = signal.cont2discrete((A, B, C, np.zeros((C.shape[0], 1))), 1.0 / sample_rate_hz, method="zoh")
         self.Ad, self.Bd, self.C = Ad, Bd[:, 0], C
-        self._Adl = Ad.tolist()
+        self._rows = [tuple(row) for row in Ad.tolist()]
         self._Bdl = self.Bd.tolist()
         self.n = A.shape[0]
         self.reset()
@@ -139,14 +142,16 @@ class DiscreteCascade:
         return self._xl[0::2]
 
     def step(self, u):
-        if np.ndim(u) == 0:
+        if is_scalar(u):
             u = float(u)
-            x = self._xl
-            Ad = self._Adl
-            Bd = self._Bdl
-            n = self.n
-            self._xl = [sum(Ad[i][j] * x[j] for j in range(n)) + Bd[i] * u for i in range(n)]
-            return self._xl[0::2]
+            if self.n == 4:     # amplifier + PEA, the usual cascade: unrolled (2 µs instead of 6)
+                x0, x1, x2, x3 = self._xl
+                self._xl = x = [a0 * x0 + a1 * x1 + a2 * x2 + a3 * x3 + b * u
+                                for (a0, a1, a2, a3), b in zip(self._rows, self._Bdl)]
+            else:
+                xo = self._xl
+                self._xl = x = [sum(map(mul, row, xo)) + b * u for row, b in zip(self._rows, self._Bdl)]
+            return x[0::2]
         u = np.asarray(u, dtype=float)
         if self._batch is None or self._batch.shape[0] != u.shape[0]:
             self._batch = np.tile(np.asarray(self._xl), (u.shape[0], 1))

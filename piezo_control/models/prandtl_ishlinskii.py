@@ -17,8 +17,11 @@ independent scenarios advanced together (the batch path of the offline engine).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from operator import mul
 
 import numpy as np
+
+from ..numeric import is_scalar
 
 
 class PlayOperatorBank:
@@ -43,21 +46,19 @@ class PlayOperatorBank:
         else:
             self._batch = np.maximum(w0a[:, None] - self.r, np.minimum(w0a[:, None] + self.r, 0.0))
 
+    def _advance(self, w: float) -> list:
+        # Eq. 4, h = max(w - r, min(w + r, h_prev)), written with comparisons (cheaper than max/min)
+        return [w - r if h < w - r else (w + r if h > w + r else h) for r, h in zip(self._rl, self._hl)]
+
     @property
     def state(self) -> np.ndarray:
         return np.array(self._hl) if self._batch is None else self._batch.copy()
 
     def step(self, w):
         """Eq. 4 for one sample; scalar input -> list of n outputs, (B,) input -> (B, n) array."""
-        if np.ndim(w) == 0:
-            w = float(w)
-            hl = self._hl
-            for i, ri in enumerate(self._rl):
-                lo = w - ri
-                hi = w + ri
-                hp = hl[i]
-                hl[i] = lo if hp < lo else (hi if hp > hi else hp)
-            return list(hl)          # a copy: callers may keep outputs of several samples
+        if is_scalar(w):
+            self._hl = h = self._advance(float(w))
+            return list(h)           # a copy: callers may keep outputs of several samples
         w = np.asarray(w, dtype=float)
         if self._batch is None or self._batch.shape[0] != w.shape[0]:
             self._batch = np.tile(np.asarray(self._hl), (w.shape[0], 1))
@@ -125,7 +126,7 @@ class ModifiedPI:
         self.bank.reset(x0)
 
     def _sat(self, x):
-        if np.ndim(x) == 0:
+        if is_scalar(x):
             y = 0.0
             for order, c in self._poly:
                 y += c * x**order
@@ -139,6 +140,14 @@ class ModifiedPI:
 
     def step(self, x):
         """One sample: Eq. 4 on every operator, Eq. 3 weighted sum, Eq. 6 polynomial."""
+        if is_scalar(x):
+            bank = self.bank
+            bank._hl = h = bank._advance(float(x))
+            p = sum(map(mul, self._wl, h))
+            y = 0.0
+            for order, c in self._poly:
+                y += c * p**order
+            return y
         return self._sat(self.pi_output(self.bank.step(x)))
 
     def run(self, xs) -> np.ndarray:

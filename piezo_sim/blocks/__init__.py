@@ -12,11 +12,13 @@ takes arrays of shape (B,) for B scenarios advanced together.
 from __future__ import annotations
 
 import math
+from operator import mul
 
 import numpy as np
 from scipy import signal
 
 from piezo_control.models.linear import SecondOrder
+from piezo_control.numeric import is_scalar
 from piezo_control.models.prandtl_ishlinskii import MPIParams, ModifiedPI
 
 BLOCK_TYPES: dict[str, type] = {}
@@ -127,6 +129,7 @@ class FirstOrderBank:
 
     def __init__(self, time_constants_s, fs):
         self.a = [math.exp(-1.0 / (fs * tau)) for tau in time_constants_s]
+        self._ab = [(a, 1.0 - a) for a in self.a]
         self.reset()
 
     def reset(self, x0=0.0):
@@ -134,10 +137,8 @@ class FirstOrderBank:
         self._batch = None
 
     def step(self, x):
-        if np.ndim(x) == 0:
-            y = self.y
-            for j, a in enumerate(self.a):
-                y[j] = a * y[j] + (1 - a) * x
+        if is_scalar(x):
+            self.y = y = [a * yp + b * x for (a, b), yp in zip(self._ab, self.y)]
             return y
         x = np.asarray(x, dtype=float)
         if self._batch is None or self._batch.shape[0] != x.shape[0]:
@@ -169,8 +170,8 @@ class Creep(Block):
 
     def step(self, x):
         ys = self.bank.step(x)
-        if np.ndim(x) == 0:
-            return x + sum(g * y for g, y in zip(self.g, ys))
+        if is_scalar(x):
+            return x + sum(map(mul, self.g, ys))
         return x + np.tensordot(self.g, ys, axes=1)
 
     def run(self, xs):
@@ -197,7 +198,7 @@ class DigitalFilter:
         self._batch = None
 
     def step(self, x):
-        if np.ndim(x) == 0:
+        if is_scalar(x):
             for i, (b0, b1, b2, a0, a1, a2) in enumerate(self._sosl):
                 z0, z1 = self.z[i]
                 y = b0 * x + z0
@@ -246,23 +247,42 @@ class Sensor(Block):
         self.seed = int(spec.get("seed", seed))
         self.reset()
 
+    NOISE_CHUNK = 4096
+
     def reset(self):
         self.rng = np.random.default_rng(self.seed)
+        self._pending = []          # normals drawn ahead for the per-sample path, in stream order
         if self.filter is not None:
             self.filter.reset()
+
+    def _normals(self, n: int) -> np.ndarray:
+        # Drawing ahead in chunks gives the same stream as one draw per sample (numpy Generator), so
+        # step() and run() stay sample-for-sample equal whatever mix of them is used.
+        # _pending holds the next normals last-first (step() pops from the end)
+        k = min(n, len(self._pending))
+        take = self._pending[len(self._pending) - k:][::-1]
+        del self._pending[len(self._pending) - k:]
+        if len(take) < n:
+            take = np.concatenate([take, self.rng.standard_normal(n - len(take))])
+        return np.asarray(take, dtype=float)
 
     def step(self, x):
         y = self.filter.step(x) if self.filter is not None else x
         if self.noise > 0:
-            n = self.rng.standard_normal() if np.ndim(x) == 0 else self.rng.standard_normal(np.shape(x))
-            y = y + self.noise * n
+            if is_scalar(x):
+                if not self._pending:
+                    self._pending = self.rng.standard_normal(self.NOISE_CHUNK).tolist()
+                    self._pending.reverse()
+                y = y + self.noise * self._pending.pop()
+            else:
+                y = y + self.noise * self._normals(int(np.size(x))).reshape(np.shape(x))
         return y + self.offset
 
     def run(self, xs):
         xs = np.asarray(xs, dtype=float)
         y = self.filter.run(xs) if self.filter is not None else xs.copy()
         if self.noise > 0:
-            y = y + self.noise * self.rng.standard_normal(xs.shape)
+            y = y + self.noise * self._normals(xs.size).reshape(xs.shape)
         return y + self.offset
 
 
