@@ -9,6 +9,10 @@ through the node's own parameter callback, and the loop resumes — so the run i
 scheduled changes go through the parameter services while the loop runs, and the bag records at
 which sample each took effect (/piezo/mode, /parameter_events).
 
+clock: wall (``/**: clock: wall``, see config/wall.yaml): the nodes run on their wall timers for duration_s
+seconds of wall time, schedules apply at their wall time, and the period error of every timer is
+reported (composed: by the launcher; processes: by each node as it stops).
+
 The bag is left in DIR/bag/, the resolved parameters in DIR/params.yaml.  The same parameter file
 works for ``ros2 launch piezo_control piezo.launch.py config:=DIR/params.yaml`` on a full install.
 """
@@ -44,7 +48,7 @@ def write_params(sc: Scenario, path: Path, bag_dir: Path, record: bool, listener
             continue
         p = dict(sc.params[node])
         if node == "plant":
-            p["max_samples"] = sc.n_samples
+            p["max_samples"] = 0 if p["clock"] == "wall" else sc.n_samples
             p["recorders"] = 1 if record else 0
             p["listeners"] = listeners          # the launcher's progress monitor (process layout)
         if node == "recorder":
@@ -90,6 +94,8 @@ def run_composed(sc: Scenario, params: dict, record: bool, log=print) -> int:
             ex.add_node(n)
         plant = nodes["plant"]
         pending = list(sc.schedule)
+        if wall_clock(sc):
+            return _spin_wall(sc, nodes, ex, pending, stop, log)
         if pending:
             plant.pause_at = pending[0].sample(sc.fs)
         t0 = time.perf_counter()
@@ -119,6 +125,37 @@ def run_composed(sc: Scenario, params: dict, record: bool, log=print) -> int:
             n.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+
+
+def wall_clock(sc: Scenario) -> bool:
+    return sc.params["plant"]["clock"] == "wall"
+
+
+def _spin_wall(sc: Scenario, nodes: dict, ex, pending: list, stop, log) -> int:
+    """clock: wall, composed: spin for duration_s of wall time; scheduled changes at their wall time."""
+    from rclpy.parameter import Parameter
+
+    from .nodes.base import period_report
+    t0 = time.perf_counter()
+    while not stop.done():
+        elapsed = time.perf_counter() - t0
+        if elapsed >= sc.duration_s:
+            break
+        while pending and pending[0].at_s <= elapsed:
+            c = pending.pop(0)
+            res = nodes[c.node].set_parameters([Parameter(c.param, value=c.value)])[0]
+            log(f"[piezo-launch] t = {elapsed:.3f} s: {c.node}.{c.param} := {c.value}"
+                + ("" if res.successful else f" rejected: {res.reason}"))
+        ex.spin_until_future_complete(stop, timeout_sec=min(0.05, sc.duration_s - elapsed))
+    wall = time.perf_counter() - t0
+    if stop.done():
+        log("[piezo-launch] interrupted: stopping")
+        return 130
+    log(f"[piezo-launch] wall clock: {nodes['plant'].k} plant periods in {wall:.2f} s")
+    for name, n in nodes.items():
+        if getattr(n, "missed", None) is not None and n.missed.ticks:
+            log(f"[piezo-launch] {name}: {period_report(n.fs, n.missed.summary())}")
+    return 0
 
 
 def _stop(p: subprocess.Popen, timeout: float = 10.0) -> int:
@@ -173,12 +210,15 @@ def run_processes(sc: Scenario, params_file: Path, record: bool, log=print, stal
         futures = []
         last, last_t, t0 = -1, time.monotonic(), None
         n_target = sc.n_samples
+        wall = wall_clock(sc)
         while not stop.done():
             rclpy.spin_once(monitor, timeout_sec=0.01)
             take_progress()
             k = count[0]
             if k and t0 is None:
                 t0 = time.perf_counter()
+            if wall:    # progress in wall seconds, counted from the first reading
+                k = int(round((time.perf_counter() - t0) * sc.fs)) if t0 else 0
             dead = [n for n, p in procs.items() if p.poll() is not None]
             if dead:
                 log(f"[piezo-launch] error: {', '.join(dead)} exited (code {procs[dead[0]].returncode})")
@@ -195,16 +235,19 @@ def run_processes(sc: Scenario, params_file: Path, record: bool, log=print, stal
                 log(f"[piezo-launch] error: graph stalled at sample {k} for {stall_s:.0f} s")
                 code = 3
                 break
-        wall = time.perf_counter() - t0 if t0 else 0.0
+        elapsed = time.perf_counter() - t0 if t0 else 0.0
         for c, k, fut in futures:
             rclpy.spin_until_future_complete(monitor, fut, timeout_sec=5.0)
             res = fut.result().results[0] if fut.done() else None
             log(f"[piezo-launch] ~sample {k}: {c.node}.{c.param} := {c.value}"
                 + ("" if res is None or res.successful else f" rejected: {res.reason}")
                 + (" (no answer)" if res is None else ""))
-        if code == 0 and not stop.done():
-            log(f"[piezo-launch] {count[0]} samples in {wall:.2f} s wall: {count[0] / max(wall, 1e-9):.0f} samples/s, "
-                f"real-time factor {count[0] / sc.fs / max(wall, 1e-9):.3f}")
+        if code == 0 and not stop.done() and wall:
+            log(f"[piezo-launch] wall clock: {count[0]} readings in {elapsed:.2f} s "
+                "(each node reports its timer's period error when it stops)")
+        elif code == 0 and not stop.done():
+            log(f"[piezo-launch] {count[0]} samples in {elapsed:.2f} s wall: {count[0] / max(elapsed, 1e-9):.0f} samples/s, "
+                f"real-time factor {count[0] / sc.fs / max(elapsed, 1e-9):.3f}")
         elif stop.done():
             code = 130
     finally:
@@ -236,8 +279,6 @@ def main(argv=None) -> int:
     a = parse_args(sys.argv[1:] if argv is None else argv)
     try:
         sc = scenario_from_cli(a.items, a.duration)
-        if sc.params["plant"]["clock"] != "sim":
-            raise ModelFileError("piezo-launch runs clock: sim (a simulated duration); start wall-clock nodes with ros2 run")
         # fail fast on model files and cores before starting any process
         from piezo_sim.engine import GraphCores
         GraphCores(sc)
@@ -255,8 +296,12 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     params_file = out / "params.yaml"
     params = write_params(sc, params_file, bag, record, listeners=1 if a.processes else 0)
-    print(f"[piezo-launch] {'processes' if a.processes else 'composed'}: {sc.n_samples} samples "
-          f"({sc.duration_s:g} s at {sc.fs:g} Hz), bag -> {bag if record else '(none)'}", flush=True)
+    if wall_clock(sc):
+        print(f"[piezo-launch] {'processes' if a.processes else 'composed'}, clock wall: {sc.duration_s:g} s of wall "
+              f"time, timers at {sc.params['plant']['wall_rate_hz']:g} Hz, stage simulated at {sc.fs:g} Hz, bag -> {bag if record else '(none)'}", flush=True)
+    else:
+        print(f"[piezo-launch] {'processes' if a.processes else 'composed'}: {sc.n_samples} samples "
+              f"({sc.duration_s:g} s at {sc.fs:g} Hz), bag -> {bag if record else '(none)'}", flush=True)
     if a.processes:
         return run_processes(sc, params_file, record)
     return run_composed(sc, params, record)

@@ -147,7 +147,7 @@ def load_scenario(paths=(), overrides=()) -> Scenario:
         else:
             params[node][p] = _check(node, p, v, f"override {text}")
     # shared settings must agree across the graph
-    for key in ("sample_rate_hz", "clock"):
+    for key in ("sample_rate_hz", "clock", "wall_rate_hz"):
         vals = {params[n][key] for n in GRAPH_NODES}
         if len(vals) > 1:
             raise ConfigError(f"{key} differs between nodes ({sorted(map(str, vals))}); set it under /**")

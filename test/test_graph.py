@@ -176,3 +176,74 @@ def test_launcher_bad_config_writes_nothing(ros_env, tmp_path):
     assert p.returncode == 1
     assert p.stderr.strip().count("\n") == 0 and "nonexistent_preset" in p.stderr
     assert not (tmp_path / "out").exists()
+
+
+def _wall_tracking(bag, t_from_s=1.0):
+    """RMSE of displacement against the reference sampled at each reading's receive time."""
+    r, d = bag["/piezo/reference"], bag["/piezo/displacement"]
+    t0 = d.t_ns[0]
+    keep = d.t_ns >= t0 + t_from_s * 1e9
+    idx = np.searchsorted(r.t_ns, d.t_ns[keep], side="right") - 1
+    ok = idx >= 0
+    e = r.values[idx[ok]] - d.values[keep][ok]
+    return float(np.sqrt(np.mean(e ** 2)))
+
+
+@pytest.mark.parametrize("layout", ["composed", "processes"])
+def test_wall_clock_graph_runs_on_timers_and_reports_periods(ros_env, tmp_path, layout):
+    """clock: wall (config/wall.yaml): 1 kHz timers, latest-value semantics, receive-time stamps; every
+    node reports its timer's period error; the loop tracks (it would diverge with the 25 kHz gains)."""
+    import time
+    t_start = time.time_ns()
+    p = launch(ros_env, tmp_path, "config/wall.yaml", "--duration", "3",
+               *(["--processes"] if layout == "processes" else []))
+    t_end = time.time_ns()
+    assert p.returncode == 0, p.stdout[-1000:] + p.stderr[-2000:]
+    log = p.stdout + p.stderr
+    for node in ("trajectory", "feedforward", "feedback", "plant"):
+        assert f"[{node}]" in log and "wall timer 1000 Hz" in log, node
+    bag = read_bag(tmp_path / "bag")
+    d = bag["/piezo/displacement"]
+    # about 1 kHz for 3 s; a loaded CI machine may skip periods, but not most of them
+    assert 1200 <= len(d) <= 3300, len(d)
+    assert np.all(np.diff(d.t_ns) >= 0) and t_start <= d.t_ns[0] and d.t_ns[-1] <= t_end
+    assert np.all(np.isfinite(d.values)) and np.max(np.abs(d.values)) < 20.0
+    u = bag["/piezo/u"].values
+    assert u.min() >= 0.0 and u.max() <= 10.0
+    assert _wall_tracking(bag) < 1.0
+
+
+def test_feedback_holds_on_stale_measurement_in_wall_mode(monkeypatch):
+    """clock: wall — no reading for stale_periods timer periods: the command is held and counted."""
+    import random
+    import rclpy
+    from rclpy.parameter import Parameter
+    from piezo_control.nodes.feedback_node import FeedbackNode
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(101, 200)))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = FeedbackNode(context=ctx, parameter_overrides=[
+            Parameter("clock", value="wall"), Parameter("mode", value="FB"), Parameter("kp", value=0.3),
+            Parameter("ki", value=300.0), Parameter("stale_periods", value=5)])
+        sent = []
+        node.pub_u.send = sent.append          # observe what would go on /piezo/u
+        node.latest.update(r=5.0, uff=0.0, d=4.0)
+        node.age = 0
+        node.on_timer()
+        assert len(sent) == 1 and sent[0] > 0      # e = 1 µm -> a positive command
+        for _ in range(4):                          # fresh enough: the PID keeps integrating
+            node.on_timer()
+        moving = sent[-1]
+        assert moving > sent[0]
+        for _ in range(6):                          # no reading any more: hold
+            node.on_timer()
+        assert node.stale_count >= 1
+        assert sent[-1] == pytest.approx(node.core.u) and sent[-1] == sent[-2]
+        node._on_d_latest(b"\x00\x01\x00\x00" + np.float64(4.5).tobytes())   # a reading again
+        node.on_timer()
+        assert sent[-1] != sent[-2]
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)

@@ -37,6 +37,23 @@ def f64_value(raw: bytes) -> float:
     return struct.unpack_from(">d", raw, 4)[0]
 
 
+class Float64Out:
+    """A std_msgs/Float64 publisher with a one-call fast path: ``send(x)`` hands the serialised CDR bytes
+    straight to rcl.  Publisher.publish() does the same after a type check and a handle lock (~5 µs);
+    at ten messages a lock-step sample that is worth skipping.  Only called from the node's own
+    callbacks, i.e. while the node (and so the handle) is alive."""
+
+    __slots__ = ("publisher", "send")
+
+    def __init__(self, publisher):
+        self.publisher = publisher
+        publish_raw, pack = publisher.handle.publish_raw, _F64.pack
+        self.send = lambda x: publish_raw(_CDR_LE + pack(x))
+
+    def get_subscription_count(self) -> int:
+        return self.publisher.get_subscription_count()
+
+
 def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     d = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
     if spec.kind is float and (spec.lo is not None or spec.hi is not None):
@@ -103,8 +120,8 @@ class PiezoNode(Node):
         """Apply validated run-time changes to the core (between samples)."""
 
     # --- topics ---------------------------------------------------------------------------
-    def pub(self, topic: str):
-        return self.create_publisher(Float64, topic, LOOP_QOS)
+    def pub(self, topic: str) -> "Float64Out":
+        return Float64Out(self.create_publisher(Float64, topic, LOOP_QOS))
 
     def sub(self, topic: str, cb):
         return self.create_subscription(Float64, topic, cb, LOOP_QOS, raw=True)
@@ -124,8 +141,9 @@ class PiezoNode(Node):
     def shutdown(self):
         """Called once before the node is destroyed; subclasses extend it."""
         missed = getattr(self, "missed", None)
-        if missed is not None and missed.missed:
-            self.get_logger().warning(f"missed {missed.missed} of {missed.ticks} periods")
+        if missed is not None and missed.ticks:
+            text = period_report(self.fs, missed.summary())
+            (self.get_logger().warning if missed.missed else self.get_logger().info)(text)
 
     def warn_throttled(self, key: str, text: str, period_s: float = 1.0):
         now = time.monotonic()
@@ -137,28 +155,52 @@ class PiezoNode(Node):
 
 
 class MissedPeriodCounter:
-    """clock: wall — counts timer periods that were skipped (the executor fell behind)."""
+    """clock: wall — counts timer periods that were skipped (the executor fell behind) and keeps the
+    period error |dt - T| / T of every tick for the summary."""
+
+    SETTLE_S = 1.0   # the summary leaves out the first second: DDS discovery and start-up run then
 
     def __init__(self, period_s: float):
         self.period = period_s
+        self.first = None
         self.last = None
         self.missed = 0
         self.ticks = 0
-        self.errors = []      # |actual - nominal| / nominal of each period (for the benchmark)
+        self.periods = []     # (time since the first tick, actual / nominal period) of each tick
 
     def tick(self) -> int:
         now = time.perf_counter()
         missed = 0
         if self.last is not None:
             dt = now - self.last
-            self.errors.append(abs(dt - self.period) / self.period)
-            if len(self.errors) > 100000:
-                del self.errors[:50000]
+            self.periods.append((now - self.first, dt / self.period))
+            if len(self.periods) > 200000:
+                del self.periods[:100000]
             missed = max(0, int(round(dt / self.period)) - 1)
             self.missed += missed
+        else:
+            self.first = now
         self.last = now
         self.ticks += 1
         return missed
+
+    def summary(self, settle_s: float | None = None) -> dict:
+        """Period error (percent) at p50, p99 and max, and missed periods, after ``settle_s``."""
+        import numpy as np
+        settle = self.SETTLE_S if settle_s is None else settle_s
+        p = np.asarray(self.periods, dtype=float).reshape(-1, 2)
+        steady = p[p[:, 0] >= settle, 1]
+        err = np.abs(steady - 1.0) * 100.0 if steady.size else np.zeros(1)
+        missed = int(np.sum(np.maximum(np.round(steady) - 1.0, 0.0)))
+        return {"ticks": self.ticks, "missed_total": self.missed, "settle_s": settle, "periods": int(steady.size),
+                "missed": missed, "p50_percent": float(np.percentile(err, 50)),
+                "p99_percent": float(np.percentile(err, 99)), "max_percent": float(err.max())}
+
+
+def period_report(rate_hz: float, st: dict) -> str:
+    return (f"wall timer {rate_hz:g} Hz: {st['ticks']} periods ({st['missed_total']} missed); after the first "
+            f"{st['settle_s']:g} s: {st['periods']} periods, {st['missed']} missed, period error p50 "
+            f"{st['p50_percent']:.1f} %, p99 {st['p99_percent']:.1f} %, max {st['max_percent']:.1f} %")
 
 
 def spin(nodes, stop=None):

@@ -14,7 +14,7 @@ from collections import deque
 
 from ..cores import feedback_limits, gains_of, make_feedback
 from ..feedback import MODE_CODES
-from .base import PiezoNode, f64_bytes, f64_value, run_node
+from .base import PiezoNode, f64_value, run_node
 
 RUNTIME = ("mode", "kp", "ki", "kd")
 
@@ -80,11 +80,11 @@ class FeedbackNode(PiezoNode):
         if self.core.nonfinite_count != self._nonfinite_seen:
             self._nonfinite_seen = self.core.nonfinite_count
             self.warn_throttled("nan", f"non-finite input held the last command ({self._nonfinite_seen} so far)")
-        self.pub_u.publish(f64_bytes(u))
-        self.pub_ufb.publish(f64_bytes(u_fb))
-        self.pub_e.publish(f64_bytes(e))
-        self.pub_ki.publish(f64_bytes(ki))
-        self.pub_mode.publish(f64_bytes(MODE_CODES[self.core.mode]))
+        self.pub_u.send(u)
+        self.pub_ufb.send(u_fb)
+        self.pub_e.send(e)
+        self.pub_ki.send(ki)
+        self.pub_mode.send(MODE_CODES[self.core.mode])
 
     # --- wall: latest value ---------------------------------------------------------------------
     def _on_d_latest(self, raw):
@@ -99,7 +99,7 @@ class FeedbackNode(PiezoNode):
         if self.age > self.p["stale_periods"]:
             self.stale_count += 1
             self.warn_throttled("stale", f"no measurement for {self.age} periods: holding u = {self.core.u:.4g} V")
-            self.pub_u.publish(f64_bytes(self.core.u))
+            self.pub_u.send(self.core.u)
             return
         self._compute(r, uff, d)
 

@@ -58,8 +58,8 @@ class FeedforwardNode(PiezoNode):
 
     def on_reference(self, raw):
         u_ff, r_lead = self.core.step(f64_value(raw))
-        self.pub_uff.publish(f64_bytes(u_ff))
-        self.pub_lead.publish(f64_bytes(r_lead))
+        self.pub_uff.send(u_ff)
+        self.pub_lead.send(r_lead)
 
     def on_reference_latest(self, raw):
         self.latest = f64_value(raw)

@@ -1,8 +1,8 @@
 """recorder: every /piezo/* topic and /parameter_events into a rosbag2-compatible MCAP bag.
 
 The subscriptions live on a hidden helper node (``_recorder_sink``) that is *not* on the executor:
-messages wait in deep reliable reader queues and a 20 ms timer of /recorder takes them in batches
-and writes them with the bag's batch path.  Per-message callbacks would cost more than the rest of
+messages wait in deep reliable reader queues, a 20 ms timer of /recorder takes them in batches, and
+they are written with the bag's batch path in blocks of FLUSH_SAMPLES per topic.  Per-message callbacks would cost more than the rest of
 the lock-step loop together.
 
 Stamps: clock sim — message j of a topic is sample j, stamped j / sample_rate_hz (simulated time, so
@@ -26,6 +26,9 @@ from std_msgs.msg import Float64
 from ..bag import FLOAT64, PARAMETER_EVENT, BagWriter, decode_float64, qos_yaml
 from .base import PiezoNode, run_node
 
+# Samples are written in blocks of this many per topic: each write makes at least one MCAP chunk, and a
+# chunk per 20 ms drain cost more than the loop itself.  Everything buffered is written on SIGINT/SIGTERM.
+FLUSH_SAMPLES = 25000
 SINK_QOS = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 FIXED_TOPICS = ("/piezo/reference", "/piezo/reference_lead", "/piezo/u_ff", "/piezo/u", "/piezo/u_fb",
                 "/piezo/error", "/piezo/integral_gain", "/piezo/mode", "/piezo/displacement",
@@ -43,6 +46,7 @@ class RecorderNode(PiezoNode):
                          start_parameter_services=False)
         self.subs = {}
         self.counts = {}
+        self.pending, self.pending_n = {}, {}     # taken but not yet written, per topic
         self.d_src_ts = []              # source timestamps of /piezo/displacement, for event stamps
         self.t_start_wall = time.time_ns()
         for t in FIXED_TOPICS:
@@ -58,6 +62,8 @@ class RecorderNode(PiezoNode):
     def _add(self, topic):
         self.subs[topic] = self.sink.create_subscription(Float64, topic, lambda m: None, SINK_QOS, raw=True)
         self.counts[topic] = 0
+        self.pending[topic] = []
+        self.pending_n[topic] = 0
         self.writer.add_topic(topic, FLOAT64, qos_yaml(depth=1000))
 
     def scan(self):
@@ -97,7 +103,11 @@ class RecorderNode(PiezoNode):
             buf = np.frombuffer(b"".join(raw), dtype=np.uint8).reshape(len(raw), -1)
             vals = buf[:, 4:12].copy().view("<f8").ravel() if np.all(buf[:, 1] == 1) else \
                 np.array([decode_float64(b) for b in raw])
-            self.writer.write_many_float64(topic, vals, t_ns)
+            pend = self.pending[topic]
+            pend.append((vals, t_ns))
+            self.pending_n[topic] += len(raw)
+            if self.pending_n[topic] >= FLUSH_SAMPLES:
+                self._flush(topic)
             self.counts[topic] += len(raw)
         for data, info in self._take_all(self.ev_sub):
             if sim:
@@ -108,11 +118,21 @@ class RecorderNode(PiezoNode):
             self.writer.write("/parameter_events", data, t)
             self.events += 1
 
+    def _flush(self, topic):
+        pend = self.pending[topic]
+        if pend:
+            self.writer.write_many_float64(topic, np.concatenate([v for v, _ in pend]),
+                                           np.concatenate([t for _, t in pend]))
+            pend.clear()
+            self.pending_n[topic] = 0
+
     def finish(self):
-        """Drain what is queued and close the bag (idempotent)."""
+        """Drain what is queued, write what is buffered and close the bag (idempotent)."""
         if self.finished:
             return
         self.drain()
+        for topic in self.subs:
+            self._flush(topic)
         self.finished = True
         self.writer.close()
         n = sum(self.counts.values())

@@ -6,7 +6,7 @@ of the reference answers reading k.  clock: wall — a fixed-rate wall timer.
 from __future__ import annotations
 
 from ..cores import make_trajectory
-from .base import PiezoNode, f64_bytes as _f64, run_node
+from .base import PiezoNode, run_node
 
 RUNTIME = ("shape", "amplitude", "offset", "frequency", "steps", "step_time_s", "chirp_start_hz",
            "chirp_duration_s", "harmonics")
@@ -33,10 +33,10 @@ class TrajectoryNode(PiezoNode):
         self.core.update(**runtime)   # validates (e.g. frequency below Nyquist) before changing
 
     def on_tick(self, _raw):
-        self.pub_ref.publish(_f64(self.core.step()))
+        self.pub_ref.send(self.core.step())
 
     def on_timer(self):
-        self.pub_ref.publish(_f64(self.core.step()))
+        self.pub_ref.send(self.core.step())
 
 
 

@@ -5,7 +5,9 @@ reading d_0, and then one reading per command received, so one sample goes once 
 trajectory -> feedforward -> feedback -> plant.  Simulated time is k / sample_rate_hz; /clock is
 published every 10 ms of simulated time (not per sample: that would cost more than the loop).
 A steady-clock watchdog reports a stalled graph.
-clock: wall — the stage is advanced by a fixed-rate wall timer with the latest command.
+clock: wall — a fixed-rate wall timer (wall_rate_hz) publishes the latest reading and then advances the
+simulated stage, at its own sample_rate_hz, by the wall time elapsed since the previous tick with the
+latest command held: the stage moves between two reads as a real one does, whatever the timer does.
 """
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ from rclpy.qos import QoSProfile
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from piezo_control.nodes.base import PiezoNode, f64_bytes, f64_value, run_node
+from piezo_control.nodes.base import PiezoNode, f64_value, run_node
 
 from ..plant_factory import make_plant
 
@@ -32,7 +34,9 @@ class PlantNode(PiezoNode):
 
     def __init__(self, **kw):
         super().__init__(**kw)
-        self.core = make_plant(self.core_params)
+        # clock: wall — the simulated stage still runs at sample_rate_hz; each timer tick advances it by the
+        # wall time elapsed since the last tick (as a real stage moves between two DAQ reads)
+        self.core = make_plant(dict(self.core_params, sample_rate_hz=self.p["sample_rate_hz"]))
         self.pub_d = self.pub("/piezo/displacement")
         self.pub_U = self.pub("/piezo/amplified_voltage")
         self.pub_clock = self.create_publisher(ClockMsg, "/clock", QoSProfile(depth=10))
@@ -54,6 +58,7 @@ class PlantNode(PiezoNode):
         else:
             self.sub("/piezo/u", self.on_command_latest)
             self.d, self.U = self.core.initial_output()
+            self._t_last, self._substeps = None, 0.0
             self.start_wall_timer(self.on_timer)
         self._started = True
 
@@ -91,13 +96,13 @@ class PlantNode(PiezoNode):
         self._publish(d0, U0)
 
     def _publish(self, d, U):
-        if self.k % self.clock_every == 0:
+        if self.clock_mode == "sim" and self.k % self.clock_every == 0:
             ns = int(round(self.k * 1e9 / self.fs))
             msg = ClockMsg()
             msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
             self.pub_clock.publish(msg)
-        self.pub_d.publish(f64_bytes(d))
-        self.pub_U.publish(f64_bytes(U))
+        self.pub_d.send(d)
+        self.pub_U.send(U)
 
     def on_command(self, raw):
         d, U = self.core.step(f64_value(raw))     # NaN/inf commands are held by the core
@@ -138,7 +143,16 @@ class PlantNode(PiezoNode):
 
     def on_timer(self):
         self._publish(self.d, self.U)
-        self.d, self.U = self.core.step(self.u_latest)
+        now = time.perf_counter()
+        fs = self.core.fs
+        # simulated samples owed for the elapsed wall time (at most 0.1 s worth after a long stall)
+        self._substeps += fs / self.fs if self._t_last is None else min(now - self._t_last, 0.1) * fs
+        self._t_last = now
+        n = int(self._substeps)
+        self._substeps -= n
+        u = self.u_latest
+        for _ in range(n):
+            self.d, self.U = self.core.step(u)
         self.k += 1
 
 
