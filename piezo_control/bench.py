@@ -45,12 +45,36 @@ def graph_rate(processes: bool, duration: float) -> tuple[float, float]:
         return float(m.group(1)), float(m.group(2))
 
 
+def wall_periods(processes: bool, duration: float) -> dict:
+    """clock: wall at 1 kHz (config/wall.yaml): each node's timer report after the first second."""
+    from .modelfile import resolve_config_path
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [str(Path(sys.executable).parent / "piezo-launch"), str(resolve_config_path("wall.yaml")),
+               "--duration", str(duration), "--out", tmp] + (["--processes"] if processes else [])
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        if p.returncode != 0:
+            raise RuntimeError(f"piezo-launch (wall) failed: {p.stderr[-500:]}")
+        out = {}
+        pat = (r"\[(trajectory|feedforward|feedback|plant)\].*?after the first [0-9.]+ s: (\d+) periods, (\d+) missed, "
+               r"period error p50 ([0-9.]+) %, p99 ([0-9.]+) %, max ([0-9.]+) %")
+        for m in re.finditer(pat, p.stdout + p.stderr):
+            out[m.group(1)] = {"periods": int(m.group(2)), "missed": int(m.group(3)), "p50": float(m.group(4)),
+                               "p99": float(m.group(5)), "max": float(m.group(6))}
+        return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="piezo-bench", description="benchmarks")
     sub = ap.add_subparsers(dest="what", required=True)
     g = sub.add_parser("graph", help="lock-step graph throughput and per-node compute")
     g.add_argument("--duration", type=float, default=0.4, help="simulated seconds per layout")
+    g.add_argument("--wall-duration", type=float, default=5.0, help="wall seconds of the clock: wall runs")
+    from .table3 import add_arguments as table3_arguments
+    table3_arguments(sub.add_parser("table3", help="seed 000 Tables 3-5 on the simulated stage (offline engine)"))
     a = ap.parse_args(argv)
+    if a.what == "table3":
+        from .table3 import main as table3_main
+        return table3_main(a)
     costs = core_costs()
     print("per-sample compute of each core (µs), by feedback mode:")
     print(f"  {'mode':12s} {'trajectory':>10s} {'feedforward':>11s} {'feedback':>9s} {'plant':>7s}")
@@ -60,6 +84,11 @@ def main(argv=None) -> int:
         rate, rtf = graph_rate(processes, a.duration)
         print(f"{'multi-process' if processes else 'composed':14s} graph + recorder: {rate:7.0f} samples/s, "
               f"real-time factor {rtf:.3f} at 25 kHz")
+    print(f"clock: wall at 1 kHz (config/wall.yaml, {a.wall_duration:g} s, recorder on; the first second left out):")
+    for processes in (False, True):
+        for node, st in wall_periods(processes, a.wall_duration).items():
+            print(f"  {'multi-process' if processes else 'composed':13s} {node:11s} period error p50 {st['p50']:5.1f} %  "
+                  f"p99 {st['p99']:6.1f} %  max {st['max']:6.1f} %  missed {st['missed']} of {st['periods']}")
     return 0
 
 

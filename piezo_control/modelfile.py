@@ -24,11 +24,15 @@ frame and the parts the controller needs.
 """
 from __future__ import annotations
 
+import copy
 import math
 import os
 from pathlib import Path
 
 import yaml
+
+# libyaml's loader where installed (same YAML 1.1 rules as yaml.SafeLoader, ~10x faster)
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 from .models.linear import SecondOrder
 from .models.prandtl_ishlinskii import MPIParams
@@ -64,7 +68,7 @@ def load_yaml(path: str | os.PathLike) -> dict:
     p = resolve_config_path(path)
     try:
         with open(p) as f:
-            data = yaml.safe_load(f)
+            data = yaml.load(f, Loader=_YAML_LOADER)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" line {mark.line + 1}" if mark else ""
@@ -76,11 +80,27 @@ def load_yaml(path: str | os.PathLike) -> dict:
     return data
 
 
+_MODEL_CACHE: dict = {}
+
+
 def load_model(path: str | os.PathLike) -> dict:
-    """Load and check a model file; returns the dict with ``_path`` set."""
+    """Load and check a model file; returns a fresh dict (the caller may change it) with ``_path`` set.
+
+    Files are parsed and checked once per (path, mtime, size): building one graph reads the same model
+    three times (feed-forward, feedback, plant) and a results grid builds dozens of graphs.
+    """
     p = resolve_config_path(path)
-    m = load_yaml(p)
-    check_model(m, str(p))
+    try:
+        st = p.stat()
+        key = (str(p.resolve()), st.st_mtime_ns, st.st_size)
+    except OSError as exc:
+        raise ModelFileError(f"{p}: cannot read ({exc.strerror})") from None
+    if key not in _MODEL_CACHE:
+        m = load_yaml(p)
+        check_model(m, str(p))
+        m["_path"] = str(p)
+        _MODEL_CACHE[key] = m
+    m = copy.deepcopy(_MODEL_CACHE[key])
     m["_path"] = str(p)
     return m
 
