@@ -204,8 +204,10 @@ def test_wall_clock_graph_runs_on_timers_and_reports_periods(ros_env, tmp_path, 
         assert f"[{node}]" in log and "wall timer 1000 Hz" in log, node
     bag = read_bag(tmp_path / "bag")
     d = bag["/piezo/displacement"]
-    # about 1 kHz for 3 s; a loaded CI machine may skip periods, but not most of them
-    assert 1200 <= len(d) <= 3300, len(d)
+    # about 1 kHz over the recorded span (the recorder also hears start-up and shut-down); a loaded
+    # CI machine may skip periods, but not most of them
+    span_s = (d.t_ns[-1] - d.t_ns[0]) * 1e-9
+    assert span_s >= 2.5 and 400 <= len(d) / span_s <= 1100, (len(d), span_s)
     assert np.all(np.diff(d.t_ns) >= 0) and t_start <= d.t_ns[0] and d.t_ns[-1] <= t_end
     assert np.all(np.isfinite(d.values)) and np.max(np.abs(d.values)) < 20.0
     u = bag["/piezo/u"].values

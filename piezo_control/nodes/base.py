@@ -177,7 +177,9 @@ class MissedPeriodCounter:
             if len(self.periods) > 200000:
                 del self.periods[:100000]
             missed = max(0, int(round(dt / self.period)) - 1)
-            self.missed += missed
+            # an executor that fell behind may also run queued ticks back to back (dt ~ 0), so the
+            # total is counted against the clock: periods elapsed minus callbacks run
+            self.missed = max(0, int(round((now - self.first) / self.period)) - self.ticks)
         else:
             self.first = now
         self.last = now
@@ -189,9 +191,11 @@ class MissedPeriodCounter:
         import numpy as np
         settle = self.SETTLE_S if settle_s is None else settle_s
         p = np.asarray(self.periods, dtype=float).reshape(-1, 2)
-        steady = p[p[:, 0] >= settle, 1]
+        window = p[p[:, 0] >= settle]
+        steady = window[:, 1]
         err = np.abs(steady - 1.0) * 100.0 if steady.size else np.zeros(1)
-        missed = int(np.sum(np.maximum(np.round(steady) - 1.0, 0.0)))
+        # periods of the clock in the window minus callbacks run in it (see tick())
+        missed = max(0, int(round(steady.sum())) - steady.size) if steady.size else 0
         return {"ticks": self.ticks, "missed_total": self.missed, "settle_s": settle, "periods": int(steady.size),
                 "missed": missed, "p50_percent": float(np.percentile(err, 50)),
                 "p99_percent": float(np.percentile(err, 99)), "max_percent": float(err.max())}
