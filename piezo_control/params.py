@@ -70,6 +70,12 @@ class ParamSpec:
         raise TypeError(k)
 
 
+# Every signal of the graph (std_msgs/Float64, under /piezo/), in the order the engine and bags list them.
+SIGNALS = ("reference", "reference_lead", "u_ff", "u", "u_fb", "error", "integral_gain", "mode",
+           "displacement", "amplified_voltage")
+TOPICS = tuple(f"/piezo/{name}" for name in SIGNALS)
+
+
 def _common():
     return [
         ParamSpec("sample_rate_hz", 25000.0, "Fixed sample rate of the loop (Hz); seed 000's rig runs at 25 kHz",

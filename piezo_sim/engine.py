@@ -13,12 +13,12 @@ import numpy as np
 
 from piezo_control.cores import gains_of, make_feedback, make_feedforward, make_trajectory
 from piezo_control.feedback import MODE_CODES
+from piezo_control.params import SIGNALS
 from piezo_control.scenario import Scenario
 
 from .plant_factory import make_plant
 
-TOPICS = ("reference", "reference_lead", "u_ff", "u", "u_fb", "error", "integral_gain", "mode",
-          "displacement", "amplified_voltage")
+TOPICS = SIGNALS       # topic names without /piezo/
 
 
 @dataclass

@@ -23,6 +23,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
+from ..params import TOPICS
 from ..bag import FLOAT64, PARAMETER_EVENT, BagWriter, decode_float64, qos_yaml
 from .base import PiezoNode, run_node
 
@@ -30,9 +31,7 @@ from .base import PiezoNode, run_node
 # chunk per 20 ms drain cost more than the loop itself.  Everything buffered is written on SIGINT/SIGTERM.
 FLUSH_SAMPLES = 25000
 SINK_QOS = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-FIXED_TOPICS = ("/piezo/reference", "/piezo/reference_lead", "/piezo/u_ff", "/piezo/u", "/piezo/u_fb",
-                "/piezo/error", "/piezo/integral_gain", "/piezo/mode", "/piezo/displacement",
-                "/piezo/amplified_voltage")
+FIXED_TOPICS = TOPICS
 
 
 class RecorderNode(PiezoNode):

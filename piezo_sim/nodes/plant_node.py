@@ -18,15 +18,14 @@ from rclpy.qos import QoSProfile
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from piezo_control.params import TOPICS
 from piezo_control.nodes.base import PiezoNode, f64_value, run_node
 
 from ..plant_factory import make_plant
 
 # who must be listening before sample 0 (topic -> subscribers); the recorder adds one to each
 LOOP_SUBSCRIBERS = {"/piezo/displacement": 2, "/piezo/reference": 2, "/piezo/u_ff": 1, "/piezo/u": 1}
-ALL_TOPICS = ("/piezo/reference", "/piezo/reference_lead", "/piezo/u_ff", "/piezo/u", "/piezo/u_fb",
-              "/piezo/error", "/piezo/integral_gain", "/piezo/mode", "/piezo/displacement",
-              "/piezo/amplified_voltage")
+ALL_TOPICS = TOPICS
 
 
 class PlantNode(PiezoNode):
