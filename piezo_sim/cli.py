@@ -4,6 +4,17 @@
 
 runs the same scenario as ``piezo-launch`` without ROS and writes the same topics to DIR/bag/
 (stamped k / sample_rate_hz), sample for sample what the lock-step graph records.
+
+    piezo-sim predict MODEL.yaml DATA [--out PRED.csv] [--time COL --input COL --output COL --sample-rate HZ]
+
+simulates a model file (any ``piezo-model/1``: a preset, or what ``piezo-identify`` wrote) on a
+recording's input u, open loop from rest, and prints the prediction RMSE against the recorded d;
+``--out`` writes ``t,u,d,d_pred``.  DATA and the column options are those of piezo-identify.  The
+sensor offset: ``--offset fit`` (default) adds the least-squares constant (a sensor's offset is not a
+property of the model), ``model`` the offset identified with the model
+(``identification.output_offset_um``), ``none`` nothing; a model identified with ``output_sign -1``
+is negated.  ``--skip S`` leaves the first S seconds out of the RMSE (the hysteresis state at the
+start of a real record is unknown).
 """
 from __future__ import annotations
 
@@ -34,6 +45,68 @@ def cmd_run(a) -> int:
     return 0
 
 
+def cmd_predict(a) -> int:
+    import os
+
+    import numpy as np
+
+    from piezo_control.identification.data import DataError, load_record
+    from piezo_control.identification.cli import columns_of
+    from piezo_control.modelfile import load_model
+
+    from .plant import Plant
+    try:
+        model = load_model(a.model)
+        rec = load_record(a.data, columns_of(a))
+        plant = Plant(model, sample_rate_hz=rec.fs)
+        ident = model.get("identification") or {}
+        sign = float(ident.get("output_sign", 1))
+        if sign not in (1.0, -1.0):
+            raise ModelFileError(f"{a.model}: identification.output_sign must be 1 or -1")
+        d0, _ = plant.initial_output()
+        d_model, _ = plant.run(rec.u[:-1])
+        d_pred = sign * np.concatenate([[d0], d_model])
+        k0 = int(round(a.skip * rec.fs))
+        if k0 >= rec.n - 1:
+            raise DataError(f"--skip {a.skip:g} s leaves no samples of the {rec.duration_s:.3g} s record")
+        if a.offset == "fit":
+            offset = float(np.mean(rec.d[k0:] - d_pred[k0:]))
+        elif a.offset == "model":
+            offset = float(ident.get("output_offset_um", 0.0))
+        else:
+            offset = 0.0
+        d_pred = d_pred + offset
+        e = rec.d[k0:] - d_pred[k0:]
+        err = float(np.sqrt(np.mean(e**2)))
+        clamped = int(np.sum((rec.u < plant.u_min) | (rec.u > plant.u_max)))
+    except (ModelFileError, DataError, ValueError) as exc:
+        print(f"piezo-sim: error: {exc}", file=sys.stderr)
+        return 1
+    if a.out:
+        out = Path(a.out)
+        tmp = out.with_name(out.name + ".tmp")
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            np.savetxt(tmp, np.column_stack([rec.t, rec.u, rec.d, d_pred]), delimiter=",", header="t,u,d,d_pred",
+                       comments="", fmt="%.10g")
+            os.replace(tmp, out)
+        except OSError as exc:
+            print(f"piezo-sim: error: cannot write {out}: {exc.strerror}", file=sys.stderr)
+            return 1
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+    span = float(np.ptp(rec.d[k0:]))
+    how = {"fit": f"offset {offset:+.5g} µm fitted", "model": f"model's offset {offset:+.5g} µm", "none": "no offset"}[a.offset]
+    print(f"prediction RMSE: {err:.6g} µm ({100 * err / span:.3g} % of the {span:.4g} µm span; {rec.n - k0} samples"
+          f"{f' from {a.skip:g} s' if k0 else ''}; {how})")
+    if clamped:
+        print(f"note: {clamped} input samples outside the model's input range were clamped", file=sys.stderr)
+    if a.out:
+        print(f"wrote {a.out}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="piezo-sim", description="Offline engine for the piezo control graph")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -42,7 +115,20 @@ def main(argv=None) -> int:
     r.add_argument("--out", required=True, help="output directory (bag in OUT/bag)")
     r.add_argument("--duration", type=float, help="simulated seconds (overrides piezo_launch.duration_s)")
     r.add_argument("--overwrite", action="store_true")
+    from piezo_control.identification.cli import add_column_options
+    p = sub.add_parser("predict", help="simulate a model file on a recording's input and compare with its output")
+    p.add_argument("model", metavar="MODEL.yaml")
+    p.add_argument("data", metavar="DATA", help="bag dir/.mcap, .csv, .dat, .npy, .npz (as piezo-identify)")
+    p.add_argument("--out", metavar="PRED.csv", help="write t,u,d,d_pred")
+    p.add_argument("--offset", choices=["fit", "model", "none"], default="fit",
+                   help="sensor offset added to the prediction (default: least-squares fit)")
+    p.add_argument("--skip", type=float, default=0.0, metavar="S", help="seconds left out of the RMSE")
+    add_column_options(p)
     a = ap.parse_args(argv)
+    if a.cmd == "predict":
+        if a.amplified is None:
+            a.amplified = "none"
+        return cmd_predict(a)
     return cmd_run(a)
 
 
