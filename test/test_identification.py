@@ -31,7 +31,8 @@ from piezo_sim import cli as sim_cli
 from piezo_sim.plant import Plant
 
 FS = 25000.0
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "yan9a_picma_P885_stack"
+# a copy of ../shared/data/real/yan9a_picma_P885_stack (MIT; SOURCE.txt kept beside it) so CI has it
+REAL = Path(__file__).resolve().parent / "data" / "yan9a_picma_P885_stack"
 
 
 def strict_stage() -> dict:
@@ -359,7 +360,6 @@ def test_negative_sensor_sign_and_offset():
 
 # --- real data ----------------------------------------------------------------------------------
 
-@pytest.mark.skipif(not (REAL / "Model_Vi_Do.dat").exists(), reason="shared/data/real not present")
 def test_real_data_picma_p885(tmp_path, capsys):
     """yan9a/DiscreteBacklashOperator (SOURCE.txt): 200 Hz, col 1 = u [V], col 5 = capacitive sensor [µm]."""
     out = tmp_path / "p885.yaml"
