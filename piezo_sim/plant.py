@@ -88,6 +88,37 @@ class Plant:
         self.k += 1
         return d, U
 
+    def hold(self, u: float, n: int) -> tuple[float, float]:
+        """Apply u for n samples (clamped, NaN held as in step()); returns (d, U) after the last.
+
+        The wall-clock plant node's tick: the linear part in closed form (one small matrix product),
+        the later blocks sample by sample (their vectorised paths cost more than that for a dozen
+        samples); same numbers as n step() calls up to rounding.
+        """
+        u = float(u)
+        if not math.isfinite(u):
+            u = self._last_u
+        u = min(max(u, self.u_min), self.u_max)
+        self._last_u = u
+        if self._d0 is None:
+            self.initial_output()
+        if n <= 0:
+            raise ValueError("hold needs n >= 1 samples")
+        if self.linear is not None:
+            ys = self.linear.hold(u, n)
+            U = float(ys[-1, self.amp_index]) if self.amp_index is not None else u
+            ws = ys[:, -1].tolist()
+        else:
+            U, ws = u, [u] * n
+        tail = [b.step for b in self.blocks]
+        d = u
+        for w in ws:
+            for step in tail:
+                w = step(w)
+            d = w
+        self.k += n
+        return float(d), U
+
     def run(self, us) -> tuple[np.ndarray, np.ndarray]:
         """Open-loop: d_1..d_T and U_1..U_T for u_0..u_{T-1} (vectorised where the blocks allow)."""
         us = np.asarray(us, dtype=float).copy()

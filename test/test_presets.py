@@ -238,3 +238,18 @@ def test_plant_step_equals_run_with_noise_in_any_mix(stage):
     mixed += list(p.run(us[5000:7000])[0])
     mixed += [p.step(u)[0] for u in us[7000:]]
     np.testing.assert_allclose(mixed, d_run, rtol=0, atol=1e-12)
+
+
+def test_plant_hold_equals_repeated_steps(stage):
+    """Plant.hold (the wall-clock tick: closed-form linear part) equals n step() calls, NaN held."""
+    a, b = Plant(stage, sample_rate_hz=12500), Plant(stage, sample_rate_hz=12500)
+    rng = np.random.default_rng(4)
+    for u in np.concatenate([rng.uniform(-1, 11, 150), [np.nan, 3.0]]):
+        n = int(rng.integers(1, 30))
+        for _ in range(n):
+            d1, U1 = a.step(u)
+        d2, U2 = b.hold(u, n)
+        assert abs(d1 - d2) < 1e-9 and abs(U1 - U2) < 1e-9
+    assert a.k == b.k
+    with pytest.raises(ValueError):
+        b.hold(1.0, 0)

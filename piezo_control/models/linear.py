@@ -158,6 +158,31 @@ class DiscreteCascade:
         self._batch = self._batch @ self.Ad.T + u[:, None] * self.Bd
         return self._batch[:, 0::2]
 
+    def hold(self, u: float, n: int) -> np.ndarray:
+        """Outputs at samples 1..n for the input held at u for n samples, shape (n, n_blocks).
+
+        Closed form x_j = A^j x_0 + (sum_{i<j} A^i) B u with the powers cached, so n samples cost one
+        small matrix product (clock: wall plant ticks); equal to n step() calls up to rounding.
+        """
+        if n <= 0:
+            return np.zeros((0, len(self.blocks)))
+        cache = getattr(self, "_powers", None)
+        if cache is None or len(cache[0]) < n:
+            m = max(n, 64)
+            P = np.empty((m, self.n, self.n))
+            Q = np.empty((m, self.n))
+            Ak, Sb = np.eye(self.n), np.zeros(self.n)
+            for j in range(m):
+                Sb = Ak @ self.Bd + Sb          # sum_{i<=j} A^i B
+                Ak = self.Ad @ Ak               # A^(j+1)
+                P[j], Q[j] = Ak, Sb
+            self._powers = cache = (P, Q)
+        P, Q = cache
+        xs = P[:n] @ np.asarray(self._xl) + Q[:n] * float(u)
+        self._xl = xs[-1].tolist()
+        self._batch = None
+        return xs[:, 0::2]
+
     def run(self, us) -> np.ndarray:
         """Outputs at samples 1..T for inputs at samples 0..T-1, shape (T, n_blocks)."""
         us = np.asarray(us, dtype=float)

@@ -2,7 +2,8 @@
 
 The subscriptions live on a hidden helper node (``_recorder_sink``) that is *not* on the executor:
 messages wait in deep reliable reader queues, a 20 ms timer of /recorder takes them in batches, and
-they are written with the bag's batch path in blocks of FLUSH_SAMPLES per topic.  Per-message callbacks would cost more than the rest of
+they are written with the bag's batch path in blocks of FLUSH_SAMPLES per topic (clock: wall: drained
+every 1 ms and written in 1 s blocks, one block per drain).  Per-message callbacks would cost more than the rest of
 the lock-step loop together.
 
 Stamps: clock sim — message j of a topic is sample j, stamped j / sample_rate_hz (simulated time, so
@@ -24,8 +25,8 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
 from ..params import TOPICS
-from ..bag import FLOAT64, PARAMETER_EVENT, BagWriter, decode_float64, qos_yaml
-from .base import PiezoNode, run_node
+from ..bag import FLOAT64, PARAMETER_EVENT, BagWriter, qos_yaml
+from .base import PiezoNode, f64_value, run_node
 
 # Samples are written in blocks of this many per topic: each write makes at least one MCAP chunk, and a
 # chunk per 20 ms drain cost more than the loop itself.  Everything buffered is written on SIGINT/SIGTERM.
@@ -45,7 +46,7 @@ class RecorderNode(PiezoNode):
                          start_parameter_services=False)
         self.subs = {}
         self.counts = {}
-        self.pending, self.pending_n = {}, {}     # taken but not yet written, per topic
+        self.pending = {}         # topic -> (values, stamps) taken but not yet written
         self.d_src_ts = []              # source timestamps of /piezo/displacement, for event stamps
         self.t_start_wall = time.time_ns()
         for t in FIXED_TOPICS:
@@ -53,7 +54,11 @@ class RecorderNode(PiezoNode):
         self.ev_sub = self.sink.create_subscription(ParameterEvent, "/parameter_events", lambda m: None, SINK_QOS, raw=True)
         self.writer.add_topic("/parameter_events", PARAMETER_EVENT, qos_yaml(depth=1000))
         self.events = 0
-        self.create_timer(0.02, self.drain)
+        # clock: wall shares the executor with 1 kHz timers (composed layout): drain and write in small
+        # bites so that no callback holds the executor for more than a fraction of a period
+        wall = self.clock_mode == "wall"
+        self.flush_samples = max(1000, int(self.fs)) if wall else FLUSH_SAMPLES
+        self.create_timer(0.001 if wall else 0.02, self.drain)
         self.create_timer(0.5, self.scan)
         self.finished = False
         self._started = True
@@ -61,8 +66,7 @@ class RecorderNode(PiezoNode):
     def _add(self, topic):
         self.subs[topic] = self.sink.create_subscription(Float64, topic, lambda m: None, SINK_QOS, raw=True)
         self.counts[topic] = 0
-        self.pending[topic] = []
-        self.pending_n[topic] = 0
+        self.pending[topic] = ([], [])
         self.writer.add_topic(topic, FLOAT64, qos_yaml(depth=1000))
 
     def scan(self):
@@ -91,23 +95,21 @@ class RecorderNode(PiezoNode):
             msgs = self._take_all(self.subs[topic])
             if not msgs:
                 continue
-            raw = [m[0] for m in msgs]
+            # plain lists per message: a drain of a few messages (clock: wall) must stay cheap; numpy
+            # happens once per block, in _flush
+            vals, stamps = self.pending[topic]
+            vals.extend([f64_value(m[0]) for m in msgs])
             if sim:
                 k0 = self.counts[topic]
-                t_ns = np.round((np.arange(k0, k0 + len(raw))) * dt_ns).astype(np.int64)
+                stamps.extend([int(round(k * dt_ns)) for k in range(k0, k0 + len(msgs))])
             else:
-                t_ns = np.array([m[1]["received_timestamp"] for m in msgs], dtype=np.int64)
+                stamps.extend([m[1]["received_timestamp"] for m in msgs])
             if topic == "/piezo/displacement":
                 self.d_src_ts.extend(m[1]["source_timestamp"] for m in msgs)
-            buf = np.frombuffer(b"".join(raw), dtype=np.uint8).reshape(len(raw), -1)
-            vals = buf[:, 4:12].copy().view("<f8").ravel() if np.all(buf[:, 1] == 1) else \
-                np.array([decode_float64(b) for b in raw])
-            pend = self.pending[topic]
-            pend.append((vals, t_ns))
-            self.pending_n[topic] += len(raw)
-            if self.pending_n[topic] >= FLUSH_SAMPLES:
-                self._flush(topic)
-            self.counts[topic] += len(raw)
+            self.counts[topic] += len(msgs)
+        full = [t for t, (v, _) in self.pending.items() if len(v) >= self.flush_samples]
+        if full:     # one block per drain: the cost of writing is spread over drains
+            self._flush(max(full, key=lambda t: len(self.pending[t][0])))
         for data, info in self._take_all(self.ev_sub):
             if sim:
                 k = bisect.bisect_right(self.d_src_ts, info["source_timestamp"])
@@ -118,12 +120,11 @@ class RecorderNode(PiezoNode):
             self.events += 1
 
     def _flush(self, topic):
-        pend = self.pending[topic]
-        if pend:
-            self.writer.write_many_float64(topic, np.concatenate([v for v, _ in pend]),
-                                           np.concatenate([t for _, t in pend]))
-            pend.clear()
-            self.pending_n[topic] = 0
+        vals, stamps = self.pending[topic]
+        if vals:
+            self.writer.write_many_float64(topic, np.asarray(vals, dtype=np.float64),
+                                           np.asarray(stamps, dtype=np.int64))
+            self.pending[topic] = ([], [])
 
     def finish(self):
         """Drain what is queued, write what is buffered and close the bag (idempotent)."""

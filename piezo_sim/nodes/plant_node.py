@@ -57,7 +57,7 @@ class PlantNode(PiezoNode):
         else:
             self.sub("/piezo/u", self.on_command_latest)
             self.d, self.U = self.core.initial_output()
-            self._t_last, self._substeps = None, 0.0
+            self._t_last, self._substeps, self.stage_time_lost_s = None, 0.0, 0.0
             self.start_wall_timer(self.on_timer)
         self._started = True
 
@@ -144,15 +144,27 @@ class PlantNode(PiezoNode):
         self._publish(self.d, self.U)
         now = time.perf_counter()
         fs = self.core.fs
-        # simulated samples owed for the elapsed wall time (at most 0.1 s worth after a long stall)
-        self._substeps += fs / self.fs if self._t_last is None else min(now - self._t_last, 0.1) * fs
+        # simulated samples owed for the elapsed wall time, at most two periods' worth: an executor that
+        # fell behind must not be handed more work per tick (the stage time lost is counted)
+        per_tick = fs / self.fs
+        owed = per_tick if self._t_last is None else (now - self._t_last) * fs
         self._t_last = now
+        if owed > 2 * per_tick:
+            self.stage_time_lost_s += (owed - 2 * per_tick) / fs
+            owed = 2 * per_tick
+        self._substeps += owed
         n = int(self._substeps)
         self._substeps -= n
-        u = self.u_latest
-        for _ in range(n):
-            self.d, self.U = self.core.step(u)
+        if n:
+            self.d, self.U = self.core.hold(self.u_latest, n)
         self.k += 1
+
+
+    def shutdown(self):
+        super().shutdown()
+        if self.clock_mode == "wall" and self.stage_time_lost_s > 0:
+            self.get_logger().warning(f"late ticks: {self.stage_time_lost_s * 1e3:.1f} ms of stage time not simulated "
+                                      "(more than two periods between ticks)")
 
 
 def main(args=None):
