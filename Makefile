@@ -58,9 +58,10 @@ test: venv
 
 bench: venv
 	$(VENV)/bin/piezo-bench graph
+	$(VENV)/bin/piezo-bench table3 --out runs/table3
 
 clean:
-	rm -rf build install log runs/demo .pytest_cache *.egg-info
+	rm -rf build install log runs/demo runs/table3 .pytest_cache *.egg-info
 	find . -path ./$(VENV) -prune -o -name __pycache__ -type d -prune -exec rm -rf {} +
 
 distclean: clean
