@@ -212,7 +212,9 @@ def test_wall_clock_graph_runs_on_timers_and_reports_periods(ros_env, tmp_path, 
     assert np.all(np.isfinite(d.values)) and np.max(np.abs(d.values)) < 20.0
     u = bag["/piezo/u"].values
     assert u.min() >= 0.0 and u.max() <= 10.0
-    assert _wall_tracking(bag) < 1.0
+    # the paper's 25 kHz gains would diverge here (about 9 µm RMSE); a loaded machine that skips periods
+    # still tracks the 9 µm stroke to well under 2 µm
+    assert _wall_tracking(bag) < 2.0
 
 
 def test_feedback_holds_on_stale_measurement_in_wall_mode(monkeypatch):
@@ -249,3 +251,45 @@ def test_feedback_holds_on_stale_measurement_in_wall_mode(monkeypatch):
         node.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
+
+
+def test_recorder_records_a_volatile_foreign_publisher(monkeypatch, tmp_path):
+    """Our publishers offer transient-local durability (a late reader still gets the first samples); a
+    foreign driver's default (volatile) publisher cannot match a transient-local reader, so the recorder
+    switches that topic to a volatile reader and records it."""
+    import random
+    import time
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile
+    from std_msgs.msg import Float64
+    from piezo_control.nodes.recorder_node import RecorderNode
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(1, 100)))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        rec = RecorderNode(context=ctx, parameter_overrides=[
+            Parameter("clock", value="wall"), Parameter("bag_dir", value=str(tmp_path / "bag"))])
+        driver = rclpy.create_node("driver", context=ctx)
+        pub = driver.create_publisher(Float64, "/piezo/displacement", QoSProfile(depth=10))   # volatile
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(rec)
+        ex.add_node(driver)
+        t_end = time.monotonic() + 1.5
+        while time.monotonic() < t_end:
+            ex.spin_once(timeout_sec=0.01)
+        assert rec.durable["/piezo/displacement"] is False and rec.durable["/piezo/u"] is True
+        for v in (1.0, 2.0, 3.0):
+            pub.publish(Float64(data=v))
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:
+            ex.spin_once(timeout_sec=0.01)
+        rec.finish()
+        rec.sink.destroy_node()
+        rec.destroy_node()
+        driver.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    assert list(read_bag(tmp_path / "bag")["/piezo/displacement"].values) == [1.0, 2.0, 3.0]

@@ -14,7 +14,7 @@ import time
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
 from ..modelfile import ModelFileError
@@ -24,7 +24,15 @@ _F64 = struct.Struct("<d")
 _CDR_LE = b"\x00\x01\x00\x00"
 
 # Lock-step needs every sample delivered: reliable, deep enough that a slow reader never drops one.
+# Publishers offer transient-local durability: a reader that matches a little late (a recorder on a
+# loaded machine) still gets the first samples from the writer's history.  Loop subscriptions stay
+# volatile, so they match any publisher (a hardware driver's default QoS included).
 LOOP_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# Depth 10 000: Fast DDS can only repair a sample a slow reader missed while it is still in the
+# writer's history (a reader in another process that lagged 1 000 samples lost some; a reader's own
+# queue holds at most 5 000, Fast DDS's default resource limit).
+PUB_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def f64_bytes(x: float) -> bytes:
@@ -121,7 +129,7 @@ class PiezoNode(Node):
 
     # --- topics ---------------------------------------------------------------------------
     def pub(self, topic: str) -> "Float64Out":
-        return Float64Out(self.create_publisher(Float64, topic, LOOP_QOS))
+        return Float64Out(self.create_publisher(Float64, topic, PUB_QOS))
 
     def sub(self, topic: str, cb):
         return self.create_subscription(Float64, topic, cb, LOOP_QOS, raw=True)

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
 from ..params import TOPICS
@@ -31,7 +31,11 @@ from .base import PiezoNode, f64_value, run_node
 # Samples are written in blocks of this many per topic: each write makes at least one MCAP chunk, and a
 # chunk per 20 ms drain cost more than the loop itself.  Everything buffered is written on SIGINT/SIGTERM.
 FLUSH_SAMPLES = 25000
-SINK_QOS = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# Transient-local readers get a late match's first samples from our publishers' history (PUB_QOS);
+# a publisher that offers only volatile durability (a foreign driver) gets a volatile reader (scan()).
+SINK_QOS = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+SINK_QOS_VOLATILE = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 FIXED_TOPICS = TOPICS
 
 
@@ -45,13 +49,15 @@ class RecorderNode(PiezoNode):
         self.sink = Node("_recorder_sink", context=self.context, use_global_arguments=False, enable_rosout=False,
                          start_parameter_services=False)
         self.subs = {}
+        self.durable = {}
         self.counts = {}
         self.pending = {}         # topic -> (values, stamps) taken but not yet written
         self.d_src_ts = []              # source timestamps of /piezo/displacement, for event stamps
         self.t_start_wall = time.time_ns()
         for t in FIXED_TOPICS:
             self._add(t)
-        self.ev_sub = self.sink.create_subscription(ParameterEvent, "/parameter_events", lambda m: None, SINK_QOS, raw=True)
+        self.ev_sub = self.sink.create_subscription(ParameterEvent, "/parameter_events", lambda m: None,
+                                                    SINK_QOS_VOLATILE, raw=True)
         self.writer.add_topic("/parameter_events", PARAMETER_EVENT, qos_yaml(depth=1000))
         self.events = 0
         # clock: wall shares the executor with 1 kHz timers (composed layout): drain and write in small
@@ -63,17 +69,32 @@ class RecorderNode(PiezoNode):
         self.finished = False
         self._started = True
 
-    def _add(self, topic):
-        self.subs[topic] = self.sink.create_subscription(Float64, topic, lambda m: None, SINK_QOS, raw=True)
-        self.counts[topic] = 0
-        self.pending[topic] = ([], [])
-        self.writer.add_topic(topic, FLOAT64, qos_yaml(depth=1000))
+    def _add(self, topic, durable=True):
+        self.subs[topic] = self.sink.create_subscription(Float64, topic, lambda m: None,
+                                                         SINK_QOS if durable else SINK_QOS_VOLATILE, raw=True)
+        self.durable[topic] = durable
+        if topic not in self.counts:
+            self.counts[topic] = 0
+            self.pending[topic] = ([], [])
+            self.writer.add_topic(topic, FLOAT64, qos_yaml(depth=1000))
+
+    def _volatile_publishers(self, topic) -> bool:
+        return any(i.qos_profile.durability == DurabilityPolicy.VOLATILE
+                   for i in self.get_publishers_info_by_topic(topic))
 
     def scan(self):
-        """Record /piezo/* Float64 topics that appear later (e.g. a hardware driver's extras)."""
+        """Record /piezo/* Float64 topics that appear later (e.g. a hardware driver's extras), and give a
+        topic whose publisher offers only volatile durability a reader it can match."""
         for name, types in self.get_topic_names_and_types():
             if name.startswith("/piezo/") and name not in self.subs and FLOAT64 in types:
-                self._add(name)
+                self._add(name, durable=not self._volatile_publishers(name))
+        for name in [t for t, d in self.durable.items() if d]:
+            if self._volatile_publishers(name):
+                self.drain()
+                self.sink.destroy_subscription(self.subs[name])
+                self._add(name, durable=False)
+                self.get_logger().warning(f"{name}: a publisher offers volatile durability only; recording it "
+                                          "with a volatile reader (samples before the match are not recorded)")
 
     def _take_all(self, sub):
         h = sub.handle

@@ -24,7 +24,7 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 
-from .base import LOOP_QOS, Float64Out, f64_value
+from .base import LOOP_QOS, PUB_QOS, Float64Out, f64_value
 
 SLICE = 256            # messages between two deadline checks
 CHUNK_S = 0.02          # rate max: wall time published per timer callback
@@ -35,13 +35,13 @@ _TIME = struct.Struct("<iI")
 
 
 def replay_qos(per_topic: int) -> QoSProfile:
-    """LOOP_QOS (reliable, volatile, keep last) with a history deep enough to hold the whole replay of a
+    """PUB_QOS (reliable, transient local, keep last) with a history deep enough to hold the whole replay of a
     topic (1000 .. MAX_DEPTH): at --rate max a reader may lag the publisher by thousands of messages, and
     Fast DDS can only repair a lost sample that is still in the writer's history (depth 1000 lost ~1 %
     of 50 000 messages into a recorder; a deep history lost none).  Compatible with every reader that
-    LOOP_QOS is compatible with (history depth is not part of QoS matching)."""
-    return QoSProfile(depth=max(LOOP_QOS.depth, min(MAX_DEPTH, per_topic)), reliability=LOOP_QOS.reliability,
-                      history=LOOP_QOS.history, durability=LOOP_QOS.durability)
+    PUB_QOS is compatible with (history depth is not part of QoS matching)."""
+    return QoSProfile(depth=max(PUB_QOS.depth, min(MAX_DEPTH, per_topic)), reliability=PUB_QOS.reliability,
+                      history=PUB_QOS.history, durability=PUB_QOS.durability)
 
 
 def clock_bytes(t_ns: int) -> bytes:
@@ -212,7 +212,7 @@ class LiveDriveNode(Node):
         self.n = len(self.u)
         self.d, self.U = [], []
         self.done = Future()
-        self.pub_u = Float64Out(self.create_publisher(Float64, "/piezo/u", LOOP_QOS))
+        self.pub_u = Float64Out(self.create_publisher(Float64, "/piezo/u", PUB_QOS))
         self.create_subscription(Float64, "/piezo/displacement", self.on_reading, LOOP_QOS, raw=True)
         self.create_subscription(Float64, "/piezo/amplified_voltage", self.on_voltage, LOOP_QOS, raw=True)
         self.stand_in = Node("_replay_stand_in", context=self.context, use_global_arguments=False,
