@@ -27,6 +27,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 
 MODES = ("FF", "FB", "FF+PID", "FF+PID+UKF")
 MODE_CODES = {m: float(i) for i, m in enumerate(MODES)}
@@ -252,3 +254,101 @@ class FeedbackController:
             u = self.u_max if u > self.u_max else self.u_min
         self.u, self.u_fb, self.e = u, u_fb, e
         return u, u_fb, e, self.ki
+
+
+def _rows(vals) -> np.ndarray:
+    return np.asarray(vals, dtype=float)
+
+
+_FB, _PID, _UKF = (MODE_CODES[m] for m in ("FB", "FF+PID", "FF+PID+UKF"))
+
+
+class FeedbackBatch:
+    """The batch path of FeedbackController: ``step`` for B rows at once, each row with its own gains,
+    limits and UKF settings and a fixed mode (no switching) — the offline grid of seed 000 Table 3.
+    Written out on (B,) arrays in the same operation order as FeedbackController.step and
+    UKFIntegralGain.update (Eqs. 16–20), so each row gives the scalar core's numbers (test_table3).
+
+    The rows must come sorted by mode (FF, FB, FF+PID, FF+PID+UKF): each mode's arithmetic then runs on
+    its own contiguous slice, with no masks.
+    """
+
+    def __init__(self, fbs):
+        self.mode = _rows([MODE_CODES[f.mode] for f in fbs])
+        if np.any(np.diff(self.mode) < 0):
+            raise ValueError("feedback rows must be sorted by mode")
+        B = len(fbs)
+        self.a = int(np.searchsorted(self.mode, _FB))      # [0, a) FF, [a, b) FB, [b, c) FF+PID, [c, B) UKF
+        self.b = int(np.searchsorted(self.mode, _PID))
+        self.c = int(np.searchsorted(self.mode, _UKF))
+        self.B = B
+        self.kp = _rows([f.gains.kp for f in fbs])
+        self.ki = _rows([f.gains.ki for f in fbs])
+        self.kd = _rows([f.gains.kd for f in fbs])
+        self.T = _rows([f.pid.T for f in fbs])
+        self.u_min = _rows([f.u_min for f in fbs])
+        self.u_max = _rows([f.u_max for f in fbs])
+        u = fbs[self.c:]                                    # the UKF rows
+        self.lam1 = _rows([f.ukf.l + f.ukf.lam for f in u])
+        self.wm = [_rows([f.ukf.wm[i] for f in u]) for i in range(3)]
+        self.wc = [_rows([f.ukf.wc[i] for f in u]) for i in range(3)]
+        self.q = _rows([f.ukf.s.q for f in u])
+        self.r = _rows([f.ukf.s.r for f in u])
+        self.ki_min = _rows([f.ukf.s.ki_min for f in u])
+        self.ki_max = _rows([f.ukf.s.ki_max for f in u])
+        self.x = _rows([f.ukf.x for f in u])
+        self.P = _rows([f.ukf.P for f in u])
+        self.kp_u = self.kp[self.c:]
+        self.integral = _rows([f.pid.integral for f in fbs])
+        self.e_prev = None
+        self.ki_out = self.ki.copy()
+        for f in fbs:
+            if "_pending_mode" in f.__dict__ or f.pid.e_prev is not None or f.pid.integral != 0.0:
+                raise ValueError("feedback core is not fresh (FeedbackBatch starts from a new controller)")
+
+    def _ukf(self, e, I):
+        """UKFIntegralGain.update (Eqs. 17–20), same operation order, on the UKF rows."""
+        wm0, wm1, wm2 = self.wm
+        wc0, wc1, wc2 = self.wc
+        x = self.x
+        spread = np.sqrt(self.lam1 * self.P)
+        c0, c1, c2 = x, x + spread, x - spread
+        xp = wm0 * c0 + wm1 * c1 + wm2 * c2
+        d0, d1, d2 = c0 - xp, c1 - xp, c2 - xp
+        Pp = wc0 * d0 ** 2 + wc1 * d1 ** 2 + wc2 * d2 ** 2 + self.q
+        kpe = self.kp_u * e
+        g0, g1, g2 = kpe + c0 * I, kpe + c1 * I, kpe + c2 * I
+        yp = wm0 * g0 + wm1 * g1 + wm2 * g2
+        h0, h1, h2 = g0 - yp, g1 - yp, g2 - yp
+        S = wc0 * h0 ** 2 + wc1 * h1 ** 2 + wc2 * h2 ** 2 + self.r
+        psi = wc0 * d0 * h0 + wc1 * d1 * h1 + wc2 * d2 * h2
+        K = psi / S
+        x_new = xp + K * e
+        self.P = np.maximum(Pp - K * psi, 1e-12)
+        self.x = np.minimum(np.maximum(x_new, self.ki_min), self.ki_max)
+        return self.x
+
+    def step(self, y_d, u_ff, d):
+        a, b, c = self.a, self.b, self.c
+        e = y_d - d
+        T = self.T
+        I = self.integral
+        I[a:] += e[a:] * T[a:]                              # I_k includes e_k (every mode but FF)
+        ki = self.ki_out
+        if c < self.B:
+            ki[c:] = self._ukf(e[c:], I[c:])
+        de = 0.0 if self.e_prev is None else (e[a:] - self.e_prev[a:]) / T[a:]
+        self.e_prev = e
+        u_fb = np.zeros(self.B)
+        u_fb[a:] = self.kp[a:] * e[a:] + ki[a:] * I[a:] + self.kd[a:] * de
+        u = u_fb.copy()                                     # FB rows: u = u_fb
+        u[:a] = u_ff[:a]                                    # FF rows: u = u_ff
+        u[b:] += u_ff[b:]                                   # FF+PID rows: u = u_ff + u_fb
+        hi = u > self.u_max
+        lo = u < self.u_min
+        if np.count_nonzero(hi) or np.count_nonzero(lo):    # limits; conditional integration
+            wind = (hi & (e > 0)) | (lo & (e < 0))
+            wind[:a] = False
+            I[wind] -= e[wind] * T[wind]
+            u = np.minimum(np.maximum(u, self.u_min), self.u_max)
+        return u, u_fb, e, ki.copy()

@@ -15,9 +15,8 @@ so parameter handling, model files, limits and temperature are exactly the engin
   inverse MPI advanced with the core's own (B,) batch path (``ModifiedPI.step`` on arrays).
   Shapes other than sine/triangle use the scalar trajectory generator; a lead compensator without
   the attributes read here falls back to its scalar ``step``.
-* feedback: ``FeedbackController.step`` for a fixed mode per row (FF, FB, FF+PID, FF+PID+UKF) with the
-  UKF of Eqs. 16–20, the voltage limits and conditional integration — written out on (B,) arrays in
-  the same operation order as the scalar code.
+* feedback: ``piezo_control.feedback.FeedbackBatch``, the feedback core's batch path (a fixed mode per
+  row, per-row gains and limits).
 * plant: the stage's blocks (ZOH amplifier+PEA cascade, MPI hysteresis, creep, sensor) with per-row
   parameters, so runs at different temperatures (different MPI weights) share one batch.  The sensor
   noise of each row is the scalar sensor's stream (``default_rng(sensor.seed)``, one normal a sample).
@@ -33,13 +32,12 @@ import time
 
 import numpy as np
 
-from piezo_control.feedback import MODE_CODES
+from piezo_control.feedback import MODE_CODES, FeedbackBatch
 from piezo_control.models.prandtl_ishlinskii import ModifiedPI
 
 from .blocks import Creep, MPIHysteresis, Sensor
 from .engine import TOPICS, GraphCores, Recording
 
-FF, FB, PID, UKF = (MODE_CODES[m] for m in ("FF", "FB", "FF+PID", "FF+PID+UKF"))
 
 
 class BatchUnsupported(ValueError):
@@ -114,94 +112,6 @@ def _feedforward(cores: list, r: np.ndarray):
 # --- per-row parameters -------------------------------------------------------------------------------
 def _stack(vals) -> np.ndarray:
     return np.asarray(vals, dtype=float)
-
-
-class _Feedback:
-    """FeedbackController.step for B rows, each with a fixed mode (no switching).
-
-    The rows must come sorted by mode (FF, FB, FF+PID, FF+PID+UKF): each mode's arithmetic then runs on
-    its own contiguous slice, with no masks.
-    """
-
-    def __init__(self, fbs):
-        self.mode = _stack([MODE_CODES[f.mode] for f in fbs])
-        if np.any(np.diff(self.mode) < 0):
-            raise ValueError("feedback rows must be sorted by mode")
-        B = len(fbs)
-        self.a = int(np.searchsorted(self.mode, FB))      # [0, a) FF, [a, b) FB, [b, c) FF+PID, [c, B) UKF
-        self.b = int(np.searchsorted(self.mode, PID))
-        self.c = int(np.searchsorted(self.mode, UKF))
-        self.B = B
-        self.kp = _stack([f.gains.kp for f in fbs])
-        self.ki = _stack([f.gains.ki for f in fbs])
-        self.kd = _stack([f.gains.kd for f in fbs])
-        self.T = _stack([f.pid.T for f in fbs])
-        self.u_min = _stack([f.u_min for f in fbs])
-        self.u_max = _stack([f.u_max for f in fbs])
-        u = fbs[self.c:]                                    # the UKF rows
-        self.lam1 = _stack([f.ukf.l + f.ukf.lam for f in u])
-        self.wm = [_stack([f.ukf.wm[i] for f in u]) for i in range(3)]
-        self.wc = [_stack([f.ukf.wc[i] for f in u]) for i in range(3)]
-        self.q = _stack([f.ukf.s.q for f in u])
-        self.r = _stack([f.ukf.s.r for f in u])
-        self.ki_min = _stack([f.ukf.s.ki_min for f in u])
-        self.ki_max = _stack([f.ukf.s.ki_max for f in u])
-        self.x = _stack([f.ukf.x for f in u])
-        self.P = _stack([f.ukf.P for f in u])
-        self.kp_u = self.kp[self.c:]
-        self.integral = _stack([f.pid.integral for f in fbs])
-        self.e_prev = None
-        self.ki_out = self.ki.copy()
-        for f in fbs:
-            if "_pending_mode" in f.__dict__ or f.pid.e_prev is not None or f.pid.integral != 0.0:
-                raise BatchUnsupported("feedback core is not fresh")
-
-    def _ukf(self, e, I):
-        """UKFIntegralGain.update (Eqs. 17–20), same operation order, on the UKF rows."""
-        wm0, wm1, wm2 = self.wm
-        wc0, wc1, wc2 = self.wc
-        x = self.x
-        spread = np.sqrt(self.lam1 * self.P)
-        c0, c1, c2 = x, x + spread, x - spread
-        xp = wm0 * c0 + wm1 * c1 + wm2 * c2
-        d0, d1, d2 = c0 - xp, c1 - xp, c2 - xp
-        Pp = wc0 * d0 ** 2 + wc1 * d1 ** 2 + wc2 * d2 ** 2 + self.q
-        kpe = self.kp_u * e
-        g0, g1, g2 = kpe + c0 * I, kpe + c1 * I, kpe + c2 * I
-        yp = wm0 * g0 + wm1 * g1 + wm2 * g2
-        h0, h1, h2 = g0 - yp, g1 - yp, g2 - yp
-        S = wc0 * h0 ** 2 + wc1 * h1 ** 2 + wc2 * h2 ** 2 + self.r
-        psi = wc0 * d0 * h0 + wc1 * d1 * h1 + wc2 * d2 * h2
-        K = psi / S
-        x_new = xp + K * e
-        self.P = np.maximum(Pp - K * psi, 1e-12)
-        self.x = np.minimum(np.maximum(x_new, self.ki_min), self.ki_max)
-        return self.x
-
-    def step(self, y_d, u_ff, d):
-        a, b, c = self.a, self.b, self.c
-        e = y_d - d
-        T = self.T
-        I = self.integral
-        I[a:] += e[a:] * T[a:]                              # I_k includes e_k (every mode but FF)
-        ki = self.ki_out
-        if c < self.B:
-            ki[c:] = self._ukf(e[c:], I[c:])
-        de = 0.0 if self.e_prev is None else (e[a:] - self.e_prev[a:]) / T[a:]
-        self.e_prev = e
-        u_fb = np.zeros(self.B)
-        u_fb[a:] = self.kp[a:] * e[a:] + ki[a:] * I[a:] + self.kd[a:] * de
-        u = u_fb.copy()                                     # FB rows: u = u_fb
-        u[:a] = u_ff[:a]                                    # FF rows: u = u_ff
-        u[b:] += u_ff[b:]                                   # FF+PID rows: u = u_ff + u_fb
-        hi = u > self.u_max
-        lo = u < self.u_min
-        if np.count_nonzero(hi) or np.count_nonzero(lo):    # limits; conditional integration
-            wind = (hi & (e > 0)) | (lo & (e < 0))
-            wind[:a] = False
-            I[wind] -= e[wind] * T[wind]
-            u = np.minimum(np.maximum(u, self.u_min), self.u_max)
-        return u, u_fb, e, ki.copy()
 
 
 class _Plant:
@@ -343,7 +253,7 @@ def run_batch(scenarios, progress: bool = False, true_displacement: bool = False
         groups.setdefault(_group_key(sc, g), []).append(i)
     out: list = [None] * len(scenarios)
     for (n, fs, _), idx in groups.items():
-        idx = sorted(idx, key=lambda i: MODE_CODES[cores[i].fb.mode])   # _Feedback wants rows by mode
+        idx = sorted(idx, key=lambda i: MODE_CODES[cores[i].fb.mode])   # FeedbackBatch wants rows by mode
         recs = _run_group([cores[i] for i in idx], n, fs, progress, true_displacement)
         for i, rec in zip(idx, recs):
             out[i] = rec
@@ -357,7 +267,10 @@ def _run_group(cores: list, n: int, fs: float, progress: bool, true_d: bool = Fa
     if not np.all(np.isfinite(r)):
         raise BatchUnsupported("non-finite reference")
     u_ff, r_lead = _feedforward(cores, r)
-    fb = _Feedback([g.fb for g in cores])
+    try:
+        fb = FeedbackBatch([g.fb for g in cores])
+    except ValueError as exc:
+        raise BatchUnsupported(str(exc)) from None
     plant = _Plant([g.plant for g in cores], n)
     d = np.array([g.d for g in cores], dtype=float)                         # d_0 from initial_output()
     U = np.array([g.U for g in cores], dtype=float)
