@@ -71,10 +71,15 @@ def main(argv=None) -> int:
     g.add_argument("--wall-duration", type=float, default=5.0, help="wall seconds of the clock: wall runs")
     from .table3 import add_arguments as table3_arguments
     table3_arguments(sub.add_parser("table3", help="seed 000 Tables 3-5 on the simulated stage (offline engine)"))
+    from piezo_sim.diagnose.bench import add_arguments as diagnose_arguments
+    diagnose_arguments(sub.add_parser("diagnose", help="piezo-diagnose on concealed effects (confusion matrix, FP rates)"))
     a = ap.parse_args(argv)
     if a.what == "table3":
         from .table3 import main as table3_main
         return table3_main(a)
+    if a.what == "diagnose":
+        from piezo_sim.diagnose.bench import main as diagnose_main
+        return diagnose_main(a)
     costs = core_costs()
     print("per-sample compute of each core (µs), by feedback mode:")
     print(f"  {'mode':12s} {'trajectory':>10s} {'feedforward':>11s} {'feedback':>9s} {'plant':>7s}")

@@ -289,3 +289,6 @@ class Sensor(Block):
 def build_block(spec: dict, fs: float, seed: int = 0) -> Block:
     cls = BLOCK_TYPES[spec["type"]]
     return cls(spec, fs, seed)
+
+
+from . import effects as _effects  # noqa: E402,F401  (registers the diagnosis catalog: piezo_sim/blocks/effects.py)

@@ -1,0 +1,61 @@
+"""One sentence per effect, in the words of a control engineer, with the fitted numbers."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def _creep_pct(spec, t):
+    return 100 * sum(g * (1 - math.exp(-t / tau)) for g, tau in zip(spec["gains"], spec["time_constants_s"]))
+
+
+def describe(effect: str, spec: dict, dg=None) -> str:
+    s = spec
+    try:
+        if effect == "creep":
+            T = 10.0
+            pct = _creep_pct(s, T)
+            short = _creep_pct(s, 0.1)
+            return (f"The simulation leaves out creep: after each step the stage keeps moving by {pct:.2g} % of the step "
+                    f"over the next {T:g} s ({short:.2g} % within 0.1 s; time constants "
+                    f"{', '.join(f'{t:.3g}' for t in s['time_constants_s'])} s).")
+        if effect == "time_delay":
+            n = s["delay_s"] * (dg.fs if dg else 0)
+            return (f"The simulation leaves out a delay: the measured displacement lags the model by "
+                    f"{s['delay_s'] * 1e6:.3g} µs ({n:.2f} samples) at every frequency (latency of the DAC/DSP or the sensor read-out).")
+        if effect == "sensor_lowpass":
+            return (f"The simulation leaves out the sensor's filter: the reading is low-pass filtered at "
+                    f"{s['cutoff_hz']:.4g} Hz (Butterworth, order {s.get('order', 1)}); fast motion is seen smaller and late.")
+        if effect == "amplifier_dynamics":
+            return (f"The simulation leaves out amplifier dynamics: the voltage on the stack follows the command through "
+                    f"a second-order low-pass at {s['natural_freq_hz']:.4g} Hz (damping {s['damping']:.2f}), "
+                    "i.e. the amplifier's bandwidth into the stack capacitance.")
+        if effect == "thermal_drift":
+            return (f"The simulation leaves out thermal drift: the reading drifts by {s['slope_um_per_s'] * 1e3:.3g} nm/s"
+                    f" plus a warm-up of {s['warmup_um'] * 1e3:.3g} nm with a {s['warmup_time_constant_s']:.3g} s time constant, "
+                    "whatever the input does.")
+        if effect == "rate_dependent_hysteresis":
+            return (f"The simulation leaves out rate-dependent hysteresis: the loop widens with speed, by "
+                    f"{s['weight'] * s['rate_coeff_s'] * 1e3:.3g} µm per mm/s of motion (weight {s['weight']:.2f}, "
+                    f"rate coefficient {s['rate_coeff_s'] * 1e6:.3g} µs; seed 001 Eq. 14).")
+        if effect == "asymmetric_saturation":
+            return (f"The simulation leaves out soft travel limits that differ up and down: the stage stiffens towards "
+                    f"{s['upper_um']:.4g} µm at the top and {s['lower_um']:.4g} µm at the bottom (knee {s['knee_um']:.2g} µm).")
+        if effect == "electrostriction":
+            x = dg.arrays["d"].max() - dg.arrays["d"].min() if dg is not None else 10.0
+            return (f"The simulation leaves out electrostriction, a displacement quadratic in the voltage: "
+                    f"c = {s['coeff_per_um']:.3g} /µm, {abs(s['coeff_per_um']) * x * x * 1e3:.3g} nm "
+                    f"({100 * abs(s['coeff_per_um']) * x:.2g} %) at the top of the {x:.3g} µm stroke.")
+        if effect == "resonance":
+            peak = s["gain"] / (2 * s["damping"])
+            return (f"The simulation leaves out a mechanical resonance at {s['freq_hz']:.4g} Hz (damping {s['damping']:.3g}, "
+                    f"{100 * s['gain']:.2g} % of the motion through the mode, peak x{peak:.3g}): the stage rings after fast moves.")
+        if effect == "slew_rate_limit":
+            r = s["max_rate_v_per_s"]
+            return (f"The simulation leaves out the amplifier's slew-rate limit: the stack voltage cannot change faster than "
+                    f"{r:.4g} V/s (current limit / stack capacitance; e.g. {r * 1e-6 * 1e3:.3g} mA into 1 µF), so fast "
+                    "commands arrive late and rounded.")
+    except (KeyError, TypeError, ZeroDivisionError):
+        pass
+    return f"The simulation leaves out {effect.replace('_', ' ')}."

@@ -1,0 +1,176 @@
+"""report.json, report.md and the figures of piezo-diagnose."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+
+def _clean(x):
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items() if not str(k).startswith("_")}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if math.isfinite(v) else (None if math.isnan(v) else (1e308 if v > 0 else -1e308))
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def write_json(rep: dict, path: Path):
+    with open(path, "w") as f:
+        json.dump(_clean(rep), f, indent=2, ensure_ascii=False)
+
+
+def _nm(x):
+    return f"{x * 1e3:.3g} nm"
+
+
+def markdown(rep: dict, source: str, model: str) -> str:
+    L = []
+    mm = rep["mismatch"]
+    g = mm["global_test"]
+    L.append(f"# piezo-diagnose: {Path(source).name} against {Path(model).name}\n")
+    if rep["verdict"] == "consistent":
+        L.append(f"**Consistent.** Replaying the recorded input through the model leaves a residual of "
+                 f"{_nm(mm['nominal_rmse_um'])} rms against a noise floor of {_nm(mm['noise_floor_um'])}; the residual "
+                 f"is white and independent of the input (global test p = {g['p_value']:.3g} >= {g['alpha']:g}). "
+                 "Nothing is missing that this record can show.\n")
+    else:
+        L.append(f"**Mismatch.** Replaying the recorded input through the model leaves a residual of "
+                 f"{_nm(mm['nominal_rmse_um'])} rms (held-out part {_nm(mm['nominal_rmse_heldout_um'])}) against a noise "
+                 f"floor of {_nm(mm['noise_floor_um'])}; the global test rejects (p = {g['p_value']:.3g}: Ljung-Box "
+                 f"p = {g['ljung_box_p']:.3g}, residual-input cross-correlation p = {g['cross_correlation_p']:.3g}).\n")
+    fin = rep["findings"]
+    if fin:
+        L.append("## What the simulation leaves out\n")
+        for i, f in enumerate(fin, 1):
+            ev = f["evidence"]
+            red = 100 * (1 - f["heldout_rmse_after"] / f["heldout_rmse_before"]) if f["heldout_rmse_before"] > 0 else 0
+            L.append(f"{i}. **{f['effect']}** — {f['summary']}")
+            L.append(f"   Evidence: F = {ev['f_statistic']:.4g} on {ev['k']} parameter(s), p = {ev['p_value']:.3g} "
+                     f"(Holm-corrected {ev['p_holm']:.3g}), ΔBIC = {ev['delta_bic']:.4g}, ΔAIC = {ev['delta_aic']:.4g}; "
+                     f"held-out RMSE {_nm(f['heldout_rmse_before'])} → {_nm(f['heldout_rmse_after'])} ({red:.0f} % lower, "
+                     f"paired z = {ev['heldout_z']:.3g}).")
+            if f["ambiguous_with"]:
+                L.append(f"   **Ambiguous:** the data cannot tell it apart from {', '.join(f['ambiguous_with'])} "
+                         "(held-out errors not significantly different); the model file keeps the best one.")
+            ps = ", ".join(f"{k} = {v['value']:.4g} {v['unit']}".strip() for k, v in f["parameters"].items()
+                           if not isinstance(v["value"], (list, tuple)))
+            L.append(f"   Parameters: {ps}.\n")
+    elif rep["verdict"] == "mismatch":
+        L.append("No effect of the catalog passes the tests (held-out improvement, information criterion, "
+                 "plausibility, Holm-corrected F-test).\n")
+    pe = rep.get("parameter_error", {})
+    if pe.get("detected"):
+        p = pe["parameters"]
+        L.append("## Parameter error\n")
+        L.append(f"Refitting the model's own parameters removes part of the mismatch (p = {pe['p_value']:.3g}, ΔBIC = "
+                 f"{pe['delta_bic']:.4g}; held-out {_nm(pe['heldout_rmse_before'])} → {_nm(pe['heldout_rmse_after'])}): "
+                 f"gain x{p['gain_factor']['value']:.4f}, hysteresis width x{p['hysteresis_width_factor']['value']:.4f}, "
+                 f"cubic coefficient x{p['cubic_factor']['value']:.4f}. This is a parameter error, not missing physics; "
+                 "the refitted values are in augmented.yaml.\n")
+    if rep["verdict"] == "mismatch":
+        L.append("## Where the residual exceeds the noise\n")
+        w = mm["time_windows"][:5]
+        if w:
+            L.append("Time windows: " + "; ".join(f"{x['start_s']:.3g}-{x['end_s']:.3g} s ({_nm(x['rms_um'])} rms)" for x in w) + ".")
+        b = mm["frequency_bands"][:5]
+        if b:
+            L.append("Frequency bands: " + "; ".join(f"{x['lo_hz']:.4g}-{x['hi_hz']:.4g} Hz (peak {x['peak_hz']:.4g} Hz, "
+                                                     f"+{x['excess_db']:.0f} dB)" for x in b) + ".")
+        r = mm["operating_ranges"][:5]
+        if r:
+            L.append("Operating ranges: " + "; ".join(f"{x['from_um']:.3g}-{x['to_um']:.3g} µm {x['direction']} "
+                                                      f"({_nm(x['rms_um'])} rms)" for x in r) + ".")
+        L.append("")
+    u = rep.get("unexplained")
+    if u:
+        L.append("## What remains\n")
+        L.append(f"Held-out residual after the findings: {_nm(u['heldout_rmse_um'])} rms, of which "
+                 f"{_nm(u['structured_rms_um'])} above the noise ({100 * u['structured_fraction_of_nominal']:.0f} % of the "
+                 f"nominal model's structured error); {'white' if u['white'] else 'not white'} "
+                 f"(Ljung-Box p = {u['ljung_box_p']:.3g}).\n")
+    if rep.get("ambiguous"):
+        L.append("Ambiguous groups: " + "; ".join(" / ".join(g) for g in rep["ambiguous"]) + ".\n")
+    L.append("## Figures\n")
+    L.append("![residual over time](residual.png)\n\n![residual spectrum](spectrum.png)\n\n![held-out fit](heldout.png)\n")
+    s = rep["segments"]
+    L.append(f"Fitted on {s['fit_s'][0]:.3g}-{s['fit_s'][1]:.3g} s, tested on {s['heldout_s'][0]:.3g}-{s['heldout_s'][1]:.3g} s"
+             + (f" (first {s['skipped_s']:.3g} s skipped: unknown initial hysteresis state)" if s["skipped_s"] > 0 else "")
+             + f"; run time {rep['timing_s'].get('total_s', 0):.2f} s.\n")
+    return "\n".join(L)
+
+
+def figures(dg, rep: dict, outdir: Path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from scipy import signal
+
+    A = dg.arrays
+    t = A["t"]
+    ev = A["ev"]
+    fs = dg.fs
+    sigma = A["sigma"]
+    r0 = A["d"] - A["d_nom"]
+    r1 = A["d"] - A.get("d_final", A["d_nom"])
+    fig, ax = plt.subplots(figsize=(10, 3.6))
+    ax.plot(t[ev], r0[ev] * 1e3, lw=0.5, color="tab:red", label="residual, nominal model")
+    if "d_final" in A:
+        ax.plot(t[ev], r1[ev] * 1e3, lw=0.5, color="tab:blue", label="residual, augmented model")
+    for w in rep["mismatch"]["time_windows"]:
+        ax.axvspan(w["start_s"], w["end_s"], color="orange", alpha=0.15)
+    ax.axhline(2 * sigma * 1e3, color="k", lw=0.6, ls="--")
+    ax.axhline(-2 * sigma * 1e3, color="k", lw=0.6, ls="--", label="±2σ noise")
+    ax.axvline(t[A["ho"].start], color="g", lw=1.0, label="held-out from here")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("d - d_sim (nm)")
+    ax.set_title("Residual over time (flagged windows shaded)")
+    ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(outdir / "residual.png", dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    nper = int(min(4096, max(64, (ev.stop - ev.start) // 8)))
+    f, P0 = signal.welch(r0[ev] - r0[ev].mean(), fs=fs, nperseg=nper)
+    ax.loglog(f[1:], P0[1:], lw=0.7, color="tab:red", label="nominal model")
+    if "d_final" in A:
+        _, P1 = signal.welch(r1[ev] - r1[ev].mean(), fs=fs, nperseg=nper)
+        ax.loglog(f[1:], P1[1:], lw=0.7, color="tab:blue", label="augmented model")
+    ax.axhline(sigma**2 * 2 / fs, color="k", ls="--", lw=0.7, label="noise floor")
+    for b in rep["mismatch"]["frequency_bands"]:
+        ax.axvspan(max(b["lo_hz"], f[1]), b["hi_hz"], color="orange", alpha=0.15)
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("PSD (µm²/Hz)")
+    ax.set_title("Residual spectrum (flagged bands shaded)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(outdir / "spectrum.png", dpi=110)
+    plt.close(fig)
+
+    ho = A["ho"]
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+    a1.plot(t[ho], A["d"][ho], lw=0.6, color="k", label="recorded")
+    a1.plot(t[ho], A["d_nom"][ho], lw=0.6, color="tab:red", label="nominal model")
+    if "d_final" in A:
+        a1.plot(t[ho], A["d_final"][ho], lw=0.6, color="tab:blue", ls="--", label="augmented model")
+    a1.set_ylabel("d (µm)")
+    a1.legend(fontsize=7)
+    a1.set_title(f"Held-out data: RMSE {rep['mismatch']['nominal_rmse_heldout_um'] * 1e3:.3g} nm -> "
+                 f"{rep.get('final', {}).get('heldout_rmse_um', rep['mismatch']['nominal_rmse_heldout_um']) * 1e3:.3g} nm")
+    a2.plot(t[ho], r0[ho] * 1e3, lw=0.5, color="tab:red")
+    if "d_final" in A:
+        a2.plot(t[ho], r1[ho] * 1e3, lw=0.5, color="tab:blue")
+    a2.set_ylabel("residual (nm)")
+    a2.set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(outdir / "heldout.png", dpi=110)
+    plt.close(fig)

@@ -1,0 +1,223 @@
+"""piezo-diagnose: the engine on concealed effects, the command line, bad input, and real data (yan9a)."""
+import copy
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from piezo_control.modelfile import load_model
+from piezo_sim.blocks import build_block
+from piezo_sim.diagnose.chain import Chain, noiseless
+from piezo_sim.diagnose.cli import main as diagnose_main
+from piezo_sim.diagnose.engine import Options, diagnose
+from piezo_sim.diagnose.synth import record, two_part
+from piezo_sim.plant import Plant
+
+FS = 10000.0
+# the copy of ../shared/data/real/yan9a_picma_P885_stack kept in the repo (MIT, SOURCE.txt beside it)
+REAL = Path(__file__).resolve().parent / "data" / "yan9a_picma_P885_stack"
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    m = load_model("model_seed000_nominal.yaml")
+    m["sample_rate_hz"] = FS
+    return m
+
+
+@pytest.fixture(scope="module")
+def u():
+    return two_part(FS, 2.0, 0)
+
+
+def _found(rep):
+    return [f["effect"] for f in rep["findings"]]
+
+
+def test_chain_equals_plant():
+    m = load_model("stage_seed000.yaml")
+    fs = 25000.0
+    t = np.arange(20000) / fs
+    uu = 5 + 4 * np.sin(2 * np.pi * 30 * t) + 0.3 * np.sin(2 * np.pi * 700 * t)
+    uu[5000:6000] = 9.5
+    eff = [{"type": "time_delay", "delay_s": 2.5 / fs}, {"type": "slew_rate_limit", "max_rate_v_per_s": 3e4},
+           {"type": "sensor_lowpass", "cutoff_hz": 900.0}, {"type": "resonance", "freq_hz": 1200.0, "damping": 0.05, "gain": 0.2}]
+    ch = Chain(m, fs)
+    aug = ch.augmented(m, (1.01, 0.98, 1.1), eff)
+    p = Plant(noiseless(aug))
+    d0, _ = p.initial_output()
+    d, _ = p.run(uu[:-1])
+    np.testing.assert_allclose(ch.simulate(uu, (1.01, 0.98, 1.1), eff), np.concatenate([[d0], d]), atol=1e-9)
+
+
+def test_null_is_consistent(nominal, u):
+    rec = record(nominal, [], u, FS, 0.004, seed=3)
+    rep, aug, _ = diagnose(rec, nominal)
+    assert rep["verdict"] == "consistent" and rep["findings"] == []
+    assert abs(rep["mismatch"]["noise_floor_um"] - 0.004) < 0.0005
+
+
+@pytest.mark.parametrize("effects,expect", [
+    ([{"type": "creep", "gains": [0.01, 0.01], "time_constants_s": [0.02, 0.3]}], {"creep"}),
+    ([{"type": "time_delay", "delay_s": 1.5 / FS}], {"time_delay"}),
+    ([{"type": "resonance", "freq_hz": 700.0, "damping": 0.03, "gain": 0.05}], {"resonance"}),
+    ([{"type": "slew_rate_limit", "max_rate_v_per_s": 3e5}], {"slew_rate_limit"}),
+    ([{"type": "thermal_drift", "slope_um_per_s": 0.02}, {"type": "creep", "gains": [0.008], "time_constants_s": [0.1]}],
+     {"thermal_drift", "creep"}),
+])
+def test_finds_concealed_effects(nominal, u, effects, expect):
+    rec = record(nominal, effects, u, FS, 0.004, seed=4)
+    rep, aug, _ = diagnose(rec, nominal)
+    assert rep["verdict"] == "mismatch"
+    assert set(_found(rep)) == expect
+    for f in rep["findings"]:
+        assert f["heldout_rmse_after"] < f["heldout_rmse_before"]
+        assert f["evidence"]["p_holm"] < 0.01 and f["evidence"]["delta_bic"] < 0
+        assert all("unit" in v for v in f["parameters"].values())
+    assert rep["final"]["heldout_rmse_um"] < 0.5 * rep["mismatch"]["nominal_rmse_heldout_um"]
+    assert rep["unexplained"]["structured_rms_um"] < 0.002
+    if "creep" in expect and len(expect) == 1:
+        assert "% of the step over the next 10 s" in rep["findings"][0]["summary"]
+
+
+def test_parameter_error_is_not_missing_physics(nominal, u):
+    rec = record(nominal, [], u, FS, 0.004, seed=5, perturb=(1.07, 0.93, 1.08))
+    rep, aug, _ = diagnose(rec, nominal)
+    assert rep["verdict"] == "mismatch"
+    assert rep["findings"] == []
+    pe = rep["parameter_error"]
+    assert pe["detected"]
+    assert abs(pe["parameters"]["gain_factor"]["value"] - 1.07) < 0.01
+    assert abs(pe["parameters"]["hysteresis_width_factor"]["value"] - 0.93) < 0.03
+    mpi = next(b for b in aug["blocks"] if b["type"] == "mpi")
+    nom = next(b for b in nominal["blocks"] if b["type"] == "mpi")
+    assert abs(mpi["poly"][1] / nom["poly"][1] - 1.07) < 0.01      # refitted values written into the model
+
+
+def _csv(path, rec):
+    np.savetxt(path, np.column_stack([rec.t, rec.u, rec.d]), delimiter=",", header="t,u,d", comments="")
+
+
+def test_cli_outputs_and_augmented_model_loads(tmp_path, nominal, u):
+    model_path = tmp_path / "nominal10k.yaml"
+    from piezo_control.modelfile import dump_model
+    dump_model(nominal, model_path)
+    rec = record(nominal, [{"type": "time_delay", "delay_s": 2.0 / FS}], u, FS, 0.004, seed=6)
+    _csv(tmp_path / "rec.csv", rec)
+    out = tmp_path / "out"
+    rc = diagnose_main([str(tmp_path / "rec.csv"), "--model", str(model_path), "--out", str(out), "--quiet"])
+    assert rc == 0
+    for name in ("report.json", "report.md", "residual.png", "spectrum.png", "heldout.png", "augmented.yaml"):
+        assert (out / name).exists(), name
+    rep = json.loads((out / "report.json").read_text())
+    for key in ("verdict", "mismatch", "findings", "ambiguous", "unexplained", "parameter_error"):
+        assert key in rep
+    for key in ("noise_floor_um", "nominal_rmse_um", "time_windows", "frequency_bands", "operating_ranges"):
+        assert key in rep["mismatch"]
+    assert rep["findings"][0]["effect"] == "time_delay"
+    assert "lags the model by" in (out / "report.md").read_text()
+    # the augmented model: loadable by Plant, and simulating it reproduces the after-fit
+    p = Plant.from_file(out / "augmented.yaml")
+    assert any(b.type_name == "time_delay" for b in p.blocks)
+    p2 = Plant(noiseless(load_model(out / "augmented.yaml")))
+    d0, _ = p2.initial_output()
+    d, _ = p2.run(rec.u[:-1])
+    sim = np.concatenate([[d0], d])
+    e = rec.d - sim
+    n = len(e)
+    e = e - e[: n // 2].mean()
+    assert abs(np.sqrt(np.mean(e[n // 2:] ** 2)) - rep["final"]["heldout_rmse_um"]) < 1e-6
+
+
+def _bad(tmp_path, capsys, argv, word):
+    out = tmp_path / "out_bad"
+    rc = diagnose_main(argv + ["--out", str(out), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1
+    assert len(err.splitlines()) == 1 and err.startswith("piezo-diagnose: error:"), err
+    assert word in err, err
+    assert not out.exists() or not any(out.iterdir())
+    assert not list(tmp_path.glob(".out_bad.*"))
+
+
+def test_bad_inputs(tmp_path, capsys, nominal):
+    from piezo_control.modelfile import dump_model
+    mp = tmp_path / "m.yaml"
+    dump_model(nominal, mp)
+    n = 2000
+    t = np.arange(n) / FS
+    good_u = 5 + 4 * np.sin(2 * np.pi * 5 * t)
+
+    def write(name, u, d, tcol=t):
+        p = tmp_path / name
+        np.savetxt(p, np.column_stack([tcol, u, d]), delimiter=",", header="t,u,d", comments="")
+        return str(p)
+
+    _bad(tmp_path, capsys, [write("flat.csv", np.full(n, 3.0), np.sin(t)), "--model", str(mp)], "constant")
+    _bad(tmp_path, capsys, [write("short.csv", good_u[:300], np.sin(t[:300]), t[:300]), "--model", str(mp)], "at least")
+    d = np.sin(t)
+    d[700] = np.nan
+    _bad(tmp_path, capsys, [write("nan.csv", good_u, d), "--model", str(mp)], "NaN")
+    _bad(tmp_path, capsys, [write("ok.csv", good_u, np.sin(t)), "--model", str(mp), "--sample-rate", "2000"], "sample-rate")
+    p = tmp_path / "norate.csv"
+    np.savetxt(p, np.column_stack([good_u, np.sin(t)]), delimiter=",", header="u,d", comments="")
+    _bad(tmp_path, capsys, [str(p), "--model", str(mp), "--sample-rate", "2000"], "2000 Hz")
+    bad_model = tmp_path / "bad.yaml"
+    bad_model.write_text("format: piezo-model/1\nblocks:\n  - {type: warp_drive}\n")
+    _bad(tmp_path, capsys, [write("ok2.csv", good_u, np.sin(t)), "--model", str(bad_model)], "unknown type")
+    _bad(tmp_path, capsys, [write("ok3.csv", good_u, np.sin(t)), "--model", str(tmp_path / "missing.yaml")], "no such file")
+    _bad(tmp_path, capsys, [write("ok4.csv", good_u, np.sin(t)), "--model", str(mp), "--output", "z"], "no output column")
+
+
+# --- real data: yan9a's PICMA P-885 stack (see test/data/yan9a_picma_P885_stack/SOURCE.txt) -----------
+
+@pytest.fixture(scope="module")
+def yan9a():
+    from piezo_control.identification.data import Columns, load_record
+    from piezo_control.identification.pipeline import Options as IdOptions, identify
+    cols = Columns(input="1", output="5", sample_rate=200.0)
+    train = load_record(REAL / "Model_Vi_Do.dat", cols)
+    test = load_record(REAL / "Test_Vi_Do_Di.dat", cols)
+    model, _ = identify([train], IdOptions(structure="mpi"))
+    model["sample_rate_hz"] = 200.0
+    rep, aug, _ = diagnose(test, model)
+    return model, test, rep, aug
+
+
+def test_real_record_diagnosed(yan9a):
+    model, test, rep, aug = yan9a
+    assert rep["verdict"] == "mismatch"
+    assert rep["findings"], "the identified static model should miss something on the other file"
+    f = rep["findings"][0]
+    assert f["heldout_rmse_after"] < f["heldout_rmse_before"]
+    # the 1 Hz record shows a lag beyond the data's one-sample convention: a lag-type effect
+    group = {f["effect"], *f["ambiguous_with"]}
+    assert group & {"time_delay", "sensor_lowpass", "amplifier_dynamics", "rate_dependent_hysteresis"}
+    assert rep["final"]["heldout_rmse_um"] < rep["mismatch"]["nominal_rmse_heldout_um"]
+    Plant(aug)                                   # the augmented model runs
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_real_record_injected_delay_is_named(yan9a, n):
+    """A delay of n samples added to the measured displacement, on top of what the real record already
+    shows (diagnosed against the model augmented from the untouched record): real noise, real hysteresis."""
+    model, test, rep0, aug = yan9a
+    r = copy.deepcopy(test)
+    r.d = np.concatenate([np.full(n, test.d[0]), test.d[:-n]])
+    rep, _, _ = diagnose(r, aug)
+    f = rep["findings"][0]
+    names = {f["effect"], *f["ambiguous_with"]}
+    assert "time_delay" in names, (f["effect"], f["ambiguous_with"])
+    if f["effect"] == "time_delay":
+        assert abs(f["parameters"]["delay_s"]["value"] * 200.0 - n) < 0.6
+
+
+def test_real_record_injected_drift_is_named(yan9a):
+    model, test, rep0, aug = yan9a
+    r = copy.deepcopy(test)
+    r.d = r.d + build_block({"type": "thermal_drift", "slope_um_per_s": 0.02}, 200.0).run(np.zeros(len(r.d)))
+    rep, _, _ = diagnose(r, aug)
+    assert "thermal_drift" in _found(rep)
+    f = next(f for f in rep["findings"] if f["effect"] == "thermal_drift")
+    assert abs(f["parameters"]["slope_um_per_s"]["value"] - 0.02) < 0.005
