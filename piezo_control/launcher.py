@@ -158,7 +158,7 @@ def _spin_wall(sc: Scenario, nodes: dict, ex, pending: list, stop, log) -> int:
     return 0
 
 
-def _stop(p: subprocess.Popen, timeout: float = 10.0) -> int:
+def stop_process(p: subprocess.Popen, timeout: float = 10.0) -> int:
     """SIGINT first (Fast DDS leaves shared memory behind on a hard kill), then TERM, then KILL."""
     for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
         if p.poll() is not None:
@@ -253,7 +253,7 @@ def run_processes(sc: Scenario, params_file: Path, record: bool, log=print, stal
     finally:
         # the loop first, the recorder last, so that it drains everything before closing the bag
         for name in [n for n in procs if n != "recorder"] + (["recorder"] if "recorder" in procs else []):
-            rc = _stop(procs[name])
+            rc = stop_process(procs[name])
             if rc not in (0, -signal.SIGINT, 130) and code == 0:
                 log(f"[piezo-launch] error: {name} exited with code {rc}")
                 code = 2

@@ -36,7 +36,6 @@ import argparse
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -47,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from .bag import FLOAT64, BagError, BagWriter, bag_info, read_bag
+from .launcher import stop_process
 from .modelfile import ModelFileError
 
 PROG = "piezo-replay"
@@ -375,19 +375,6 @@ def _write_outputs(out: Path, bagdir: Path, overwrite: bool, doc: dict, series, 
         raise
 
 
-def _stop_process(p: subprocess.Popen, timeout: float = 10.0) -> int:
-    """SIGINT first (Fast DDS leaves shared memory behind on a hard kill), then TERM, then KILL."""
-    for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-        if p.poll() is not None:
-            break
-        p.send_signal(sig)
-        try:
-            p.wait(timeout=wait)
-        except subprocess.TimeoutExpired:
-            continue
-    return p.returncode
-
-
 def drive_live(u_grid, p: dict, log=print, start_timeout_s: float = 60.0, stall_s: float = 10.0):
     """Lock-step over ROS: a real ``plant`` process (clock: sim) answered by LiveDriveNode."""
     import rclpy
@@ -437,7 +424,7 @@ def drive_live(u_grid, p: dict, log=print, start_timeout_s: float = 60.0, stall_
         return np.asarray(node.d, float), np.asarray(node.U, float)
     finally:
         if proc is not None:
-            _stop_process(proc)
+            stop_process(proc)
         if node is not None:
             node.destroy_node()
         if rclpy.ok():
