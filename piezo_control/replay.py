@@ -47,6 +47,7 @@ import numpy as np
 
 from .bag import FLOAT64, BagError, BagWriter, bag_info, read_bag
 from .launcher import stop_process
+from .outputs import output_dir
 from .modelfile import ModelFileError
 
 PROG = "piezo-replay"
@@ -340,39 +341,24 @@ def drive_plant(bag, out, model="stage_seed000.yaml", seed=-1, temperature=25.0,
 
 
 def _write_outputs(out: Path, bagdir: Path, overwrite: bool, doc: dict, series, u, d_sim, U_sim):
-    created = []
-    p = out
-    while not p.exists():
-        created.insert(0, p)
-        if p.parent == p:
-            break
-        p = p.parent
-    tmp_json = None
-    try:
-        out.mkdir(parents=True, exist_ok=True)
+    with output_dir(out):
         fd, tmp_json = tempfile.mkstemp(prefix=".drive-", suffix=".json", dir=out)
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(json.dumps(doc, indent=2, allow_nan=False) + "\n")
-        with BagWriter(bagdir, overwrite=overwrite) as w:
-            layout = [(COMMAND, u.values, u.t_ns), (DISPLACEMENT, d_sim, u.t_ns), (VOLTAGE, U_sim, u.t_ns)]
-            layout += [(t, series[t].values, series[t].t_ns) for t in COPIED if t in series]
-            if DISPLACEMENT in series:
-                layout.append((RECORDED_DISPLACEMENT, series[DISPLACEMENT].values, series[DISPLACEMENT].t_ns))
-            for topic, _, _ in layout:
-                w.add_topic(topic, FLOAT64)
-            for topic, v, t in layout:
-                w.write_many_float64(topic, v, t)
-        os.replace(tmp_json, out / "drive.json")
-        tmp_json = None
-    except BaseException:
-        if tmp_json is not None:
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+            with BagWriter(bagdir, overwrite=overwrite) as w:
+                layout = [(COMMAND, u.values, u.t_ns), (DISPLACEMENT, d_sim, u.t_ns), (VOLTAGE, U_sim, u.t_ns)]
+                layout += [(t, series[t].values, series[t].t_ns) for t in COPIED if t in series]
+                if DISPLACEMENT in series:
+                    layout.append((RECORDED_DISPLACEMENT, series[DISPLACEMENT].values, series[DISPLACEMENT].t_ns))
+                for topic, _, _ in layout:
+                    w.add_topic(topic, FLOAT64)
+                for topic, v, t in layout:
+                    w.write_many_float64(topic, v, t)
+            os.replace(tmp_json, out / "drive.json")
+        except BaseException:
             Path(tmp_json).unlink(missing_ok=True)
-        for d in reversed(created):     # directories this call made, if they are empty again
-            try:
-                d.rmdir()
-            except OSError:
-                pass
-        raise
+            raise
 
 
 def drive_live(u_grid, p: dict, log=print, start_timeout_s: float = 60.0, stall_s: float = 10.0):

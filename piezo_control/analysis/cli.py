@@ -18,6 +18,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from ..outputs import output_dir
 from ..bag import BagError
 from . import figures as fig
 from .core import DEFAULT_TOPICS, AnalysisError, compute, load_run, segments  # noqa: F401
@@ -68,36 +69,20 @@ def _draw(run, segs, doc, names, tmp: Path):
 
 
 def _write(out: Path, doc: dict, draw):
-    created = []  # directories this call made, innermost last
-    p = out
-    while not p.exists():
-        created.insert(0, p)
-        if p.parent == p:
-            break
-        p = p.parent
-    tmp = None
-    try:
-        out.mkdir(parents=True, exist_ok=True)
+    with output_dir(out):
         tmp = Path(tempfile.mkdtemp(prefix=".piezo-analyze-", dir=out))
-        draw(tmp)
-        (tmp / "metrics.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n",
-                                          encoding="utf-8")
-        for name in doc["figures"] + ["metrics.json"]:
-            os.replace(tmp / name, out / name)
-        # a figure from an earlier analysis that this one did not draw would not match metrics.json
-        for name in FIGURES:
-            if name not in doc["figures"] and (out / name).is_file():
-                (out / name).unlink()
-    except BaseException:
-        if tmp is not None:
+        try:
+            draw(tmp)
+            (tmp / "metrics.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n",
+                                              encoding="utf-8")
+            for name in doc["figures"] + ["metrics.json"]:
+                os.replace(tmp / name, out / name)
+            # a figure from an earlier analysis that this one did not draw would not match metrics.json
+            for name in FIGURES:
+                if name not in doc["figures"] and (out / name).is_file():
+                    (out / name).unlink()
+        finally:
             shutil.rmtree(tmp, ignore_errors=True)
-        for d in reversed(created):
-            try:
-                d.rmdir()
-            except OSError:
-                pass
-        raise
-    shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _fmt(x, spec):
