@@ -2,6 +2,7 @@
 
 ``ros_env`` gives an environment for ROS child processes: a random domain,
 localhost-only discovery and this venv as the only ament prefix.
+``ros_context`` is an in-process rclpy context on a random domain, shut down after the test.
 ``stop_process`` (``from conftest import stop_process``) stops a child gently.
 """
 
@@ -29,6 +30,20 @@ def ros_env():
     # own prefix instead of trusting the guard inherited from this process.
     env.pop('_ROS_WHEELS_BOOTSTRAP_COMPLETE', None)
     return env
+
+
+@pytest.fixture
+def ros_context(monkeypatch):
+    """An rclpy context in this process on a random domain, localhost only; shut down afterwards."""
+    import rclpy
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(random.randint(1, 100)))
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        yield ctx
+    finally:
+        rclpy.shutdown(context=ctx)
 
 
 def stop_process(p, timeout=10, group=False):

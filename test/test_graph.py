@@ -217,47 +217,37 @@ def test_wall_clock_graph_runs_on_timers_and_reports_periods(ros_env, tmp_path, 
     assert _wall_tracking(bag) < 2.0
 
 
-def test_feedback_holds_on_stale_measurement_in_wall_mode(monkeypatch):
+def test_feedback_holds_on_stale_measurement_in_wall_mode(ros_context):
     """clock: wall — no reading for stale_periods timer periods: the command is held and counted."""
-    import random
-    import rclpy
     from rclpy.parameter import Parameter
     from piezo_control.nodes.feedback_node import FeedbackNode
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(101, 200)))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
-        node = FeedbackNode(context=ctx, parameter_overrides=[
-            Parameter("clock", value="wall"), Parameter("mode", value="FB"), Parameter("kp", value=0.3),
-            Parameter("ki", value=300.0), Parameter("stale_periods", value=5)])
-        sent = []
-        node.pub_u.send = sent.append          # observe what would go on /piezo/u
-        node.latest.update(r=5.0, uff=0.0, d=4.0)
-        node.age = 0
+    node = FeedbackNode(context=ros_context, parameter_overrides=[
+        Parameter("clock", value="wall"), Parameter("mode", value="FB"), Parameter("kp", value=0.3),
+        Parameter("ki", value=300.0), Parameter("stale_periods", value=5)])
+    sent = []
+    node.pub_u.send = sent.append          # observe what would go on /piezo/u
+    node.latest.update(r=5.0, uff=0.0, d=4.0)
+    node.age = 0
+    node.on_timer()
+    assert len(sent) == 1 and sent[0] > 0      # e = 1 µm -> a positive command
+    for _ in range(4):                          # fresh enough: the PID keeps integrating
         node.on_timer()
-        assert len(sent) == 1 and sent[0] > 0      # e = 1 µm -> a positive command
-        for _ in range(4):                          # fresh enough: the PID keeps integrating
-            node.on_timer()
-        moving = sent[-1]
-        assert moving > sent[0]
-        for _ in range(6):                          # no reading any more: hold
-            node.on_timer()
-        assert node.stale_count >= 1
-        assert sent[-1] == pytest.approx(node.core.u) and sent[-1] == sent[-2]
-        node._on_d_latest(b"\x00\x01\x00\x00" + np.float64(4.5).tobytes())   # a reading again
+    moving = sent[-1]
+    assert moving > sent[0]
+    for _ in range(6):                          # no reading any more: hold
         node.on_timer()
-        assert sent[-1] != sent[-2]
-        node.destroy_node()
-    finally:
-        rclpy.shutdown(context=ctx)
+    assert node.stale_count >= 1
+    assert sent[-1] == pytest.approx(node.core.u) and sent[-1] == sent[-2]
+    node._on_d_latest(b"\x00\x01\x00\x00" + np.float64(4.5).tobytes())   # a reading again
+    node.on_timer()
+    assert sent[-1] != sent[-2]
+    node.destroy_node()
 
 
-def test_recorder_records_a_volatile_foreign_publisher(monkeypatch, tmp_path):
+def test_recorder_records_a_volatile_foreign_publisher(ros_context, tmp_path):
     """Our publishers offer transient-local durability (a late reader still gets the first samples); a
     foreign driver's default (volatile) publisher cannot match a transient-local reader, so the recorder
     switches that topic to a volatile reader and records it."""
-    import random
     import time
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -265,31 +255,24 @@ def test_recorder_records_a_volatile_foreign_publisher(monkeypatch, tmp_path):
     from rclpy.qos import QoSProfile
     from std_msgs.msg import Float64
     from piezo_control.nodes.recorder_node import RecorderNode
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(1, 100)))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
-        rec = RecorderNode(context=ctx, parameter_overrides=[
-            Parameter("clock", value="wall"), Parameter("bag_dir", value=str(tmp_path / "bag"))])
-        driver = rclpy.create_node("driver", context=ctx)
-        pub = driver.create_publisher(Float64, "/piezo/displacement", QoSProfile(depth=10))   # volatile
-        ex = SingleThreadedExecutor(context=ctx)
-        ex.add_node(rec)
-        ex.add_node(driver)
-        t_end = time.monotonic() + 1.5
-        while time.monotonic() < t_end:
-            ex.spin_once(timeout_sec=0.01)
-        assert rec.durable["/piezo/displacement"] is False and rec.durable["/piezo/u"] is True
-        for v in (1.0, 2.0, 3.0):
-            pub.publish(Float64(data=v))
-        t_end = time.monotonic() + 1.0
-        while time.monotonic() < t_end:
-            ex.spin_once(timeout_sec=0.01)
-        rec.finish()
-        rec.sink.destroy_node()
-        rec.destroy_node()
-        driver.destroy_node()
-    finally:
-        rclpy.shutdown(context=ctx)
+    rec = RecorderNode(context=ros_context, parameter_overrides=[
+        Parameter("clock", value="wall"), Parameter("bag_dir", value=str(tmp_path / "bag"))])
+    driver = rclpy.create_node("driver", context=ros_context)
+    pub = driver.create_publisher(Float64, "/piezo/displacement", QoSProfile(depth=10))   # volatile
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(rec)
+    ex.add_node(driver)
+    t_end = time.monotonic() + 1.5
+    while time.monotonic() < t_end:
+        ex.spin_once(timeout_sec=0.01)
+    assert rec.durable["/piezo/displacement"] is False and rec.durable["/piezo/u"] is True
+    for v in (1.0, 2.0, 3.0):
+        pub.publish(Float64(data=v))
+    t_end = time.monotonic() + 1.0
+    while time.monotonic() < t_end:
+        ex.spin_once(timeout_sec=0.01)
+    rec.finish()
+    rec.sink.destroy_node()
+    rec.destroy_node()
+    driver.destroy_node()
     assert list(read_bag(tmp_path / "bag")["/piezo/displacement"].values) == [1.0, 2.0, 3.0]
