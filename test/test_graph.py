@@ -179,14 +179,12 @@ def test_launcher_bad_config_writes_nothing(ros_env, tmp_path):
 
 
 def _wall_tracking(bag, t_from_s=1.0):
-    """RMSE of displacement against the reference sampled at each reading's receive time."""
-    r, d = bag["/piezo/reference"], bag["/piezo/displacement"]
-    t0 = d.t_ns[0]
-    keep = d.t_ns >= t0 + t_from_s * 1e9
-    idx = np.searchsorted(r.t_ns, d.t_ns[keep], side="right") - 1
-    ok = idx >= 0
-    e = r.values[idx[ok]] - d.values[keep][ok]
-    return float(np.sqrt(np.mean(e ** 2)))
+    """RMSE of the loop's own tracking error (/piezo/error: r - d as the feedback saw them each period),
+    from t_from_s after the first reading.  Not r and d re-aligned by the recorder's receive stamps:
+    in the process layout one reader's deliveries can stall and then arrive in a burst."""
+    e, d = bag["/piezo/error"], bag["/piezo/displacement"]
+    keep = e.t_ns >= d.t_ns[0] + t_from_s * 1e9
+    return float(np.sqrt(np.mean(e.values[keep] ** 2)))
 
 
 @pytest.mark.parametrize("layout", ["composed", "processes"])
