@@ -130,6 +130,30 @@ def test_cli_outputs_and_augmented_model_loads(tmp_path, nominal, u):
     assert abs(np.sqrt(np.mean(e[n // 2:] ** 2)) - rep["final"]["heldout_rmse_um"]) < 1e-6
 
 
+def test_bag_recording_diagnosed_like_csv(tmp_path, nominal, u):
+    """DATA as a bag (the recorder's topics, stamps at the sample times): the same report as the CSV."""
+    from piezo_control.bag import BagWriter
+    from piezo_control.modelfile import dump_model
+    model_path = tmp_path / "nominal10k.yaml"
+    dump_model(nominal, model_path)
+    rec = record(nominal, [{"type": "creep", "gains": [0.01, 0.01], "time_constants_s": [0.02, 0.25]}], u, FS, 0.004, seed=8)
+    t_ns = np.round(np.arange(len(rec.u)) * 1e9 / FS).astype(np.int64)
+    with BagWriter(tmp_path / "bag") as w:
+        for topic, x in (("/piezo/u", rec.u), ("/piezo/displacement", rec.d)):
+            w.add_topic(topic, "std_msgs/msg/Float64")
+            w.write_many_float64(topic, x, t_ns)
+    _csv(tmp_path / "rec.csv", rec)
+    reps = []
+    for data, out in ((tmp_path / "bag", tmp_path / "out_bag"), (tmp_path / "rec.csv", tmp_path / "out_csv")):
+        assert diagnose_main([str(data), "--model", str(model_path), "--out", str(out), "--quiet", "--no-figures"]) == 0
+        reps.append(json.loads((out / "report.json").read_text()))
+    bag, csv = reps
+    assert bag["data"]["columns"]["input"] == "/piezo/u" and bag["data"]["fs_hz"] == pytest.approx(FS)
+    assert _found(bag) == _found(csv) and _found(bag)[0] == "creep"
+    assert bag["final"]["heldout_rmse_um"] == pytest.approx(csv["final"]["heldout_rmse_um"], rel=1e-6)
+    assert bag["final"]["heldout_rmse_um"] < 0.9 * bag["mismatch"]["nominal_rmse_heldout_um"]
+
+
 def _bad(tmp_path, capsys, argv, word):
     out = tmp_path / "out_bad"
     rc = diagnose_main(argv + ["--out", str(out), "--quiet"])

@@ -89,6 +89,14 @@ def run_case(case: dict) -> dict:
     t0 = time.perf_counter()
     rep, aug, dg = diagnose(rec, m, Options())
     dt = time.perf_counter() - t0
+    # the model error on held-out data, against the noise-free truth (known here, never in a recording):
+    # the part of the mismatch the noise does not hide, before (nominal) and after (augmented, as written)
+    from .chain import Chain
+    d_true = Chain(m, fs).simulate(u, case.get("perturb"), effects)
+    ho = dg.ho_idx
+    d_after = dg.arrays.get("d_final", dg.arrays["d_nom"])
+    err_nom = float(np.sqrt(np.mean((d_true[ho] - dg.arrays["d_nom"][ho]) ** 2)))
+    err_after = float(np.sqrt(np.mean((d_true[ho] - d_after[ho]) ** 2)))
     found = [f["effect"] for f in rep["findings"]]
     top = rep["findings"][0] if rep["findings"] else None
     amb = [top["effect"]] + top["ambiguous_with"] if (top and top["ambiguous_with"]) else []
@@ -98,6 +106,7 @@ def run_case(case: dict) -> dict:
             "ambiguous_all": rep["ambiguous"], "verdict": rep["verdict"],
             "parameter_error": bool(rep["parameter_error"].get("detected")), "time_s": dt,
             "heldout_nominal_um": ho_nom, "heldout_after_um": ho_after,
+            "model_error_nominal_um": err_nom, "model_error_after_um": err_after,
             "p_global": rep["mismatch"]["global_test"]["p_value"]}
 
 
@@ -177,6 +186,17 @@ def main(a) -> int:
         lv = sorted({r["db"] for r in res_sweep if r["effect"] == e})
         return lv, [float(np.mean([bool(r["found"]) for r in res_sweep if r["effect"] == e and r["db"] == db])) for db in lv]
 
+    # an effect detected at half the seeds or more at the grid's lowest size: extend the grid downwards
+    for _ in range(4):
+        lower = []
+        for e in effects:
+            lv, rt = rates_of(e)
+            if rt[0] >= 0.5 and lv[0] > -120.0:
+                lower += [{"kind": "sweep", "effect": e, "db": lv[0] - step, "truth": [(e, lv[0] - step)], "seed": 100 + s}
+                          for s in range(n_sweep)]
+        if not lower:
+            break
+        res_sweep += _pool_map(lower, jobs)
     refine = []
     for e in effects:
         lv, rt = rates_of(e)
@@ -229,6 +249,7 @@ def main(a) -> int:
     out = summarise(res, l50, effects)
     if not a.no_timing:
         out["timing_25k_10s"] = timing_25k(10.0)
+        out["bars"] = bars(out)
     out["total_s"] = time.perf_counter() - t_all
     out["config"] = {"fs_hz": FS, "duration_s": DURATION, "noise_um": NOISE, "sweep_db": sweep_db, "sweep_seeds": n_sweep,
                      "test_seeds": n_test, "null_seeds": n_null, "quick": quick}
@@ -263,12 +284,23 @@ def summarise(res, l50, effects) -> dict:
     det = [x for x in sc if x is not None]
     att["at_and_above_l50"] = {"attribution": float(np.mean(det)) if det else float("nan"), "detected": len(det), "runs": len(sc)}
     recall = {}
+
+    def named(r, e):
+        """1 if e is a finding on its own, 0.5 if it is in an ambiguous group (as the attribution counts it)."""
+        for g in r["ambiguous_all"]:
+            if e in g:
+                return 0.5
+        return 1.0 if e in r["found"] else 0.0
+
+    def mean(x):
+        return float(np.mean(x)) if len(x) else float("nan")
     for e in effects:
         rr = [r for r in res if r["kind"] == "test" and r["effect"] == e]
         hi = [r for r in rr if r["offset_db"] >= 0]
-        recall[e] = {"recall_at_and_above_l50": float(np.mean([e in r["found"] for r in hi])) if hi else float("nan"),
-                     "recall_plus6": float(np.mean([e in r["found"] for r in rr if r["offset_db"] == 6.0])) if rr else float("nan"),
-                     "recall_all_levels": float(np.mean([e in r["found"] for r in rr])) if rr else float("nan"),
+        recall[e] = {"recall_at_and_above_l50": mean([named(r, e) for r in hi]),
+                     "recall_plus6": mean([named(r, e) for r in rr if r["offset_db"] == 6.0]),
+                     "recall_all_levels": mean([named(r, e) for r in rr]),
+                     "named_any_at_and_above_l50": mean([named(r, e) > 0 for r in hi]),
                      "l50_db": l50[e]["l50_db"]}
     fp = {}
     for k in ("null", "perturbed_null"):
@@ -286,6 +318,11 @@ def summarise(res, l50, effects) -> dict:
         return math.sqrt(max(x**2 - NOISE**2, 0.0))
     red_s = [100 * (1 - structured(r["heldout_after_um"]) / structured(r["heldout_nominal_um"])) for r in tf
              if structured(r["heldout_nominal_um"]) > 0]
+    # the model error against the noise-free truth (the mismatch itself; at L50 it is at the noise by construction)
+    red_me = [100 * (1 - r["model_error_after_um"] / r["model_error_nominal_um"]) for r in tf
+              if r.get("model_error_nominal_um", 0) > 0]
+    red_me_all = [100 * (1 - r["model_error_after_um"] / r["model_error_nominal_um"]) for r in res
+                  if r["kind"] in ("test", "masked", "pair") and r["found"] and r.get("model_error_nominal_um", 0) > 0]
     redm = [100 * (1 - r["heldout_after_um"] / r["heldout_nominal_um"]) for r in res
             if r["kind"] in ("masked", "pair") and r["found"] and r["heldout_nominal_um"] > 0]
     masked = {}
@@ -299,12 +336,43 @@ def summarise(res, l50, effects) -> dict:
     for m in masked.values():
         m["mean_score"] = float(np.mean(m["score"]))
     times = [r["time_s"] for r in res]
-    return {"l50": l50, "confusion": conf, "confusion_columns": cols, "attribution": att, "recall": recall,
+    out = {"l50": l50, "confusion": conf, "confusion_columns": cols, "attribution": att, "recall": recall,
             "false_positives": fp, "median_heldout_reduction_true_findings_pct": float(np.median(red)) if red else float("nan"),
             "median_heldout_reduction_true_findings_plus6_pct": float(np.median(red6)) if red6 else float("nan"),
             "median_structured_reduction_true_findings_pct": float(np.median(red_s)) if red_s else float("nan"),
             "median_heldout_reduction_masked_pairs_pct": float(np.median(redm)) if redm else float("nan"),
+            "median_model_error_reduction_true_findings_pct": float(np.median(red_me)) if red_me else float("nan"),
+            "median_model_error_reduction_any_finding_pct": float(np.median(red_me_all)) if red_me_all else float("nan"),
             "masked_and_pairs": masked, "median_case_time_s": float(np.median(times)), "cases": len(res)}
+    out["bars"] = bars(out)
+    return out
+
+
+def bars(out) -> dict:
+    """The issue's bars, each with the measured figure and whether it is met."""
+    a = out["attribution"]
+    fp = out["false_positives"]
+    low = {e: v["recall_at_and_above_l50"] for e, v in out["recall"].items() if not v["recall_at_and_above_l50"] >= 0.6}
+    red = out["median_model_error_reduction_true_findings_pct"]
+    null_change = fp.get("null", {}).get("median_heldout_change_pct", float("nan"))
+    b = {
+        ">= 90 % attribution at and above L50": (a["at_and_above_l50"]["attribution"] >= 0.9,
+                                                 f"{100 * a['at_and_above_l50']['attribution']:.1f} % of {a['at_and_above_l50']['detected']}"),
+        ">= 70 % attribution at L50-6 dB": (a["-6.0"]["attribution"] >= 0.7,
+                                            f"{100 * a['-6.0']['attribution']:.1f} % of {a['-6.0']['detected']} detected"),
+        "null false positives <= 5 %": (fp.get("null", {}).get("false_positive_rate", 1) <= 0.05,
+                                        f"{100 * fp.get('null', {}).get('false_positive_rate', float('nan')):.1f} %"),
+        "perturbed-null false positives <= 10 %": (fp.get("perturbed_null", {}).get("false_positive_rate", 1) <= 0.10,
+                                                   f"{100 * fp.get('perturbed_null', {}).get('false_positive_rate', float('nan')):.1f} %"),
+        "no effect with recall < 60 %": (not low, "below: " + (", ".join(f"{e} {v:.2f}" for e, v in low.items()) or "none")),
+        "median held-out reduction >= 30 % on true findings": (red >= 30, f"{red:.1f} % of the model error "
+                                                                f"(total RMSE {out['median_heldout_reduction_true_findings_pct']:.1f} %)"),
+        "nulls no worse than +1 %": (null_change <= 1.0, f"{null_change:+.2f} %"),
+    }
+    if "timing_25k_10s" in out:
+        t = out["timing_25k_10s"]["creep"]["time_s"]
+        b["<= 20 s for 10 s at 25 kHz"] = (t <= 20.0, f"{t:.1f} s")
+    return {k: {"met": bool(v[0]), "measured": v[1]} for k, v in b.items()}
 
 
 def format_summary(out, effects) -> str:
@@ -319,10 +387,12 @@ def format_summary(out, effects) -> str:
     L.append("\nAttribution among detections (ambiguous holding the truth = 0.5):")
     for k, v in out["attribution"].items():
         L.append(f"  {k:>18s}: {v['attribution']:.3f} ({v['detected']} detected of {v['runs']})")
-    L.append("\nPer effect: L50 (dB re reference size) and recall (truth among the findings):")
+    L.append("\nPer effect: L50 (dB re reference size) and recall (the truth a finding = 1, in an ambiguous group = 0.5;"
+             " 'named' = either):")
     for e, v in out["recall"].items():
         L.append(f"  {e:26s} L50 {v['l50_db']:+6.1f} dB  recall >=L50 {v['recall_at_and_above_l50']:.2f}  "
-                 f"+6 dB {v['recall_plus6']:.2f}  all {v['recall_all_levels']:.2f}")
+                 f"+6 dB {v['recall_plus6']:.2f}  all {v['recall_all_levels']:.2f}  named >=L50 "
+                 f"{v['named_any_at_and_above_l50']:.2f}")
     for k, v in out["false_positives"].items():
         L.append(f"{k}: false-positive rate {v['false_positive_rate']:.3f} ({v['runs']} runs; verdict mismatch "
                  f"{v['verdict_mismatch_rate']:.2f}, parameter_error {v['parameter_error_rate']:.2f}; median held-out RMSE change "
@@ -331,6 +401,12 @@ def format_summary(out, effects) -> str:
              f"(at L50+6 dB {out['median_heldout_reduction_true_findings_plus6_pct']:.1f} %; of the part above the noise "
              f"{out['median_structured_reduction_true_findings_pct']:.1f} %; masked/pairs at L50+12 dB "
              f"{out['median_heldout_reduction_masked_pairs_pct']:.1f} %)")
+    L.append(f"median held-out model-error reduction (against the noise-free truth) on true findings: "
+             f"{out['median_model_error_reduction_true_findings_pct']:.1f} % (every record with a finding, masked and "
+             f"pairs included: {out['median_model_error_reduction_any_finding_pct']:.1f} %)")
+    L.append("\nBars:")
+    for k, v in out["bars"].items():
+        L.append(f"  {'met ' if v['met'] else 'NOT '} {k}: {v['measured']}")
     L.append("masked variants and two-effect records (mean score):")
     for k, v in out["masked_and_pairs"].items():
         L.append(f"  {k:28s} {v['mean_score']:.2f} over {v['runs']} runs; found {v['found'][:3]}")

@@ -354,9 +354,12 @@ class Diagnosis:
             out.append(Variant("amplifier_dynamics", [p1, p2],
                                lambda v: {"type": "amplifier_dynamics", "natural_freq_hz": float(v[0]), "damping": float(v[1])},
                                lambda v, p1=p1, p2=p2: (ok_bounds(p1, v[0]) and ok_bounds(p2, v[1]), "bandwidth or damping at a bound")))
-        if "creep" in names:
-            ps = [Param("gain_1", "-", 0.003, 0.0, 0.2, scale=0.01),
-                  Param("time_constant_1_s", "s", Tf / 50, max(5.0 / fs, Tf / 2000), Tf / 6, log=True),
+        # creep is the slow part of the response: below ~10 ms a first-order bank is a lag (it would stand in
+        # for a delay or a filter), which the stage's dynamics and the lag effects describe
+        tau_lo = max(0.01, 5.0 / fs, Tf / 2000)
+        if "creep" in names and Tf / 6 > 3 * tau_lo:
+            p_tau1 = Param("time_constant_1_s", "s", float(np.clip(Tf / 50, 2 * tau_lo, Tf / 12)), tau_lo, Tf / 6, log=True)
+            ps = [Param("gain_1", "-", 0.003, 0.0, 0.2, scale=0.01), p_tau1,
                   Param("gain_2", "-", 0.003, 0.0, 0.2, scale=0.01),
                   # a time constant beyond half the fitted span is not identifiable as creep (drift-like)
                   Param("time_constant_2_s", "s", Tf / 5, Tf / 40, Tf / 2, log=True)]
@@ -365,8 +368,14 @@ class Diagnosis:
                 return {"type": "creep", "gains": [max(0.0, float(v[0])), max(0.0, float(v[2]))],
                         "time_constants_s": [float(v[1]), float(v[3])]}
 
-            out.append(Variant("creep", ps, build_creep,
-                               lambda v: (0 < v[0] + v[2] <= 0.15 and max(v[0], v[2]) > 1e-5, "creep gains zero or above 15 %")))
+            def creep_plausible(v, p=p_tau1):
+                if not (0 < v[0] + v[2] <= 0.15 and max(v[0], v[2]) > 1e-5):
+                    return False, "creep gains zero or above 15 %"
+                if v[0] > 1e-5 and not ok_bounds(p, v[1]):
+                    return False, f"creep time constant at a bound ({p.lo * 1e3:.0g}-{p.hi * 1e3:.0f} ms): a lag or a drift, not creep"
+                return True, ""
+
+            out.append(Variant("creep", ps, build_creep, creep_plausible))
         if "thermal_drift" in names:
             ps = [Param("slope_um_per_s", "µm/s", 0.0, -1.0, 1.0, scale=1e-3),
                   Param("warmup_um", "µm", 0.0, -20.0, 20.0, scale=1e-2),
@@ -377,7 +386,9 @@ class Diagnosis:
                                lambda v: (abs(v[0]) < 0.99 and abs(v[1]) < 19.9, "drift at a bound")))
         if "rate_dependent_hysteresis" in names:
             pw = Param("weight", "-", 0.5, 0.01, 1.0)
-            pb = Param("rate_coeff_s", "s", min(2 * tau0, 0.02), 0.05 / fs, 0.05, log=True)
+            # at a small rate coefficient the operator is a lag of w*beta (h = x - beta v while it slides): the
+            # bound reaches as low as the delay's, so that the lag family is compared on equal terms
+            pb = Param("rate_coeff_s", "s", min(2 * tau0, 0.02), 1e-4 / fs, 0.05, log=True)
             out.append(Variant("rate_dependent_hysteresis", [pw, pb],
                                lambda v: {"type": "rate_dependent_hysteresis", "weight": float(v[0]), "rate_coeff_s": float(v[1]),
                                           "threshold_um": 0.0},
@@ -465,7 +476,8 @@ class Diagnosis:
         elif var.effect in ("time_delay", "sensor_lowpass", "amplifier_dynamics"):
             grid = [[var.params[0].x0 * q] + p0[1:] for q in (0.5, 1.0, 2.0)]
         elif var.effect == "rate_dependent_hysteresis":
-            grid = [[w, var.params[1].x0] for w in (0.2, 0.6, 1.0)]
+            tau = var.params[1].x0 / 2                    # the lag read off the residual
+            grid = [[w, tau / w] for w in (0.2, 0.6, 1.0)]
         if not grid:
             return p0
         best, bv = None, math.inf
