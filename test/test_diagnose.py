@@ -76,7 +76,8 @@ def test_finds_concealed_effects(nominal, u, effects, expect):
         assert f["evidence"]["p_holm"] < 0.01 and f["evidence"]["delta_bic"] < 0
         assert all("unit" in v for v in f["parameters"].values())
     assert rep["final"]["heldout_rmse_um"] < 0.5 * rep["mismatch"]["nominal_rmse_heldout_um"]
-    assert rep["unexplained"]["structured_rms_um"] < 0.002
+    # what remains above the noise is under 2 % of the nominal's structured error
+    assert rep["unexplained"]["structured_fraction_of_nominal"] < 0.02
     if "creep" in expect and len(expect) == 1:
         assert "% of the step over the next 10 s" in rep["findings"][0]["summary"]
 

@@ -165,6 +165,8 @@ def timing_25k(seconds=10.0) -> dict:
 
 
 def main(a) -> int:
+    # imported before the worker pools fork, so that every record of a run uses the same code
+    from . import engine, synth  # noqa: F401
     t_all = time.perf_counter()
     quick = a.quick
     effects = [e for e in (a.effects.split(",") if a.effects else EFFECT_NAMES)]

@@ -359,20 +359,23 @@ class Diagnosis:
         tau_lo = max(0.01, 5.0 / fs, Tf / 2000)
         if "creep" in names and Tf / 6 > 3 * tau_lo:
             p_tau1 = Param("time_constant_1_s", "s", float(np.clip(Tf / 50, 2 * tau_lo, Tf / 12)), tau_lo, Tf / 6, log=True)
+            # a time constant beyond half the fitted span is not identifiable as creep (drift-like)
+            p_tau2 = Param("time_constant_2_s", "s", Tf / 5, Tf / 40, Tf / 2, log=True)
             ps = [Param("gain_1", "-", 0.003, 0.0, 0.2, scale=0.01), p_tau1,
-                  Param("gain_2", "-", 0.003, 0.0, 0.2, scale=0.01),
-                  # a time constant beyond half the fitted span is not identifiable as creep (drift-like)
-                  Param("time_constant_2_s", "s", Tf / 5, Tf / 40, Tf / 2, log=True)]
+                  Param("gain_2", "-", 0.003, 0.0, 0.2, scale=0.01), p_tau2]
 
             def build_creep(v):
                 return {"type": "creep", "gains": [max(0.0, float(v[0])), max(0.0, float(v[2]))],
                         "time_constants_s": [float(v[1]), float(v[3])]}
 
-            def creep_plausible(v, p=p_tau1):
+            def creep_plausible(v, p=p_tau1, p2=p_tau2):
                 if not (0 < v[0] + v[2] <= 0.15 and max(v[0], v[2]) > 1e-5):
                     return False, "creep gains zero or above 15 %"
                 if v[0] > 1e-5 and not ok_bounds(p, v[1]):
-                    return False, f"creep time constant at a bound ({p.lo * 1e3:.0g}-{p.hi * 1e3:.0f} ms): a lag or a drift, not creep"
+                    return False, f"creep time constant at a bound ({p.lo * 1e3:.0f}-{p.hi * 1e3:.0f} ms): a lag, not creep"
+                if v[2] > 1e-5 and not ok_bounds(p2, v[3]):
+                    return False, (f"slow creep time constant at a bound ({p2.lo * 1e3:.0f}-{p2.hi * 1e3:.0f} ms): "
+                                   "longer than half the fitted span, a drift as much as creep")
                 return True, ""
 
             out.append(Variant("creep", ps, build_creep, creep_plausible))
