@@ -155,6 +155,37 @@ def test_bag_recording_diagnosed_like_csv(tmp_path, nominal, u):
     assert bag["final"]["heldout_rmse_um"] < 0.9 * bag["mismatch"]["nominal_rmse_heldout_um"]
 
 
+def test_heldout_file(tmp_path, nominal, capsys):
+    """--heldout FILE: DATA fitted whole, the other file (other excitation, re-zeroed sensor) held out whole."""
+    from piezo_control.modelfile import dump_model
+    from piezo_sim.diagnose.synth import excitation
+    model_path = tmp_path / "nominal10k.yaml"
+    dump_model(nominal, model_path)
+    creep = [{"type": "creep", "gains": [0.01, 0.01], "time_constants_s": [0.02, 0.25]}]
+    fit = record(nominal, creep, excitation("A", FS, 1.0, 3), FS, 0.004, seed=21)
+    held = record(nominal, creep, excitation("B", FS, 1.0, 3), FS, 0.004, seed=22)
+    held.d = held.d + 0.35                                  # the sensor re-zeroed between the runs
+    _csv(tmp_path / "a.csv", fit)
+    _csv(tmp_path / "b.csv", held)
+    out = tmp_path / "out"
+    assert diagnose_main([str(tmp_path / "a.csv"), "--heldout", str(tmp_path / "b.csv"), "--model", str(model_path),
+                          "--out", str(out), "--quiet"]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    seg = rep["segments"]
+    assert seg["fit_s"] == pytest.approx([0.0, 1.0]) and seg["heldout_file"].endswith("b.csv")
+    assert _found(rep) == ["creep"]
+    f = rep["findings"][0]
+    assert f["heldout_rmse_after"] < 0.6 * f["heldout_rmse_before"]
+    # the held-out file's own offset is removed: its held-out error is not the 0.35 µm step
+    assert rep["mismatch"]["nominal_rmse_heldout_um"] < 0.1
+    assert rep["final"]["heldout_rmse_um"] < 0.006
+    assert "held-out file" in (out / "report.md").read_text()
+    # a held-out file at another rate: one error line, nothing written
+    np.savetxt(tmp_path / "c.csv", np.column_stack([held.t * 2, held.u, held.d]), delimiter=",", header="t,u,d", comments="")
+    _bad(tmp_path, capsys, [str(tmp_path / "a.csv"), "--heldout", str(tmp_path / "c.csv"), "--model", str(model_path)],
+         "Hz")
+
+
 def _bad(tmp_path, capsys, argv, word):
     out = tmp_path / "out_bad"
     rc = diagnose_main(argv + ["--out", str(out), "--quiet"])

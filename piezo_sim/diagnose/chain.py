@@ -71,8 +71,9 @@ class Chain:
     def voltage(self, u: np.ndarray) -> np.ndarray:
         """The lead cascade's output in the record's convention: [0, W_1 .. W_{T-1}] (W after u_{k-1})."""
         key = ("W", id(u), len(u))
-        if key in self._cache:
-            return self._cache[key]
+        hit = self._cache.get(key)
+        if hit is not None and hit[0] is u:        # the same array (the entry keeps it alive: its id is not reused)
+            return hit[1]
         p = self.plant
         us = np.clip(np.asarray(u, dtype=float)[:-1], p.u_min, p.u_max)
         if p.linear is not None:
@@ -80,7 +81,7 @@ class Chain:
         else:
             W = us
         W = np.concatenate([[0.0], W])
-        self._cache = {key: W}
+        self._cache = {key: (u, W)}
         return W
 
     def _lead_sos(self):

@@ -40,6 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     g = ap.add_argument_group("diagnosis")
     g.add_argument("--alpha", type=float, default=0.01, help="family-wise significance level (default 0.01)")
     g.add_argument("--heldout-fraction", type=float, default=0.5, help="last part of the record held out (default 0.5)")
+    g.add_argument("--heldout", metavar="FILE",
+                   help="a second recording (same columns) held out whole; DATA is then fitted whole")
     g.add_argument("--skip", type=float, metavar="S", help="seconds skipped at the start (default: automatic)")
     g.add_argument("--max-effects", type=int, default=3, help="most effects added by forward selection (default 3)")
     g.add_argument("--effects", metavar="A,B,..", help="only these catalog effects (default all ten)")
@@ -78,10 +80,17 @@ def run(a) -> int:
         if abs(rec.fs - mfs) > 0.01 * mfs and not a.any_rate:
             raise DiagnoseError(f"{a.data}: sampled at {rec.fs:g} Hz but the model {a.model} is for {mfs:g} Hz "
                                 "(check --sample-rate / the time column, or pass --any-rate)")
+        held = None
+        if a.heldout:
+            held = load_record(a.heldout, cols)
+            if abs(held.fs - rec.fs) > 0.01 * rec.fs:
+                raise DiagnoseError(f"{a.heldout}: sampled at {held.fs:g} Hz but {a.data} at {rec.fs:g} Hz")
         opts = Options(alpha=a.alpha, heldout_fraction=a.heldout_fraction, skip_s=a.skip, max_effects=a.max_effects,
                        effects=effects)
-        rep, aug, dg = diagnose(rec, model, opts)
+        rep, aug, dg = diagnose(rec, model, opts, heldout=held)
         rep["data"] = {"source": str(a.data), "samples": rec.n, "fs_hz": rec.fs, "columns": rec.columns}
+        if held is not None:
+            rep["data"]["heldout"] = {"source": str(a.heldout), "samples": held.n, "fs_hz": held.fs}
         rep["model"] = str(a.model)
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))

@@ -154,7 +154,7 @@ class State:
         e_lin = e - self.J @ c
         th = tuple(float(t + dc) for t, dc in zip(self.theta, c[1:])) if self.J.shape[1] > 1 else self.theta
         k = (self.J.shape[1] - 1) + (variant.k if variant is not None else 0)
-        return Fit(th, list(effects), k, e_lin[dg.fit_idx], e_lin[dg.ho_idx], y + (self.J[:, 1:] @ c[1:] if self.J.shape[1] > 1 else 0),
+        return Fit(th, list(effects), k, e_lin[dg.fit_idx], dg.ho_rows(e_lin), y + (self.J[:, 1:] @ c[1:] if self.J.shape[1] > 1 else 0),
                    float(c[0]), variant, values)
 
     def base_fit(self) -> "Fit":
@@ -162,9 +162,10 @@ class State:
 
 
 class Diagnosis:
-    def __init__(self, record, model: dict, opts: Options | None = None):
+    def __init__(self, record, model: dict, opts: Options | None = None, heldout=None):
         self.opts = opts or Options()
         self.rec = record
+        self.heldout_rec = heldout
         self.model = model
         self.fs = float(record.fs)
         try:
@@ -185,17 +186,76 @@ class Diagnosis:
         self.k0 = self._skip()
         if n - self.k0 < self.opts.min_samples:
             raise DiagnoseError(f"{record.source}: only {n - self.k0} samples after the warm-up; need {self.opts.min_samples}")
-        m = self.k0 + int(round((1 - self.opts.heldout_fraction) * (n - self.k0)))
+        self.ho_offset_free = False
+        self.junction = 0
+        if heldout is None:
+            m = self.k0 + int(round((1 - self.opts.heldout_fraction) * (n - self.k0)))
+            valid = np.ones(n - m, dtype=bool)
+        else:
+            m, n, valid = self._append_heldout(heldout)
         self.fit_idx = slice(self.k0, m)
         self.ho_idx = slice(m, n)
+        self.ho_valid = valid
         self.n = n
         self.timing = {}
+
+    def _append_heldout(self, rec):
+        """A second recording as the held-out data: the whole first record is fitted; the second follows
+        it after a junction (a 50 ms ramp from the last input to its first), and its rows count only after
+        its own warm-up.  Its sensor offset is its own (a re-zeroed sensor), removed from every model's
+        held-out residual alike."""
+        fs = self.fs
+        if abs(float(rec.fs) - fs) > 0.01 * fs:
+            raise DiagnoseError(f"{rec.source}: sampled at {rec.fs:g} Hz, the recording at {fs:g} Hz: the held-out "
+                                "file must have the same rate")
+        u2 = np.asarray(rec.u, dtype=float)
+        d2 = np.asarray(rec.d, dtype=float)
+        p = self.chain.plant
+        if np.ptp(np.clip(u2, p.u_min, p.u_max)) <= 1e-9 * max(1.0, float(np.max(np.abs(u2)))):
+            raise DiagnoseError(f"{rec.source}: the held-out input never moves within the model's input range")
+        m = len(self.u)
+        nj = max(20, int(round(0.05 * fs)))
+        uj = np.linspace(self.u[-1], u2[0], nj + 2)[1:-1]
+        dj = np.linspace(self.d[-1], d2[0], nj + 2)[1:-1]          # never compared (masked)
+        k2 = self._skip_of(u2)
+        valid = np.concatenate([np.zeros(nj + k2, dtype=bool), np.ones(len(u2) - k2, dtype=bool)])
+        if int(valid.sum()) < self.opts.min_samples // 2:
+            raise DiagnoseError(f"{rec.source}: only {int(valid.sum())} held-out samples after its warm-up; "
+                                f"need {self.opts.min_samples // 2}")
+        self.u = np.concatenate([self.u, uj, u2])
+        self.d = np.concatenate([self.d, dj, d2])
+        self.ho_offset_free = True
+        self.junction = nj
+        self.k0_heldout = k2
+        return m, len(self.u), valid
+
+    def _aligned(self, d_model) -> np.ndarray:
+        """A model output for the figures: on a held-out file, shifted by that file's own offset."""
+        if not self.ho_offset_free:
+            return d_model
+        out = d_model.copy()
+        e = (self.d - d_model)[self.ho_idx][self.ho_valid]
+        out[self.ho_idx] += e.mean()
+        return out
+
+    def ho_rows(self, e_full) -> np.ndarray:
+        """The held-out residual: the held-out rows that count, less their own offset for a held-out file."""
+        e = e_full[self.ho_idx][self.ho_valid]
+        return e - e.mean() if self.ho_offset_free and e.size else e
+
+    def heldout_padded(self, e_ho) -> np.ndarray:
+        """A held-out residual back on every held-out row (zeros where the rows do not count)."""
+        out = np.zeros(self.ho_idx.stop - self.ho_idx.start)
+        out[self.ho_valid] = e_ho
+        return out
 
     def _skip(self) -> int:
         o = self.opts
         if o.skip_s is not None:
             return int(round(o.skip_s * self.fs))
-        u = self.u
+        return self._skip_of(self.u)
+
+    def _skip_of(self, u) -> int:
         span = float(np.ptp(u))
         if abs(u[0] - 0.0) <= 0.05 * span or abs(u[0] - self.chain.plant.u_min) <= 0.05 * span:
             return 0       # starts at rest: the model's initial state is right
@@ -218,12 +278,34 @@ class Diagnosis:
         if key not in self._Hcache:
             if len(self._Hcache) > 4:
                 self._Hcache.clear()
-            self._Hcache[key] = self.chain.base_operators(self.u, veff)
+            self._Hcache[key] = tuple(self.chain.base_operators(u, veff) for u in self._pieces())
         return self._Hcache[key]
 
-    def _sim(self, theta, effects, n=None, voltage_changes=False):
-        H = None if voltage_changes else self._H_for(effects)
-        return self.chain.simulate(self.u, theta, effects, n=n, H=H)
+    def _pieces(self):
+        """The input pieces simulated each from the model's initial state: the record, and a held-out file."""
+        if not self.ho_offset_free:
+            return (self.u,)
+        if getattr(self, "_u_pieces", None) is None:
+            # the same array objects every call (the chain caches the lead filter's output per array)
+            self._u_pieces = (self.u[:self.ho_idx.start].copy(), self.u[self.ho_idx.start + self.junction:].copy())
+        return self._u_pieces
+
+    def _sim(self, theta, effects, n=None, voltage_changes=False, chain=None):
+        """The model's output for the input; a held-out file is simulated from rest, as its own run (the
+        junction rows, never compared, are interpolated)."""
+        chain = chain or self.chain
+        Hs = None if (voltage_changes or chain is not self.chain) else self._H_for(effects)
+        pieces = self._pieces()
+        if len(pieces) == 1:
+            return chain.simulate(self.u, theta, effects, n=n, H=Hs[0] if Hs else None)
+        u1, u2 = pieces
+        if n is not None and n <= len(u1):
+            return chain.simulate(u1, theta, effects, n=n, H=Hs[0] if Hs else None)
+        y1 = chain.simulate(u1, theta, effects, H=Hs[0] if Hs else None)
+        y2 = chain.simulate(u2, theta, effects, H=Hs[1] if Hs else None)
+        yj = np.linspace(y1[-1], y2[0], self.junction + 2)[1:-1]
+        y = np.concatenate([y1, yj, y2])
+        return y if n is None else y[:n]
 
     def state(self, theta, effects, free_theta=True):
         y = self._sim(theta, effects)
@@ -510,7 +592,7 @@ class Diagnosis:
         nominal_st = self.state((1.0, 1.0, 1.0), [], free_theta=False)
         nominal = nominal_st.base_fit()
         ev = slice(self.k0, self.n)
-        r_nom = np.concatenate([nominal.e_fit, nominal.e_ho])
+        r_nom = np.concatenate([nominal.e_fit, self.heldout_padded(nominal.e_ho)])
         sigma = S.noise_floor(r_nom, fs)
         q, p_lb = S.ljung_box(r_nom, 20)
         s_cc, p_cc = S.cross_correlation_test(self.u[ev], r_nom, 20, 10)
@@ -529,12 +611,17 @@ class Diagnosis:
                             "alpha": o.alpha, "rejected": bool(p_global < o.alpha)},
             "time_windows": windows, "frequency_bands": bands, "operating_ranges": ranges,
         }
-        self.arrays = {"t": t, "ev": ev, "fit": self.fit_idx, "ho": self.ho_idx, "d": self.d, "d_nom": nominal.d_sim + nominal.offset,
+        self.arrays = {"t": t, "ev": ev, "fit": self.fit_idx, "ho": self.ho_idx, "d": self.d,
+                       "d_nom": self._aligned(nominal.d_sim + nominal.offset),
                        "r_nom": np.concatenate([np.zeros(self.k0), r_nom]), "spec": spec, "sigma": sigma}
         report = {"verdict": "mismatch" if p_global < o.alpha else "consistent", "mismatch": mismatch,
                   "findings": [], "ambiguous": [], "parameter_error": {"detected": False}, "unexplained": None,
                   "segments": {"fit_s": [self.fit_idx.start / fs, self.fit_idx.stop / fs],
-                               "heldout_s": [self.ho_idx.start / fs, self.ho_idx.stop / fs], "skipped_s": self.k0 / fs},
+                               "heldout_s": [self.ho_idx.start / fs, self.ho_idx.stop / fs], "skipped_s": self.k0 / fs,
+                               **({"heldout_file": str(self.heldout_rec.source),
+                                   "heldout_file_s": [0.0, (self.ho_idx.stop - self.ho_idx.start - self.junction) / fs],
+                                   "heldout_file_skipped_s": self.k0_heldout / fs,
+                                   "junction_s": self.junction / fs} if self.heldout_rec is not None else {})},
                   "candidates": []}
         final = nominal
         if p_global >= o.alpha:
@@ -653,16 +740,16 @@ class Diagnosis:
                 + (" and refitted nominal parameters" if pe["detected"] else "") + ".")
         self.augmented = self.chain.augmented(self.model, theta_out, eff_out, note)
         # the augmented model exactly as written, simulated (what the plant node will do)
-        exact = Chain(self.augmented, fs).simulate(self.u)
+        exact = self._sim(None, [], chain=Chain(self.augmented, fs))
         e = self.d - exact
         off = float(np.mean(e[self.fit_idx]))
         e = e - off
-        ex = Fit(final.theta, eff_out, final.k, e[self.fit_idx], e[self.ho_idx], exact, off)
+        ex = Fit(final.theta, eff_out, final.k, e[self.fit_idx], self.ho_rows(e), exact, off)
         report["final"] = {"fit_rmse_um": float(np.sqrt(np.mean(ex.e_fit**2))), "heldout_rmse_um": ex.rmse_ho,
                            "heldout_rmse_nominal_um": nominal.rmse_ho, "output_offset_um": off,
                            "effects": [e_["type"] for e_ in eff_out], "nominal_parameters_refitted": bool(theta_out)}
         report["unexplained"] = self._unexplained(ex, nominal, sigma)
-        self.arrays["d_final"] = exact + off
+        self.arrays["d_final"] = self._aligned(exact + off)
         self.timing["total_s"] = time.perf_counter() - t_start
         report["timing_s"] = self.timing
         return report
@@ -776,8 +863,10 @@ def _public(x: dict) -> dict:
     return {k: v for k, v in x.items() if not k.startswith("_")}
 
 
-def diagnose(record, model: dict, opts: Options | None = None):
-    """Run the whole diagnosis; returns (report dict, augmented model dict, Diagnosis object)."""
-    dg = Diagnosis(record, model, opts)
+def diagnose(record, model: dict, opts: Options | None = None, heldout=None):
+    """Run the whole diagnosis; returns (report dict, augmented model dict, Diagnosis object).
+
+    ``heldout``: a second recording held out whole (the first is then fitted whole)."""
+    dg = Diagnosis(record, model, opts, heldout)
     rep = dg.run()
     return rep, dg.augmented, dg

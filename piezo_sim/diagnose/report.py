@@ -102,7 +102,11 @@ def markdown(rep: dict, source: str, model: str) -> str:
     L.append("## Figures\n")
     L.append("![residual over time](residual.png)\n\n![residual spectrum](spectrum.png)\n\n![held-out fit](heldout.png)\n")
     s = rep["segments"]
-    L.append(f"Fitted on {s['fit_s'][0]:.3g}-{s['fit_s'][1]:.3g} s, tested on {s['heldout_s'][0]:.3g}-{s['heldout_s'][1]:.3g} s"
+    tested = (f"tested on the held-out file {s['heldout_file']} (after a {s['junction_s']:.3g} s junction"
+              + (f", its first {s['heldout_file_skipped_s']:.3g} s skipped" if s["heldout_file_skipped_s"] > 0 else "")
+              + ", its own sensor offset)") if "heldout_file" in s else \
+        f"tested on {s['heldout_s'][0]:.3g}-{s['heldout_s'][1]:.3g} s"
+    L.append(f"Fitted on {s['fit_s'][0]:.3g}-{s['fit_s'][1]:.3g} s, {tested}"
              + (f" (first {s['skipped_s']:.3g} s skipped: unknown initial hysteresis state)" if s["skipped_s"] > 0 else "")
              + f"; run time {rep['timing_s'].get('total_s', 0):.2f} s.\n")
     return "\n".join(L)
