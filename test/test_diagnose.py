@@ -277,3 +277,18 @@ def test_real_record_injected_drift_is_named(yan9a):
     assert "thermal_drift" in _found(rep)
     f = next(f for f in rep["findings"] if f["effect"] == "thermal_drift")
     assert abs(f["parameters"]["slope_um_per_s"]["value"] - 0.02) < 0.005
+
+
+def test_real_files_disagree_and_the_report_says_so(yan9a):
+    """Fitted on the test file, the identification file held out whole: what the test file asks for (gain
+    x1.25, width x0.58, a lag) makes the identification file worse than the nominal, and the report says so."""
+    from piezo_control.identification.data import Columns, load_record
+    model, test, _, _ = yan9a
+    train = load_record(REAL / "Model_Vi_Do.dat", Columns(input="1", output="5", sample_rate=200.0))
+    rep, _, _ = diagnose(test, model, heldout=train)
+    assert rep["segments"]["heldout_file"].endswith("Model_Vi_Do.dat")
+    u = rep["unexplained"]
+    # the nominal was identified on the held-out file: there it is within 10 % of its identification RMSE
+    assert abs(u["heldout_rmse_nominal_um"] - model["identification"]["mpi"]["rmse_um"]) < 0.1 * model["identification"]["mpi"]["rmse_um"]
+    assert rep["findings"] and rep["parameter_error"]["detected"]
+    assert u["augmented_worse_than_nominal_on_heldout"] and u["heldout_rmse_um"] > 1.1 * u["heldout_rmse_nominal_um"]

@@ -131,6 +131,11 @@ def summary(rep: dict, out: Path) -> str:
         p = pe["parameters"]
         L.append(f"  parameter_error: gain x{p['gain_factor']['value']:.4f}, width x{p['hysteresis_width_factor']['value']:.4f}, "
                  f"cubic x{p['cubic_factor']['value']:.4f}")
+    u = rep.get("unexplained") or {}
+    if u.get("augmented_worse_than_nominal_on_heldout"):
+        L.append(f"  warning: the augmented model is worse than the nominal on the held-out data "
+                 f"({u['heldout_rmse_um'] * 1e3:.4g} vs {u['heldout_rmse_nominal_um'] * 1e3:.4g} nm): the fitted and held-out "
+                 "data disagree (see report.md)")
     L.append(f"wrote {out}/report.json, report.md, figures, augmented.yaml ({rep['timing_s'].get('total_s', 0):.2f} s)")
     return "\n".join(L)
 

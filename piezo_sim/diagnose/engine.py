@@ -824,9 +824,15 @@ class Diagnosis:
         struct = max(0.0, ms - sigma**2)
         struct0 = max(0.0, ms0 - sigma**2)
         q, p = S.ljung_box(e, 20) if len(e) > 40 else (0.0, 1.0)
-        return {"heldout_rmse_um": math.sqrt(ms), "noise_floor_um": sigma, "structured_rms_um": math.sqrt(struct),
+        # each finding was tested against the model before it (with the nominal parameters refitted); the
+        # augmented model as a whole must also beat the untouched nominal on held-out data, or the fitted
+        # and the held-out data disagree (other operating conditions) and the report says so
+        worse = bool(final is not nominal and ms > ms0)
+        return {"heldout_rmse_um": math.sqrt(ms), "heldout_rmse_nominal_um": math.sqrt(ms0), "noise_floor_um": sigma,
+                "structured_rms_um": math.sqrt(struct),
                 "structured_fraction_of_nominal": (struct / struct0) if struct0 > 0 else 0.0,
-                "ljung_box_p": p, "white": bool(p >= self.opts.alpha)}
+                "ljung_box_p": p, "white": bool(p >= self.opts.alpha),
+                "augmented_worse_than_nominal_on_heldout": worse}
 
 
 def _params(f: Fit) -> dict:

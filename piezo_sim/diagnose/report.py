@@ -97,6 +97,13 @@ def markdown(rep: dict, source: str, model: str) -> str:
                  f"{_nm(u['structured_rms_um'])} above the noise ({100 * u['structured_fraction_of_nominal']:.0f} % of the "
                  f"nominal model's structured error); {'white' if u['white'] else 'not white'} "
                  f"(Ljung-Box p = {u['ljung_box_p']:.3g}).\n")
+        if u.get("augmented_worse_than_nominal_on_heldout"):
+            L.append(f"**Warning:** on the held-out data the augmented model ({_nm(u['heldout_rmse_um'])} rms) is worse than "
+                     f"the nominal model as it was ({_nm(u['heldout_rmse_nominal_um'])}).  Each finding improved on the "
+                     "model before it, but what the fitted part asks for (refitted nominal parameters above all) does "
+                     "not carry over: the fitted and the held-out data disagree, e.g. other amplitudes or operating "
+                     "conditions that the catalog does not describe.  Treat the findings as describing the fitted "
+                     "record only.\n")
     if rep.get("ambiguous"):
         L.append("Ambiguous groups: " + "; ".join(" / ".join(g) for g in rep["ambiguous"]) + ".\n")
     L.append("## Figures\n")
