@@ -129,6 +129,17 @@ def test_cli_outputs_and_augmented_model_loads(tmp_path, nominal, u):
     n = len(e)
     e = e - e[: n // 2].mean()
     assert abs(np.sqrt(np.mean(e[n // 2:] ** 2)) - rep["final"]["heldout_rmse_um"]) < 1e-6
+    # the plant node's own factory and piezo-sim predict take it as it is
+    from piezo_sim.cli import main as sim_main
+    from piezo_sim.plant_factory import make_plant
+    assert any(b.type_name == "time_delay" for b in make_plant({"model": str(out / "augmented.yaml"),
+                                                                 "sample_rate_hz": FS, "seed": 1}).blocks)
+    preds = []
+    for m in (model_path, out / "augmented.yaml"):
+        assert sim_main(["predict", str(m), str(tmp_path / "rec.csv"), "--out", str(tmp_path / "pred.csv")]) == 0
+        pr = np.genfromtxt(tmp_path / "pred.csv", delimiter=",", names=True)
+        preds.append(np.sqrt(np.mean((pr["d"] - pr["d_pred"]) ** 2)))
+    assert preds[1] < 0.5 * preds[0]
 
 
 def test_bag_recording_diagnosed_like_csv(tmp_path, nominal, u):
