@@ -488,9 +488,13 @@ class Diagnosis:
             out.append(Variant("asymmetric_saturation", [pu, pl, pk],
                                lambda v: {"type": "asymmetric_saturation", "upper_um": float(v[0]),
                                           "lower_um": float(v[1]), "knee_um": float(min(v[2], 0.5 * (v[0] - v[1])))},
-                               lambda v, xmin=xmin, xmax=xmax: (
-                                   (v[0] < xmax + 1.5 * v[2] or v[1] > xmin - 1.5 * v[2]) and v[0] - v[1] > 0.5 * (xmax - xmin),
-                                   "limits outside the operating range"),
+                               # a limit acts on the operating range while it is within a few knees of it
+                               # (at 8 knees the softplus bends the edge by 3e-4 knee): farther, it does nothing
+                               lambda v, xmin=xmin, xmax=xmax, pu=pu, pl=pl, pk=pk: (
+                                   ((v[0] < xmax + 8.0 * v[2] and ok_bounds(pu, v[0]))
+                                    or (v[1] > xmin - 8.0 * v[2] and ok_bounds(pl, v[1])))
+                                   and ok_bounds(pk, v[2]) and v[0] - v[1] > 0.5 * (xmax - xmin),
+                                   "limits outside the operating range, or at a bound"),
                                fixed={"_xrange": (xmin, xmax)}))
         if "electrostriction" in names:
             p = Param("coeff_per_um", "1/µm", 0.0, -0.05, 0.05, scale=1e-4)
@@ -687,7 +691,9 @@ class Diagnosis:
             amb = []
             for x in ok[1:]:
                 z = S.heldout_lr(x["_fit"].e_ho, best["_fit"].e_ho)
-                if z < S.chi2_threshold(o.alpha, 1):
+                # not told apart: the held-out data do not prefer the best significantly, or the fitted data
+                # prefer the other one strongly (BIC lower by > 10) -- the two sources of evidence disagree
+                if z < S.chi2_threshold(o.alpha, 1) or x["delta_bic"] < best["delta_bic"] - 10.0:
                     amb.append((x["effect"], z))
             best["ambiguous_with"] = [a for a, _ in amb]
             best["ambiguity_z"] = {a: z for a, z in amb}
