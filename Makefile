@@ -28,7 +28,7 @@ export PYTHONUNBUFFERED := 1
 # (share/ament_index/...), and piezo_control's data files are installed there too.
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 
-.PHONY: venv demo test bench clean distclean
+.PHONY: venv demo test bench bench-diagnose clean distclean
 
 venv: $(STAMP) $(DATA_STAMP)
 
@@ -60,8 +60,12 @@ bench: venv
 	$(VENV)/bin/piezo-bench graph
 	$(VENV)/bin/piezo-bench table3 --out runs/table3
 
+# the diagnosis proof on concealed effects (default grid, ~25 min on 2 cores)
+bench-diagnose: venv
+	$(VENV)/bin/piezo-bench diagnose --out runs/diagnose
+
 clean:
-	rm -rf build install log runs/demo runs/table3 .pytest_cache *.egg-info
+	rm -rf build install log runs/demo runs/table3 runs/diagnose .pytest_cache *.egg-info
 	find . -path ./$(VENV) -prune -o -name __pycache__ -type d -prune -exec rm -rf {} +
 
 distclean: clean
