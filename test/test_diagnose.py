@@ -263,6 +263,11 @@ def test_real_record_diagnosed(yan9a):
     assert group & {"time_delay", "sensor_lowpass", "amplifier_dynamics", "rate_dependent_hysteresis"}
     assert rep["final"]["heldout_rmse_um"] < rep["mismatch"]["nominal_rmse_heldout_um"]
     Plant(aug)                                   # the augmented model runs
+    # the report names the common lag of the group: about 10 ms (two samples beyond the one-sample convention)
+    from piezo_sim.diagnose.report import lag_of, markdown
+    if f["ambiguous_with"]:
+        assert 0.007 < lag_of(f) < 0.014, lag_of(f)
+        assert "a lag of about" in markdown(rep, "test", "model")
 
 
 @pytest.mark.parametrize("n", [2, 3])

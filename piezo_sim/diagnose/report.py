@@ -60,7 +60,13 @@ def markdown(rep: dict, source: str, model: str) -> str:
                      f"paired z = {ev['heldout_z']:.3g}).")
             if f["ambiguous_with"]:
                 L.append(f"   **Ambiguous:** the data cannot tell it apart from {', '.join(f['ambiguous_with'])} "
-                         "(held-out errors not significantly different); the model file keeps the best one.")
+                         "(held-out errors not significantly different, or the fitted and the held-out data prefer "
+                         "different ones); the model file keeps the best one.")
+                tau = lag_of(f)
+                if tau is not None and set([f["effect"], *f["ambiguous_with"]]) <= LAG_FAMILY:
+                    L.append(f"   All of these are a lag of about {tau * 1e3:.3g} ms at the frequencies this record "
+                             "excites; to first order in the lag they change the output alike (−τ·dd/dt), so only a "
+                             f"record with content near 1/(2πτ) ≈ {1 / (2 * math.pi * tau):.3g} Hz can tell them apart.")
             ps = ", ".join(f"{k} = {v['value']:.4g} {v['unit']}".strip() for k, v in f["parameters"].items()
                            if not isinstance(v["value"], (list, tuple)))
             L.append(f"   Parameters: {ps}.\n")
@@ -117,6 +123,29 @@ def markdown(rep: dict, source: str, model: str) -> str:
              + (f" (first {s['skipped_s']:.3g} s skipped: unknown initial hysteresis state)" if s["skipped_s"] > 0 else "")
              + f"; run time {rep['timing_s'].get('total_s', 0):.2f} s.\n")
     return "\n".join(L)
+
+
+LAG_FAMILY = {"time_delay", "sensor_lowpass", "amplifier_dynamics", "rate_dependent_hysteresis"}
+
+
+def lag_of(f: dict):
+    """The first-order lag [s] of a lag-type finding (delay; 1/(2π fc) per order-1 section; 2ζ/ωn; w β)."""
+    p = {k: v["value"] for k, v in f["parameters"].items()}
+    e = f["effect"]
+    try:
+        if e == "time_delay":
+            return float(p["delay_s"])
+        if e == "sensor_lowpass":
+            n = int(p.get("order", 1))
+            # Butterworth of order n: the lag at low frequency is sum(1/|pole|) ... = 1/(wc sin(pi/2n))
+            return 1.0 / (2 * math.pi * float(p["cutoff_hz"]) * math.sin(math.pi / (2 * n)))
+        if e == "amplifier_dynamics":
+            return 2 * float(p["damping"]) / (2 * math.pi * float(p["natural_freq_hz"]))
+        if e == "rate_dependent_hysteresis":
+            return float(p["weight"]) * float(p["rate_coeff_s"])
+    except (KeyError, ValueError, ZeroDivisionError):
+        return None
+    return None
 
 
 def figures(dg, rep: dict, outdir: Path):
