@@ -137,7 +137,7 @@ def lag_of(f: dict):
             return float(p["delay_s"])
         if e == "sensor_lowpass":
             n = int(p.get("order", 1))
-            # Butterworth of order n: the lag at low frequency is sum(1/|pole|) ... = 1/(wc sin(pi/2n))
+            # Butterworth of order n: the low-frequency lag (group delay at DC) is 1/(wc sin(pi/2n))
             return 1.0 / (2 * math.pi * float(p["cutoff_hz"]) * math.sin(math.pi / (2 * n)))
         if e == "amplifier_dynamics":
             return 2 * float(p["damping"]) / (2 * math.pi * float(p["natural_freq_hz"]))
@@ -159,8 +159,14 @@ def figures(dg, rep: dict, outdir: Path):
     ev = A["ev"]
     fs = dg.fs
     sigma = A["sigma"]
-    r0 = A["d"] - A["d_nom"]
-    r1 = A["d"] - A.get("d_final", A["d_nom"])
+    # held-out rows that do not count (a held-out file's junction and warm-up): gaps in the plots, zeros
+    # in the spectra
+    counted = np.ones(len(t), dtype=bool)
+    counted[A["ho"]] = getattr(dg, "ho_valid", True)
+    r0w = np.where(counted, A["d"] - A["d_nom"], 0.0)
+    r1w = np.where(counted, A["d"] - A.get("d_final", A["d_nom"]), 0.0)
+    r0 = np.where(counted, r0w, np.nan)
+    r1 = np.where(counted, r1w, np.nan)
     fig, ax = plt.subplots(figsize=(10, 3.6))
     ax.plot(t[ev], r0[ev] * 1e3, lw=0.5, color="tab:red", label="residual, nominal model")
     if "d_final" in A:
@@ -180,10 +186,10 @@ def figures(dg, rep: dict, outdir: Path):
 
     fig, ax = plt.subplots(figsize=(8, 3.6))
     nper = int(min(4096, max(64, (ev.stop - ev.start) // 8)))
-    f, P0 = signal.welch(r0[ev] - r0[ev].mean(), fs=fs, nperseg=nper)
+    f, P0 = signal.welch(r0w[ev] - r0w[ev].mean(), fs=fs, nperseg=nper)
     ax.loglog(f[1:], P0[1:], lw=0.7, color="tab:red", label="nominal model")
     if "d_final" in A:
-        _, P1 = signal.welch(r1[ev] - r1[ev].mean(), fs=fs, nperseg=nper)
+        _, P1 = signal.welch(r1w[ev] - r1w[ev].mean(), fs=fs, nperseg=nper)
         ax.loglog(f[1:], P1[1:], lw=0.7, color="tab:blue", label="augmented model")
     ax.axhline(sigma**2 * 2 / fs, color="k", ls="--", lw=0.7, label="noise floor")
     for b in rep["mismatch"]["frequency_bands"]:
