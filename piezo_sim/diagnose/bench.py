@@ -251,7 +251,7 @@ def main(a) -> int:
     out = summarise(res, l50, effects)
     if not a.no_timing:
         out["timing_25k_10s"] = timing_25k(10.0)
-        out["bars"] = bars(out)
+    out["bars"] = bars(out)
     out["total_s"] = time.perf_counter() - t_all
     out["config"] = {"fs_hz": FS, "duration_s": DURATION, "noise_um": NOISE, "sweep_db": sweep_db, "sweep_seeds": n_sweep,
                      "test_seeds": n_test, "null_seeds": n_null, "quick": quick}
@@ -346,7 +346,6 @@ def summarise(res, l50, effects) -> dict:
             "median_model_error_reduction_true_findings_pct": float(np.median(red_me)) if red_me else float("nan"),
             "median_model_error_reduction_any_finding_pct": float(np.median(red_me_all)) if red_me_all else float("nan"),
             "masked_and_pairs": masked, "median_case_time_s": float(np.median(times)), "cases": len(res)}
-    out["bars"] = bars(out)
     return out
 
 

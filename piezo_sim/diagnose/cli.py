@@ -82,9 +82,7 @@ def run(a) -> int:
                                 "(check --sample-rate / the time column, or pass --any-rate)")
         held = None
         if a.heldout:
-            held = load_record(a.heldout, cols)
-            if abs(held.fs - rec.fs) > 0.01 * rec.fs:
-                raise DiagnoseError(f"{a.heldout}: sampled at {held.fs:g} Hz but {a.data} at {rec.fs:g} Hz")
+            held = load_record(a.heldout, cols)           # its rate is checked by the diagnosis
         opts = Options(alpha=a.alpha, heldout_fraction=a.heldout_fraction, skip_s=a.skip, max_effects=a.max_effects,
                        effects=effects)
         rep, aug, dg = diagnose(rec, model, opts, heldout=held)

@@ -178,16 +178,14 @@ class Diagnosis:
         if n < self.opts.min_samples:
             raise DiagnoseError(f"{record.source}: {n} samples; the diagnosis needs at least {self.opts.min_samples} "
                                 f"(a fitted and a held-out part)")
-        p = self.chain.plant
-        span_in = np.clip(self.u, p.u_min, p.u_max)
-        if np.ptp(span_in) <= 1e-9 * max(1.0, float(np.max(np.abs(self.u)))):
-            raise DiagnoseError(f"{record.source}: the input never moves within the model's input range "
-                                f"({p.u_min:g}..{p.u_max:g} V): nothing to compare")
+        self._check_moves(self.u, f"{record.source}: the input")
         self.k0 = self._skip()
         if n - self.k0 < self.opts.min_samples:
             raise DiagnoseError(f"{record.source}: only {n - self.k0} samples after the warm-up; need {self.opts.min_samples}")
-        self.ho_offset_free = False
         self.junction = 0
+        # the input pieces each simulated from the model's initial state: the record, and a held-out file
+        # (the same array objects every call: the chain caches the lead filter's output per array)
+        self._u_pieces = (self.u,)
         if heldout is None:
             m = self.k0 + int(round((1 - self.opts.heldout_fraction) * (n - self.k0)))
             valid = np.ones(n - m, dtype=bool)
@@ -210,9 +208,7 @@ class Diagnosis:
                                 "file must have the same rate")
         u2 = np.asarray(rec.u, dtype=float)
         d2 = np.asarray(rec.d, dtype=float)
-        p = self.chain.plant
-        if np.ptp(np.clip(u2, p.u_min, p.u_max)) <= 1e-9 * max(1.0, float(np.max(np.abs(u2)))):
-            raise DiagnoseError(f"{rec.source}: the held-out input never moves within the model's input range")
+        self._check_moves(u2, f"{rec.source}: the held-out input")
         m = len(self.u)
         nj = max(20, int(round(0.05 * fs)))
         uj = np.linspace(self.u[-1], u2[0], nj + 2)[1:-1]
@@ -222,16 +218,22 @@ class Diagnosis:
         if int(valid.sum()) < self.opts.min_samples // 2:
             raise DiagnoseError(f"{rec.source}: only {int(valid.sum())} held-out samples after its warm-up; "
                                 f"need {self.opts.min_samples // 2}")
+        self._u_pieces = (self.u, u2)
         self.u = np.concatenate([self.u, uj, u2])
         self.d = np.concatenate([self.d, dj, d2])
-        self.ho_offset_free = True
         self.junction = nj
         self.k0_heldout = k2
         return m, len(self.u), valid
 
+    def _check_moves(self, u, what):
+        p = self.chain.plant
+        if np.ptp(np.clip(u, p.u_min, p.u_max)) <= 1e-9 * max(1.0, float(np.max(np.abs(u)))):
+            raise DiagnoseError(f"{what} never moves within the model's input range "
+                                f"({p.u_min:g}..{p.u_max:g} V): nothing to compare")
+
     def _aligned(self, d_model) -> np.ndarray:
         """A model output for the figures: on a held-out file, shifted by that file's own offset."""
-        if not self.ho_offset_free:
+        if self.heldout_rec is None:
             return d_model
         out = d_model.copy()
         e = (self.d - d_model)[self.ho_idx][self.ho_valid]
@@ -241,7 +243,7 @@ class Diagnosis:
     def ho_rows(self, e_full) -> np.ndarray:
         """The held-out residual: the held-out rows that count, less their own offset for a held-out file."""
         e = e_full[self.ho_idx][self.ho_valid]
-        return e - e.mean() if self.ho_offset_free and e.size else e
+        return e - e.mean() if self.heldout_rec is not None and e.size else e
 
     def heldout_padded(self, e_ho) -> np.ndarray:
         """A held-out residual back on every held-out row (zeros where the rows do not count)."""
@@ -278,24 +280,15 @@ class Diagnosis:
         if key not in self._Hcache:
             if len(self._Hcache) > 4:
                 self._Hcache.clear()
-            self._Hcache[key] = tuple(self.chain.base_operators(u, veff) for u in self._pieces())
+            self._Hcache[key] = tuple(self.chain.base_operators(u, veff) for u in self._u_pieces)
         return self._Hcache[key]
-
-    def _pieces(self):
-        """The input pieces simulated each from the model's initial state: the record, and a held-out file."""
-        if not self.ho_offset_free:
-            return (self.u,)
-        if getattr(self, "_u_pieces", None) is None:
-            # the same array objects every call (the chain caches the lead filter's output per array)
-            self._u_pieces = (self.u[:self.ho_idx.start].copy(), self.u[self.ho_idx.start + self.junction:].copy())
-        return self._u_pieces
 
     def _sim(self, theta, effects, n=None, voltage_changes=False, chain=None):
         """The model's output for the input; a held-out file is simulated from rest, as its own run (the
         junction rows, never compared, are interpolated)."""
         chain = chain or self.chain
         Hs = None if (voltage_changes or chain is not self.chain) else self._H_for(effects)
-        pieces = self._pieces()
+        pieces = self._u_pieces
         if len(pieces) == 1:
             return chain.simulate(self.u, theta, effects, n=n, H=Hs[0] if Hs else None)
         u1, u2 = pieces

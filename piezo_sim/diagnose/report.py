@@ -162,7 +162,7 @@ def figures(dg, rep: dict, outdir: Path):
     # held-out rows that do not count (a held-out file's junction and warm-up): gaps in the plots, zeros
     # in the spectra
     counted = np.ones(len(t), dtype=bool)
-    counted[A["ho"]] = getattr(dg, "ho_valid", True)
+    counted[A["ho"]] = dg.ho_valid
     r0w = np.where(counted, A["d"] - A["d_nom"], 0.0)
     r1w = np.where(counted, A["d"] - A.get("d_final", A["d_nom"]), 0.0)
     r0 = np.where(counted, r0w, np.nan)
