@@ -73,6 +73,8 @@ def main(argv=None) -> int:
     table3_arguments(sub.add_parser("table3", help="seed 000 Tables 3-5 on the simulated stage (offline engine)"))
     from piezo_sim.diagnose.bench import add_arguments as diagnose_arguments
     diagnose_arguments(sub.add_parser("diagnose", help="piezo-diagnose on concealed effects (confusion matrix, FP rates)"))
+    from piezo_sim.diagnose.realdata import add_arguments as real_arguments
+    real_arguments(sub.add_parser("diagnose-real", help="piezo-diagnose on the real PICMA record, with injected effects"))
     a = ap.parse_args(argv)
     if a.what == "table3":
         from .table3 import main as table3_main
@@ -80,6 +82,9 @@ def main(argv=None) -> int:
     if a.what == "diagnose":
         from piezo_sim.diagnose.bench import main as diagnose_main
         return diagnose_main(a)
+    if a.what == "diagnose-real":
+        from piezo_sim.diagnose.realdata import main as real_main
+        return real_main(a)
     costs = core_costs()
     print("per-sample compute of each core (µs), by feedback mode:")
     print(f"  {'mode':12s} {'trajectory':>10s} {'feedforward':>11s} {'feedback':>9s} {'plant':>7s}")

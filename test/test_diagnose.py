@@ -1,5 +1,4 @@
 """piezo-diagnose: the engine on concealed effects, the command line, bad input, and real data (yan9a)."""
-import copy
 import json
 from pathlib import Path
 
@@ -7,10 +6,10 @@ import numpy as np
 import pytest
 
 from piezo_control.modelfile import load_model
-from piezo_sim.blocks import build_block
 from piezo_sim.diagnose.chain import Chain, noiseless
 from piezo_sim.diagnose.cli import main as diagnose_main
 from piezo_sim.diagnose.engine import Options, diagnose
+from piezo_sim.diagnose.realdata import inject_block, inject_delay, load as load_real
 from piezo_sim.diagnose.synth import record, two_part
 from piezo_sim.plant import Plant
 
@@ -240,14 +239,14 @@ def test_bad_inputs(tmp_path, capsys, nominal):
 # --- real data: yan9a's PICMA P-885 stack (see test/data/yan9a_picma_P885_stack/SOURCE.txt) -----------
 
 @pytest.fixture(scope="module")
-def yan9a():
-    from piezo_control.identification.data import Columns, load_record
-    from piezo_control.identification.pipeline import Options as IdOptions, identify
-    cols = Columns(input="1", output="5", sample_rate=200.0)
-    train = load_record(REAL / "Model_Vi_Do.dat", cols)
-    test = load_record(REAL / "Test_Vi_Do_Di.dat", cols)
-    model, _ = identify([train], IdOptions(structure="mpi"))
-    model["sample_rate_hz"] = 200.0
+def yan9a_files():
+    """(the model identified on Model_Vi_Do.dat, the test record, the identification record)."""
+    return load_real(REAL)
+
+
+@pytest.fixture(scope="module")
+def yan9a(yan9a_files):
+    model, test, _ = yan9a_files
     rep, aug, _ = diagnose(test, model)
     return model, test, rep, aug
 
@@ -275,9 +274,7 @@ def test_real_record_injected_delay_is_named(yan9a, n):
     """A delay of n samples added to the measured displacement, on top of what the real record already
     shows (diagnosed against the model augmented from the untouched record): real noise, real hysteresis."""
     model, test, rep0, aug = yan9a
-    r = copy.deepcopy(test)
-    r.d = np.concatenate([np.full(n, test.d[0]), test.d[:-n]])
-    rep, _, _ = diagnose(r, aug)
+    rep, _, _ = diagnose(inject_delay(test, n), aug)
     f = rep["findings"][0]
     names = {f["effect"], *f["ambiguous_with"]}
     assert "time_delay" in names, (f["effect"], f["ambiguous_with"])
@@ -287,20 +284,16 @@ def test_real_record_injected_delay_is_named(yan9a, n):
 
 def test_real_record_injected_drift_is_named(yan9a):
     model, test, rep0, aug = yan9a
-    r = copy.deepcopy(test)
-    r.d = r.d + build_block({"type": "thermal_drift", "slope_um_per_s": 0.02}, 200.0).run(np.zeros(len(r.d)))
-    rep, _, _ = diagnose(r, aug)
+    rep, _, _ = diagnose(inject_block(test, {"type": "thermal_drift", "slope_um_per_s": 0.02}, on_displacement=False), aug)
     assert "thermal_drift" in _found(rep)
     f = next(f for f in rep["findings"] if f["effect"] == "thermal_drift")
     assert abs(f["parameters"]["slope_um_per_s"]["value"] - 0.02) < 0.005
 
 
-def test_real_files_disagree_and_the_report_says_so(yan9a):
+def test_real_files_disagree_and_the_report_says_so(yan9a, yan9a_files):
     """Fitted on the test file, the identification file held out whole: what the test file asks for (gain
     x1.25, width x0.58, a lag) makes the identification file worse than the nominal, and the report says so."""
-    from piezo_control.identification.data import Columns, load_record
-    model, test, _, _ = yan9a
-    train = load_record(REAL / "Model_Vi_Do.dat", Columns(input="1", output="5", sample_rate=200.0))
+    model, test, train = yan9a_files
     rep, _, _ = diagnose(test, model, heldout=train)
     assert rep["segments"]["heldout_file"].endswith("Model_Vi_Do.dat")
     u = rep["unexplained"]
