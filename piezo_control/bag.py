@@ -241,6 +241,36 @@ class _ArrayMessageIndex(MessageIndex):
         stream.finish_record()
 
 
+class _ToOs:
+    """The output stream handed to mcap's Writer: every write goes straight to the OS.
+
+    The Writer buffers a chunk in memory and writes it with its message indexes when it is
+    finished (and every other record whole), so with no Python-level file buffer in between the
+    file always ends at the last chunk written: a SIGKILL loses only the chunk being built (a
+    write the kernel was in the middle of at most leaves one truncated record, which
+    recover_bag drops).  No fsync here -- only at close.
+    """
+
+    __slots__ = ("raw",)
+
+    def __init__(self, raw):
+        self.raw = raw  # an unbuffered FileIO
+
+    def write(self, data) -> int:
+        view = memoryview(data).cast("B")
+        total = len(view)
+        while len(view):
+            n = self.raw.write(view)  # a regular file takes it all; loop on a short write anyway
+            view = view[n:]
+        return total
+
+    def tell(self) -> int:
+        return self.raw.tell()
+
+    def flush(self):
+        pass
+
+
 class _McapWriter(Writer):
     """mcap's Writer plus a bulk path for fixed-size records.
 
@@ -291,6 +321,14 @@ class _McapWriter(Writer):
             stats.channel_message_counts[channel_id] += len(block)
             finalize()
 
+    def flush_chunk(self):
+        """Finish the chunk being built (if it holds a message) and write it out."""
+        flush = getattr(Writer, "flush", None)  # mcap >= 1.2
+        if flush is not None:
+            flush(self)
+        else:
+            self._Writer__finalize_chunk()
+
 
 @dataclass
 class _Topic:
@@ -312,6 +350,11 @@ class BagWriter:
     handler: it finishes a complete bag from everything written so far.  If the handler
     interrupted a write of this writer, the close completes as soon as that write returns.
     With ``overwrite=True`` an existing BAGDIR is replaced at close(), not before.
+
+    Every finished chunk is handed to the OS as it is written (no fsync until close), and flush()
+    finishes the chunk being built, so a writer killed outright (SIGKILL, power kept) leaves a
+    ``BAGDIR.partial/`` that recover_bag() / ``piezo-recover`` turn into a bag holding everything
+    up to the last chunk written.
     """
 
     def __init__(self, bagdir, *, overwrite: bool = False, chunk_size: int = 1024 * 1024):
@@ -334,6 +377,7 @@ class BagWriter:
         self._mcap_name = f"{final.name}_0.mcap"
         self._topics: dict[str, _Topic] = {}
         self._schemas: dict[str, int] = {}
+        self._custom: dict[str, str] = {}
         self._count = 0
         self._t_min: int | None = None
         self._t_max: int | None = None
@@ -345,8 +389,9 @@ class BagWriter:
         self._file = None
         try:
             partial.mkdir(parents=True)
-            self._file = open(partial / self._mcap_name, "wb")
-            self._mcap = _McapWriter(self._file, chunk_size=chunk_size,
+            # Unbuffered: see _ToOs.
+            self._file = open(partial / self._mcap_name, "wb", buffering=0)
+            self._mcap = _McapWriter(_ToOs(self._file), chunk_size=chunk_size,
                                      compression=CompressionType.ZSTD, index_types=IndexType.ALL)
             self._mcap.start(profile="ros2", library=f"piezo_control.bag; {LIBRARY_IDENTIFIER}")
         except OSError as exc:
@@ -461,6 +506,45 @@ class BagWriter:
             t.count += n
             self._note_times(n, int(times.min()), int(times.max()))
 
+    def flush(self):
+        """Write the chunk being built (if it holds a message) to the file, without fsync.
+
+        Afterwards a SIGKILL loses nothing written before the call.  Each call ends a chunk, so
+        call it about once a second, not per message (a chunk costs ~100 bytes of index and
+        compresses worse when small).  A no-op on a closed writer, and when it interrupts one of
+        this writer's own writes (a signal handler): the chunk is half built then.
+        """
+        with self._lock:
+            if self._closed or self._busy:
+                return
+            with self._op():
+                try:
+                    self._mcap.flush_chunk()
+                except OSError as exc:
+                    raise BagError(f"{self.path}: cannot write bag: {_one_line(exc)}") from None
+
+    def set_custom_data(self, key: str, value: str):
+        """Set ``key: value`` in metadata.yaml's ``custom_data`` (rosbag2's str -> str map).
+
+        Written at close(); may be called any time before, including from a signal handler just
+        before close().  Setting a key again replaces its value.
+        """
+        if not isinstance(key, str) or not key:
+            raise BagError(f"{self.path}: custom_data key must be a non-empty string, got {key!r}")
+        if not isinstance(value, str):
+            raise BagError(f"{self.path}: custom_data[{key!r}] must be a string, got "
+                           f"{type(value).__name__} (serialise it, e.g. with json.dumps)")
+        with self._lock:
+            if self._closed:
+                raise BagError(f"{self.path}: bag writer is closed")
+            self._custom[key] = value
+
+    @property
+    def custom_data(self) -> dict[str, str]:
+        """A copy of the custom_data set so far."""
+        with self._lock:
+            return dict(self._custom)
+
     # -- finishing ------------------------------------------------------------------------------
     def close(self):
         """Finish the MCAP, write metadata.yaml and move the bag into place.  Idempotent."""
@@ -535,7 +619,7 @@ class BagWriter:
                 "duration": {"nanoseconds": duration},
                 "message_count": self._count,
             }],
-            "custom_data": {},
+            "custom_data": dict(self._custom),
             "ros_distro": ROS_DISTRO,
         }
 
