@@ -18,6 +18,7 @@ CONSOLE_SCRIPTS = [
     'piezo-analyze = piezo_control.analysis.cli:main',
     'piezo-replay = piezo_control.replay:main',
     'piezo-diagnose = piezo_sim.diagnose.cli:main',
+    'piezo-recover = piezo_control.recover:main',
 ]
 
 setup(

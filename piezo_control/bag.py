@@ -13,7 +13,7 @@ import shutil
 import struct
 import threading
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from typing import Iterable
@@ -23,12 +23,14 @@ import yaml
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import MessageIndex
+from mcap.data_stream import RecordBuilder
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
 __all__ = [
     "FLOAT64", "PARAMETER_EVENT", "CLOCK", "STRING", "MESSAGE_DEFINITIONS", "BagError", "BagWriter",
     "Series", "encode_float64", "decode_float64", "qos_yaml", "parameter_event_cdr", "read_bag",
-    "read_bag_rosbags", "read_parameter_events", "bag_info",
+    "read_bag_rosbags", "read_parameter_events", "bag_info", "recover_bag", "default_recovery_dir",
+    "describe_damage",
 ]
 
 FLOAT64 = "std_msgs/msg/Float64"
@@ -651,28 +653,7 @@ class BagWriter:
             raise BagError(f"{self.path}: cannot finish bag: {_one_line(exc)}") from None
 
     def _move_into_place(self):
-        final = self.path
-        if final.exists():
-            if any(final.iterdir()):
-                if not self.overwrite:
-                    raise OSError(f"{final} was filled by someone else while writing")
-                old = final.with_name(f"{final.name}.old-{os.getpid()}")
-                os.rename(final, old)
-                os.rename(self._partial, final)
-                _remove(old)
-            else:
-                os.rmdir(final)
-                os.rename(self._partial, final)
-        else:
-            os.rename(self._partial, final)
-        try:  # make the rename durable
-            fd = os.open(final.parent, os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-        except OSError:
-            pass
+        _move_dir_into_place(self._partial, self.path, self.overwrite)
 
     def _discard(self):
         if self._file is not None:
@@ -714,6 +695,32 @@ class _Operation:
         return False
 
 
+def _move_dir_into_place(src: Path, final: Path, overwrite: bool):
+    """Rename the finished directory ``src`` to ``final`` (replacing a non-empty one only with
+    ``overwrite``) and make the rename durable."""
+    if final.exists():
+        if any(final.iterdir()):
+            if not overwrite:
+                raise OSError(f"{final} was filled by someone else while writing")
+            old = final.with_name(f"{final.name}.old-{os.getpid()}")
+            os.rename(final, old)
+            os.rename(src, final)
+            _remove(old)
+        else:
+            os.rmdir(final)
+            os.rename(src, final)
+    else:
+        os.rename(src, final)
+    try:  # make the rename durable
+        fd = os.open(final.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError:
+        pass
+
+
 def _remove(path: Path):
     shutil.rmtree(path, ignore_errors=True)
     if path.exists() and not path.is_dir():
@@ -746,7 +753,8 @@ def _locate(path) -> _Bag:
     p = Path(path).expanduser()
     if not p.exists():
         partial = p.with_name(p.name + ".partial")
-        hint = f" (but {partial.name} exists: the writer did not finish)" if partial.exists() else ""
+        hint = (f" (but {partial.name} exists: the writer did not finish; piezo-recover {partial} "
+                "writes a bag of its complete part)") if partial.exists() else ""
         raise BagError(f"{p}: no such bag{hint}")
     if p.is_file():
         return _Bag(p, [p], None)
@@ -806,8 +814,8 @@ class _Mcap:
                 footer_op, end_magic = tail[:1], tail[-len(_MAGIC):]
             if footer_op != bytes([Opcode.FOOTER]) or end_magic != _MAGIC:
                 # A writer that died (or a copy cut short) leaves no footer; refuse rather than
-                # silently return the part that happens to be readable.
-                raise BagError(f"{path}: truncated or corrupt MCAP (no footer at end of file)")
+                # silently return the part that happens to be readable, and say where it ends.
+                raise BagError(self._damaged("no footer at end of file"))
             self.f.seek(0)  # SeekingReader starts by reading the magic at the current position
             self.reader = SeekingReader(self.f, validate_crcs=True)
             self.summary = self.reader.get_summary()
@@ -815,13 +823,20 @@ class _Mcap:
             self.f.close()
             raise
         except Exception as exc:  # mcap raises McapError, struct.error, ValueError, ... on garbage
+            msg = self._damaged(_one_line(exc))
             self.f.close()
-            raise BagError(f"{path}: truncated or corrupt MCAP ({_one_line(exc)})") from None
+            raise BagError(msg) from None
         if self.summary is not None:
             self.channels = dict(self.summary.channels)
             self.schemas = dict(self.summary.schemas)
         else:
             self.channels, self.schemas = self._scan_channels()
+
+    def _damaged(self, what: str) -> str:
+        """The one-line error for a damaged file: ``what`` failed, where the data section is first
+        damaged (found by scanning it) and what piezo-recover would keep."""
+        where = _locate_damage(self.path)
+        return f"{self.path}: truncated or corrupt MCAP ({what}{'; ' + where if where else ''})"
 
     def _scan_channels(self):
         # No summary section: channels only appear in the data section.
@@ -832,7 +847,7 @@ class _Mcap:
                 if schema is not None:
                     schemas.setdefault(schema.id, schema)
         except Exception as exc:
-            raise BagError(f"{self.path}: truncated or corrupt MCAP ({_one_line(exc)})") from None
+            raise BagError(self._damaged(_one_line(exc))) from None
         return channels, schemas
 
     def topic_types(self) -> dict[str, str]:
@@ -860,14 +875,15 @@ class _Mcap:
         try:
             if s is None or not s.chunk_indexes:
                 return self._read_float64_slow(cids)
-            for ci in sorted(s.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            chunks = sorted(s.chunk_indexes, key=lambda c: c.chunk_start_offset)
+            for k, ci in enumerate(chunks):
                 if ci.message_index_offsets:
                     wanted = [c for c in cids if c in ci.message_index_offsets]
                 else:
                     wanted = list(cids)
                 if not wanted:
                     continue
-                buf = self._chunk_records(ci)
+                buf = self._chunk_records(ci, k, len(chunks))
                 offsets = self._offsets(ci, wanted, buf)
                 for cid in wanted:
                     if len(offsets.get(cid, ())):
@@ -875,15 +891,15 @@ class _Mcap:
         except BagError:
             raise
         except Exception as exc:
-            raise BagError(f"{self.path}: truncated or corrupt MCAP ({_one_line(exc)})") from None
+            raise BagError(self._damaged(_one_line(exc))) from None
         out = {}
         for cid, topic in cids.items():
             t = np.concatenate([p[0] for p in parts[cid]]) if parts[cid] else np.empty(0, np.int64)
             v = np.concatenate([p[1] for p in parts[cid]]) if parts[cid] else np.empty(0, np.float64)
             expected = s.statistics.channel_message_counts.get(cid) if s.statistics else None
             if expected is not None and expected != len(t):
-                raise BagError(f"{self.path}: truncated or corrupt MCAP ({topic}: {len(t)} messages "
-                               f"found, statistics say {expected})")
+                raise BagError(self._damaged(f"{topic}: {len(t)} messages found, statistics say "
+                                             f"{expected}"))
             out.setdefault(topic, []).append((t, v))
         return {k: _merge(v) for k, v in out.items()}
 
@@ -901,11 +917,12 @@ class _Mcap:
             out.setdefault(cids[cid], []).append((np.array(t, np.int64), np.array(v, np.float64)))
         return {k: _merge(v) for k, v in out.items()}
 
-    def _chunk_records(self, ci) -> np.ndarray:
+    def _chunk_records(self, ci, k: int = 0, n: int = 0) -> np.ndarray:
+        where = f"chunk {k} of {n} at byte {ci.chunk_start_offset}"
         self.f.seek(ci.chunk_start_offset)
         raw = self.f.read(ci.chunk_length)
         if len(raw) != ci.chunk_length or raw[0] != Opcode.CHUNK:
-            raise BagError(f"{self.path}: truncated or corrupt MCAP (chunk at {ci.chunk_start_offset})")
+            raise BagError(self._damaged(f"{where} is not a chunk record"))
         pos = 9 + 8 + 8  # opcode, length, message start/end time
         usize, crc = struct.unpack_from("<QI", raw, pos)
         pos += 12
@@ -925,8 +942,7 @@ class _Mcap:
         else:
             raise BagError(f"{self.path}: unsupported chunk compression {compression!r}")
         if len(plain) != usize or (crc and zlib.crc32(plain) != crc):
-            raise BagError(f"{self.path}: truncated or corrupt MCAP (chunk at "
-                           f"{ci.chunk_start_offset} fails its size/CRC check)")
+            raise BagError(self._damaged(f"{where} fails its size/CRC check"))
         return np.frombuffer(plain, dtype=np.uint8)
 
     def _offsets(self, ci, cids, buf) -> dict[int, np.ndarray]:
@@ -1204,3 +1220,635 @@ def _qos_list(qos) -> list:
     except yaml.YAMLError:
         return []
     return q if isinstance(q, list) else []
+
+
+# ---------------------------------------------------------------------------------------------
+# Recovery: the complete part of an MCAP file whose writer died
+# ---------------------------------------------------------------------------------------------
+#
+# A killed BagWriter leaves BAGDIR.partial/BAGDIR_0.mcap: magic, header, then chunks (each with
+# the schema and channel records registered since the previous chunk in front of its messages)
+# and their message index records, ending wherever the process stopped -- no data end record,
+# summary or footer, perhaps a cut record, perhaps zero bytes or garbage after it.  The scan
+# below walks the records from the start by their opcode/length framing, checks every chunk
+# (length inside the file, decompresses to its stated size, CRC) and every record inside it,
+# and stops at the first record that fails.  recover_bag() copies the good chunks byte for byte
+# into a new file, with fresh message indexes, summary and footer, and rebuilds metadata.yaml.
+
+_OP_NAMES = {int(op): op.name.lower().replace("_", " ") for op in Opcode}
+_MAX_CHUNK_BYTES = 1 << 32  # a chunk header claiming more than 4 GiB uncompressed is garbage
+_RECOVERY_KEY = "piezo.recovery"
+
+
+class _Damage(Exception):
+    """A record fails its checks; the message says how."""
+
+
+@dataclass
+class _ScannedChunk:
+    offset: int             # of the chunk record in the source file
+    length: int             # the whole record: opcode, length and body
+    start_time: int
+    end_time: int
+    compression: str
+    compressed_size: int
+    uncompressed_size: int
+    index: dict             # channel id -> (n, 2) uint64 array of (log time, offset in the chunk)
+
+
+@dataclass
+class _Scan:
+    path: Path
+    size: int
+    profile: str = ""
+    library: str = ""
+    schemas: dict = field(default_factory=dict)   # id -> mcap.records.Schema
+    channels: dict = field(default_factory=dict)  # id -> mcap.records.Channel
+    chunks: int = 0
+    counts: dict = field(default_factory=dict)    # channel id -> messages in the good chunks
+    t_min: int | None = None
+    t_max: int | None = None
+    metadata: list = field(default_factory=list)  # mcap.records.Metadata in the data section
+    attachments: int = 0    # attachment records seen (not carried over)
+    good_end: int = 8       # every byte before this offset is sound
+    complete: bool = False  # the data section ends with its data end record
+    damage: dict | None = None  # {"offset", "chunk", "record", "reason"}
+
+    @property
+    def messages(self) -> int:
+        return sum(self.counts.values())
+
+
+def _get_str(buf, pos: int, end: int) -> tuple[str, int]:
+    if pos + 4 > end:
+        raise _Damage("a string field runs past its record")
+    (n,) = struct.unpack_from("<I", buf, pos)
+    pos += 4
+    if pos + n > end:
+        raise _Damage("a string field runs past its record")
+    try:
+        return bytes(buf[pos:pos + n]).decode(), pos + n
+    except UnicodeDecodeError:
+        raise _Damage("a string field is not UTF-8") from None
+
+
+def _get_map(buf, pos: int, end: int) -> tuple[dict, int]:
+    if pos + 4 > end:
+        raise _Damage("a map field runs past its record")
+    (n,) = struct.unpack_from("<I", buf, pos)
+    pos += 4
+    stop = pos + n
+    if stop > end:
+        raise _Damage("a map field runs past its record")
+    out = {}
+    while pos < stop:
+        k, pos = _get_str(buf, pos, stop)
+        v, pos = _get_str(buf, pos, stop)
+        out[k] = v
+    return out, pos
+
+
+def _parse_schema(buf, pos: int, end: int):
+    from mcap.records import Schema
+    if pos + 2 > end:
+        raise _Damage("schema record too short")
+    (sid,) = struct.unpack_from("<H", buf, pos)
+    name, p = _get_str(buf, pos + 2, end)
+    encoding, p = _get_str(buf, p, end)
+    if p + 4 > end:
+        raise _Damage("schema record too short")
+    (n,) = struct.unpack_from("<I", buf, p)
+    if p + 4 + n > end:
+        raise _Damage("schema data runs past its record")
+    if sid == 0:
+        raise _Damage("schema with the reserved id 0")
+    return Schema(id=sid, name=name, encoding=encoding, data=bytes(buf[p + 4:p + 4 + n]))
+
+
+def _parse_channel(buf, pos: int, end: int):
+    from mcap.records import Channel
+    if pos + 4 > end:
+        raise _Damage("channel record too short")
+    cid, sid = struct.unpack_from("<HH", buf, pos)
+    topic, p = _get_str(buf, pos + 4, end)
+    encoding, p = _get_str(buf, p, end)
+    meta, p = _get_map(buf, p, end)
+    return Channel(id=cid, topic=topic, message_encoding=encoding, metadata=meta, schema_id=sid)
+
+
+def _register(scan: _Scan, rec, kind: str):
+    if kind == "channel" and rec.schema_id and rec.schema_id not in scan.schemas:
+        raise _Damage(f"channel {rec.id} ({rec.topic}) refers to unknown schema {rec.schema_id}")
+    table = scan.schemas if kind == "schema" else scan.channels
+    old = table.get(rec.id)
+    if old is None:
+        table[rec.id] = rec
+    elif old != rec:
+        raise _Damage(f"{kind} {rec.id} is defined twice, differently")
+
+
+def _decompress(compression: str, data, usize: int) -> bytes:
+    try:
+        if compression == "zstd":
+            import zstandard
+            return zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
+        if compression == "lz4":
+            import lz4.frame
+            return lz4.frame.decompress(data)
+        if compression == "":
+            return bytes(data)
+    except Exception as exc:  # zstd/lz4 raise their own error types on garbage
+        raise _Damage(f"its {compression} data does not decompress ({_one_line(exc)})") from None
+    raise _Damage(f"unsupported chunk compression {compression!r}")
+
+
+def _index_chunk(scan: _Scan, plain: bytes) -> dict:
+    """Check every record inside a chunk; (log time, offset) pairs of its messages by channel."""
+    lists: dict[int, list] = {}
+    arrays: dict[int, np.ndarray] = {}
+    n = len(plain)
+    pos = 0
+    unpack = struct.unpack_from
+    rec_size = _F64_RECORD.itemsize
+    while pos < n:
+        if pos + 9 > n:
+            raise _Damage(f"a record inside it is cut short at chunk byte {pos}")
+        op, ln = unpack("<BQ", plain, pos)
+        end = pos + 9 + ln
+        if end > n:
+            raise _Damage(f"a record inside it runs past the chunk's end (chunk byte {pos})")
+        if op == Opcode.MESSAGE:
+            if ln == rec_size - 9 and (n - pos) % rec_size == 0 and not lists and not arrays:
+                # The bulk writer's layout: only fixed-size Float64 message records from here on.
+                recs = np.frombuffer(plain, dtype=_F64_RECORD, offset=pos)
+                if np.all(recs["op"] == Opcode.MESSAGE) and np.all(recs["len"] == ln):
+                    channel = recs["channel"]
+                    offsets = pos + np.arange(len(recs), dtype=np.uint64) * np.uint64(rec_size)
+                    ids, first = np.unique(channel, return_index=True)
+                    for cid in ids[np.argsort(first)].tolist():
+                        if cid not in scan.channels:
+                            raise _Damage(f"a message inside it is on unknown channel {cid}")
+                        sel = channel == cid
+                        pairs = np.empty((int(sel.sum()), 2), dtype="<u8")
+                        pairs[:, 0] = recs["log"][sel]
+                        pairs[:, 1] = offsets[sel]
+                        arrays[cid] = pairs
+                    break
+            if ln < 22:
+                raise _Damage(f"a message record inside it is too short ({ln} bytes)")
+            (cid,) = unpack("<H", plain, pos + 9)
+            if cid not in scan.channels:
+                raise _Damage(f"a message inside it is on unknown channel {cid}")
+            (log,) = unpack("<Q", plain, pos + 15)
+            lists.setdefault(cid, []).append((log, pos))
+        elif op == Opcode.SCHEMA:
+            _register(scan, _parse_schema(plain, pos + 9, end), "schema")
+        elif op == Opcode.CHANNEL:
+            _register(scan, _parse_channel(plain, pos + 9, end), "channel")
+        else:
+            raise _Damage(f"it holds a {_OP_NAMES.get(op, f'opcode {op:#04x}')} record")
+        pos = end
+    for cid, pairs in lists.items():
+        arrays[cid] = np.array(pairs, dtype="<u8").reshape(-1, 2)
+    return arrays
+
+
+def _scan_chunk(scan: _Scan, body, offset: int) -> _ScannedChunk:
+    end = len(body)
+    if end < 8 + 8 + 8 + 4 + 4 + 8:
+        raise _Damage("the chunk record is too short")
+    t0, t1, usize, crc = struct.unpack_from("<QQQI", body, 0)
+    compression, pos = _get_str(body, 28, end)
+    if pos + 8 > end:
+        raise _Damage("the chunk record is too short")
+    (clen,) = struct.unpack_from("<Q", body, pos)
+    pos += 8
+    if pos + clen > end:
+        raise _Damage("its compressed data runs past the record")
+    if usize > _MAX_CHUNK_BYTES:
+        raise _Damage(f"its header claims {usize} bytes uncompressed")
+    plain = _decompress(compression, memoryview(body)[pos:pos + clen], usize)
+    if len(plain) != usize:
+        raise _Damage(f"it decompresses to {len(plain)} bytes, its header says {usize}")
+    if crc and zlib.crc32(plain) != crc:
+        raise _Damage("its data fails the CRC check")
+    index = _index_chunk(scan, plain)
+    return _ScannedChunk(offset, 9 + end, t0, t1, compression, clen, usize, index)
+
+
+def _scan_mcap(f, path: Path, sink=None) -> _Scan:
+    """Walk the MCAP file open as ``f`` (binary, seekable) from the start to its first damage.
+
+    ``sink`` (a _RecoveredMcap or None) receives the header, the schema/channel records outside
+    chunks and every good chunk, in file order, as they are found.
+    """
+    size = os.fstat(f.fileno()).st_size
+    scan = _Scan(Path(path), size)
+    f.seek(0)
+    if f.read(len(_MAGIC)) != _MAGIC:
+        raise BagError(f"{path}: not an MCAP file (bad magic)")
+    pos = len(_MAGIC)
+
+    def damaged(record, reason):
+        scan.damage = {"offset": pos, "chunk": scan.chunks, "record": record, "reason": reason}
+
+    while True:
+        if pos >= size:
+            damaged(None, "the file ends there, without the data end record, summary and footer "
+                          "a finished file has (the writer did not finish)")
+            break
+        f.seek(pos)
+        head = f.read(9)
+        if len(head) < 9:
+            damaged(None, f"a record header is cut short ({len(head)} of its 9 bytes)")
+            break
+        op, ln = struct.unpack("<BQ", head)
+        name = _OP_NAMES.get(op)
+        if name is None:
+            tail = head + f.read(4096 - 9)
+            what = "zero bytes" if not tail.strip(b"\0") else "bytes that are not a record"
+            damaged(None, f"{what} (opcode {op:#04x}) where a record should start")
+            break
+        end = pos + 9 + ln
+        if end > size:
+            damaged(name, f"the {name} record is cut short (it claims {ln} bytes, "
+                          f"{size - pos - 9} are left in the file)")
+            break
+        try:
+            if pos == len(_MAGIC) and op != Opcode.HEADER:
+                raise _Damage("the file does not start with a header record")
+            if op == Opcode.MESSAGE_INDEX:  # rebuilt by the recovery: only its framing matters
+                if ln < 6 or (ln - 6) % 16:
+                    raise _Damage(f"a message index record of {ln} bytes")
+            elif op in (Opcode.ATTACHMENT, Opcode.CHUNK_INDEX, Opcode.ATTACHMENT_INDEX,
+                        Opcode.STATISTICS, Opcode.METADATA_INDEX, Opcode.SUMMARY_OFFSET):
+                # not carried over (the summary is rebuilt; our writer makes no attachments)
+                scan.attachments += op == Opcode.ATTACHMENT
+            else:
+                body = f.read(ln)
+                if len(body) != ln:
+                    raise _Damage("it could not be read in full")
+                if op == Opcode.HEADER:
+                    if pos != len(_MAGIC):
+                        raise _Damage("a second header record")
+                    scan.profile, p = _get_str(body, 0, ln)
+                    scan.library, _ = _get_str(body, p, ln)
+                    if sink is not None:
+                        sink.start(scan.profile, scan.library)
+                elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
+                    parse = _parse_schema if op == Opcode.SCHEMA else _parse_channel
+                    _register(scan, parse(body, 0, ln), name)
+                    if sink is not None:
+                        sink.write_raw(head, body)
+                elif op == Opcode.CHUNK:
+                    ch = _scan_chunk(scan, body, pos)
+                    for cid, pairs in ch.index.items():
+                        scan.counts[cid] = scan.counts.get(cid, 0) + len(pairs)
+                        lo, hi = int(pairs[:, 0].min()), int(pairs[:, 0].max())
+                        scan.t_min = lo if scan.t_min is None else min(scan.t_min, lo)
+                        scan.t_max = hi if scan.t_max is None else max(scan.t_max, hi)
+                    if sink is not None:
+                        sink.add_chunk(head, body, ch)
+                    scan.chunks += 1
+                elif op == Opcode.METADATA:
+                    from mcap.records import Metadata
+                    mname, p = _get_str(body, 0, ln)
+                    mdata, _ = _get_map(body, p, ln)
+                    scan.metadata.append(Metadata(name=mname, metadata=mdata))
+                elif op == Opcode.MESSAGE:
+                    raise _Damage("a message outside any chunk (unchunked MCAP files are not "
+                                  "supported)")
+                elif op == Opcode.DATA_END:
+                    scan.complete = True
+                    scan.good_end = end
+                    break
+                elif op == Opcode.FOOTER:
+                    raise _Damage("a footer before the data end record")
+        except _Damage as exc:
+            damaged(name, f"the {name} record is damaged: {exc}")
+            break
+        pos = end
+        scan.good_end = end
+    return scan
+
+
+def describe_damage(damage: dict | None, file_size: int) -> str:
+    """One line on where a file's data section is first damaged (``damage`` as recover_bag
+    reports it), e.g. "damage begins at byte 123 of 456, in chunk 7 (chunks 0-6 are complete):
+    the chunk record is cut short (...)"."""
+    if damage is None:
+        return "no damage: the data section is complete"
+    k = damage["chunk"]
+    done = f"chunks 0-{k - 1} are complete" if k > 1 else ("chunk 0 is complete" if k == 1 else
+                                                          "no chunk is complete")
+    if damage["record"] == "chunk":
+        where = f"in chunk {k}"
+    elif k:
+        where = f"after chunk {k - 1}"
+    else:
+        where = "before the first chunk"
+    return (f"damage begins at byte {damage['offset']} of {file_size}, {where} ({done}): "
+            f"{damage['reason']}")
+
+
+def _damage_phrase(scan: _Scan) -> str:
+    return describe_damage(scan.damage, scan.size)
+
+
+def _recover_hint(path: Path) -> str:
+    parent = path.parent
+    target = parent if parent.name.endswith(".partial") or (parent / "metadata.yaml").exists() else path
+    return f"piezo-recover {target} writes a bag of the complete part"
+
+
+def _locate_damage(path: Path) -> str | None:
+    """One phrase on where MCAP ``path`` is damaged and what piezo-recover would keep, or None."""
+    try:
+        with open(path, "rb") as f:
+            scan = _scan_mcap(f, path)
+    except (BagError, OSError, ValueError):
+        return None
+    if scan.damage is None:
+        return (f"the summary or footer is damaged, the data section is intact ({scan.chunks} "
+                f"chunks, {scan.messages} messages); {_recover_hint(path)}")
+    return f"{_damage_phrase(scan)}, {scan.messages} messages; {_recover_hint(path)}"
+
+
+class _RecoveredMcap:
+    """Writes the recovered MCAP: the source's good records verbatim, then a fresh summary."""
+
+    def __init__(self, f):
+        self.f = f
+        self.b = RecordBuilder()
+        self.chunk_indexes = []
+        self.metadata_indexes = []
+        self.started = False
+
+    def _emit(self):
+        self.f.write(self.b.end())
+
+    def start(self, profile: str, library: str):
+        from mcap.records import Header
+        self.f.write(_MAGIC)
+        lib = f"{library} (recovered by piezo_control.bag; {LIBRARY_IDENTIFIER})" if library else \
+            f"piezo_control.bag recover; {LIBRARY_IDENTIFIER}"
+        Header(profile=profile, library=lib).write(self.b)
+        self._emit()
+        self.started = True
+
+    def write_raw(self, head: bytes, body: bytes):
+        self.f.write(head)
+        self.f.write(body)
+
+    def add_chunk(self, head: bytes, body: bytes, ch: _ScannedChunk):
+        from mcap.records import ChunkIndex
+        start = self.f.tell()
+        self.f.write(head)
+        self.f.write(body)
+        index_start = start + ch.length
+        offsets = {}
+        for cid, pairs in ch.index.items():
+            offsets[cid] = index_start + self.b.count
+            _ArrayMessageIndex(cid, pairs).write(self.b)
+        index_length = self.b.count
+        self._emit()
+        self.chunk_indexes.append(ChunkIndex(
+            message_start_time=ch.start_time, message_end_time=ch.end_time,
+            chunk_start_offset=start, chunk_length=ch.length, message_index_offsets=offsets,
+            message_index_length=index_length, compression=ch.compression,
+            compressed_size=ch.compressed_size, uncompressed_size=ch.uncompressed_size))
+
+    def add_metadata(self, name: str, data: dict):
+        from mcap.records import Metadata, MetadataIndex
+        offset = self.f.tell()
+        Metadata(name=name, metadata=data).write(self.b)
+        self.metadata_indexes.append(MetadataIndex(offset=offset, length=self.b.count, name=name))
+        self._emit()
+
+    def finish(self, scan: _Scan):
+        """Data end, summary (schemas, channels, statistics, chunk and metadata indexes, offsets)
+        and footer, laid out as mcap's Writer.finish lays them out."""
+        from mcap.records import DataEnd, Footer, Statistics, SummaryOffset
+        DataEnd(data_section_crc=0).write(self.b)
+        self._emit()
+        summary_start = self.f.tell()
+        sb = RecordBuilder()
+        offsets = []
+
+        def group(opcode, records):
+            g0 = sb.count
+            for r in records:
+                r.write(sb)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + g0,
+                                         group_length=sb.count - g0))
+
+        n = scan.messages
+        stats = Statistics(
+            message_count=n, schema_count=len(scan.schemas), channel_count=len(scan.channels),
+            attachment_count=0, metadata_count=len(self.metadata_indexes),
+            chunk_count=len(self.chunk_indexes),
+            message_start_time=scan.t_min if n else 0, message_end_time=scan.t_max if n else 0,
+            channel_message_counts={cid: c for cid, c in scan.counts.items() if c})
+        group(Opcode.SCHEMA, scan.schemas.values())
+        group(Opcode.CHANNEL, scan.channels.values())
+        group(Opcode.STATISTICS, [stats])
+        group(Opcode.CHUNK_INDEX, self.chunk_indexes)
+        group(Opcode.ATTACHMENT_INDEX, [])
+        group(Opcode.METADATA_INDEX, self.metadata_indexes)
+        summary_offset_start = summary_start + sb.count
+        for o in offsets:
+            o.write(sb)
+        summary = sb.end()
+        crc = zlib.crc32(summary)
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start,
+                                     summary_offset_start), crc)
+        self.f.write(summary)
+        Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
+               summary_crc=crc).write(self.b)
+        self._emit()
+        self.f.write(_MAGIC)
+
+
+def _recovery_source(path: Path) -> tuple[Path, Path | None]:
+    """(the MCAP file to recover, the bag directory it is in or None)."""
+    if not path.exists():
+        raise BagError(f"{path}: no such file or directory")
+    if path.is_dir():
+        meta = path / "metadata.yaml"
+        files = sorted(path.glob("*.mcap"))
+        if meta.exists() and not files:
+            raise BagError(f"{path}: has a metadata.yaml but no .mcap file")
+        if not files:
+            raise BagError(f"{path}: not a bag (no .mcap file in it)")
+        if len(files) > 1:
+            raise BagError(f"{path}: holds {len(files)} .mcap files; name the one to recover")
+        return files[0], path
+    parent = path.parent
+    is_bag = parent.name.endswith(".partial") or (parent / "metadata.yaml").exists()
+    return path, (parent if is_bag else None)
+
+
+def default_recovery_dir(partial_dir_or_mcap) -> Path:
+    """Where piezo-recover writes by default: ``X.partial`` -> ``X``, any other bag directory or
+    file ``Y`` -> ``Y.recovered`` (a .mcap file's suffix dropped)."""
+    src = Path(partial_dir_or_mcap).expanduser().absolute()
+    _, bagdir = _recovery_source(src)
+    base = bagdir if bagdir is not None else src.with_suffix("")
+    if base.name.endswith(".partial") and len(base.name) > len(".partial"):
+        return base.with_name(base.name[:-len(".partial")])
+    return base.with_name(base.name + ".recovered")
+
+
+def recover_bag(partial_dir_or_mcap, out_bagdir, *, overwrite: bool = False) -> dict:
+    """Write a complete bag at ``out_bagdir`` from what a dead writer left behind.
+
+    ``partial_dir_or_mcap`` is a ``BAGDIR.partial`` directory (or any bag directory holding one
+    .mcap file) or an .mcap file.  Every chunk up to the first damaged record is kept, byte for
+    byte, if it is complete and valid (inside the file, decompresses to its size, CRC, sound
+    records); metadata.yaml is rebuilt from the channels (topic, type from the schema name, QoS
+    from the channel metadata), with custom_data from the source's embedded rosbag2 metadata if
+    it has one, plus ``piezo.recovery`` (this report as JSON).  The bag appears complete or not
+    at all; the source is left alone.  An existing non-empty ``out_bagdir`` is refused unless
+    ``overwrite``.
+
+    Returns {"source", "output", "file_size", "recovered_bytes", "chunks", "messages",
+    "start_ns", "end_ns", "complete", "damage": None or {"offset", "chunk", "record", "reason"},
+    "topics": {topic: {"type", "count"}}}.  Raises BagError (one line) on bad input, when
+    nothing is recoverable, or if the bag cannot be written.
+    """
+    import json
+
+    src_path = Path(partial_dir_or_mcap).expanduser().absolute()
+    src, src_dir = _recovery_source(src_path)
+    out = Path(out_bagdir).expanduser().absolute()
+    if not out.name:
+        raise BagError(f"{out_bagdir}: not a usable bag directory name")
+    if out.exists() and not out.is_dir():
+        raise BagError(f"{out}: exists and is not a directory")
+    for inside in (src, src_dir):
+        if inside is not None and (inside == out or out in inside.parents):
+            raise BagError(f"{out}: is the input itself; name another output directory")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise BagError(f"{out}: directory exists and is not empty (pass --overwrite to replace it)")
+    tmp = out.with_name(f"{out.name}.recovering-{os.getpid()}")
+    mcap_name = f"{out.name}_0.mcap"
+    try:
+        with open(src, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            if size < len(_MAGIC) or f.read(len(_MAGIC)) != _MAGIC:
+                raise BagError(f"{src}: not an MCAP file (bad magic)")
+            _remove(tmp)
+            tmp.mkdir(parents=True)
+            with open(tmp / mcap_name, "wb") as of:
+                sink = _RecoveredMcap(of)
+                scan = _scan_mcap(f, src, sink)
+                if not scan.messages:
+                    where = _damage_phrase(scan) if scan.damage else "it holds no messages"
+                    raise BagError(f"{src}: nothing to recover: no complete chunk with messages "
+                                   f"before the damage ({where})")
+                report = _recovery_report(scan, src, out)
+                info = _recovered_metadata(scan, mcap_name)
+                info["custom_data"][_RECOVERY_KEY] = json.dumps(
+                    {k: report[k] for k in ("source", "chunks", "messages", "complete", "damage",
+                                            "file_size", "recovered_bytes")}, sort_keys=True)
+                sink.add_metadata("rosbag2", {
+                    "ROS_DISTRO": info["ros_distro"],
+                    "serialized_metadata": yaml.safe_dump(info, sort_keys=False,
+                                                          default_flow_style=False)})
+                for md in scan.metadata:
+                    if md.name != "rosbag2":
+                        sink.add_metadata(md.name, md.metadata)
+                sink.finish(scan)
+                of.flush()
+                os.fsync(of.fileno())
+            with open(tmp / "metadata.yaml", "w", encoding="utf-8") as fh:
+                yaml.safe_dump({"rosbag2_bagfile_information": info}, fh,
+                               sort_keys=False, default_flow_style=False)
+                fh.flush()
+                os.fsync(fh.fileno())
+            _move_dir_into_place(tmp, out, overwrite)
+    except BagError:
+        _remove(tmp)
+        raise
+    except (OSError, ValueError) as exc:
+        _remove(tmp)
+        raise BagError(f"{out}: cannot recover {src}: {_one_line(exc)}") from None
+    return report
+
+
+def _recovered_topics(scan: _Scan) -> dict[str, dict]:
+    topics: dict[str, dict] = {}
+    for cid, ch in scan.channels.items():
+        schema = scan.schemas.get(ch.schema_id)
+        entry = topics.setdefault(ch.topic, {
+            "type": schema.name if schema is not None else "", "count": 0,
+            "serialization_format": ch.message_encoding,
+            "qos": _qos_list(ch.metadata.get("offered_qos_profiles", "")),
+            "hash": ch.metadata.get("topic_type_hash", "")})
+        entry["count"] += scan.counts.get(cid, 0)
+    return topics
+
+
+def _recovery_report(scan: _Scan, src: Path, out: Path) -> dict:
+    return {
+        "source": str(src),
+        "output": str(out),
+        "file_size": scan.size,
+        "recovered_bytes": scan.good_end if scan.damage is None else scan.damage["offset"],
+        "chunks": scan.chunks,
+        "messages": scan.messages,
+        "start_ns": scan.t_min,
+        "end_ns": scan.t_max,
+        "complete": scan.complete,
+        "damage": dict(scan.damage) if scan.damage else None,
+        "topics": {t: {"type": e["type"], "count": e["count"]} for t, e in _recovered_topics(scan).items()},
+    }
+
+
+def _recovered_metadata(scan: _Scan, mcap_name: str) -> dict:
+    """rosbag2_bagfile_information (version 9) of the recovered bag, from the channels."""
+    old = {}
+    for md in scan.metadata:  # only a file that was finished once has this (its footer died)
+        if md.name == "rosbag2":
+            try:
+                old = yaml.safe_load(md.metadata.get("serialized_metadata", "")) or {}
+            except yaml.YAMLError:
+                old = {}
+            old.setdefault("ros_distro", md.metadata.get("ROS_DISTRO"))
+    custom = old.get("custom_data") if isinstance(old, dict) else None
+    custom = {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {}
+    distro = old.get("ros_distro") if isinstance(old, dict) and old.get("ros_distro") else ROS_DISTRO
+    start = scan.t_min or 0
+    duration = (scan.t_max - scan.t_min) if scan.t_min is not None else 0
+    n = scan.messages
+    return {
+        "version": METADATA_VERSION,
+        "storage_identifier": "mcap",
+        "duration": {"nanoseconds": duration},
+        "starting_time": {"nanoseconds_since_epoch": start},
+        "message_count": n,
+        "topics_with_message_count": [
+            {
+                "topic_metadata": {
+                    "name": topic,
+                    "type": e["type"],
+                    "serialization_format": e["serialization_format"],
+                    "offered_qos_profiles": e["qos"],
+                    "type_description_hash": e["hash"],
+                },
+                "message_count": e["count"],
+            }
+            for topic, e in _recovered_topics(scan).items()
+        ],
+        "compression_format": "",
+        "compression_mode": "",
+        "relative_file_paths": [mcap_name],
+        "files": [{
+            "path": mcap_name,
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "duration": {"nanoseconds": duration},
+            "message_count": n,
+        }],
+        "custom_data": custom,
+        "ros_distro": distro,
+    }
