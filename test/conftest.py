@@ -1,25 +1,132 @@
 """Shared test helpers for piezo_control.
 
-``ros_env`` gives an environment for ROS child processes: a random domain,
-localhost-only discovery and this venv as the only ament prefix.
-``ros_context`` is an in-process rclpy context on a random domain, shut down after the test.
+``ros_domain`` is a DDS domain id that no other live test on this host holds (see ``DomainLock``),
+kept from the test's set-up to its tear-down.
+``ros_env`` gives an environment for ROS child processes: the test's domain, localhost-only discovery
+and this venv as the only ament prefix.
+``ros_context`` is an in-process rclpy context on the test's domain, shut down after the test.
+A test that uses both gets one domain for both.  The pytest process itself also runs on a domain of
+its own for the whole session (``ROS_DOMAIN_ID`` in ``os.environ``), so a test that starts ROS from
+the environment without these fixtures is isolated too.
 ``stop_process`` (``from conftest import stop_process``) stops a child gently.
 """
 
+import errno
+import fcntl
 import os
 import random
 import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
+# Domain ids are shared by every process on the host.  A domain is taken by an exclusive flock(2) on
+# LOCK_DIR/<id>.lock: the kernel drops it when the holder closes the file or dies, so a crashed or
+# killed pytest never leaves a domain taken, and two pytest processes (two `make test` at once, or a
+# CI job beside a developer's run) can never hand out the same domain at the same time.
+LOCK_DIR = '/tmp/piezo_control_domains'
+# Fast DDS with its default port mapping (7400 + 250 * id + ...) allows ids 0..232.  0 is everyone's
+# default and the Makefile gives the processes it starts itself (make demo, make bench) a random id
+# in 1..100 without a lock, so the tests stay in 101..232: 132 ids, two held per pytest process at a
+# time (the session's and the running test's).
+DOMAIN_IDS = range(101, 233)
+# how long to wait for a free id when all 132 are held before failing the test with a reason
+ACQUIRE_TIMEOUT_S = 120.0
+
+
+class DomainLock:
+    """An exclusive, host-wide hold on one ROS domain id; ``release()`` (or process exit) frees it."""
+
+    def __init__(self, owner, ids=DOMAIN_IDS, timeout_s=ACQUIRE_TIMEOUT_S):
+        os.makedirs(LOCK_DIR, exist_ok=True)
+        try:
+            os.chmod(LOCK_DIR, 0o1777)        # other users' test runs share the ids (sticky, like /tmp)
+        except PermissionError:
+            pass                              # made by another user, who opened it up
+        deadline = time.monotonic() + timeout_s
+        while True:
+            order = list(ids)
+            random.shuffle(order)             # no two runs walk the ids in the same order
+            for domain in order:
+                fd = self._try(domain)
+                if fd is not None:
+                    self.domain, self._fd = domain, fd
+                    self._note(owner)
+                    return
+            if time.monotonic() > deadline:
+                raise RuntimeError(f'no free ROS domain id in {ids.start}..{ids.stop - 1}: every '
+                                   f'{LOCK_DIR}/<id>.lock is held by a live process')
+            time.sleep(0.2)
+
+    @staticmethod
+    def _try(domain):
+        path = os.path.join(LOCK_DIR, f'{domain}.lock')
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+        except PermissionError:
+            try:                              # another user's file: flock needs no write access
+                fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+            except OSError:
+                return None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            os.close(fd)
+            if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
+                return None                   # held by a live test
+            raise
+        return fd
+
+    def _note(self, owner):
+        """Who holds it, for a person looking at the lock files (the lock itself is the flock)."""
+        try:
+            os.ftruncate(self._fd, 0)
+            os.pwrite(self._fd, f'{os.getpid()} {owner}\n'.encode(), 0)
+        except OSError:
+            pass                              # opened read-only
+
+    def release(self):
+        if self._fd is not None:
+            os.close(self._fd)                # closing the descriptor drops the flock
+            self._fd = None
+
+
+@pytest.fixture(scope='session', autouse=True)
+def session_ros_domain():
+    """The pytest process's own domain, in os.environ for the whole session (what anything that
+    starts ROS from the environment, in this process or a child, uses)."""
+    lock = DomainLock(f'pytest session {" ".join(sys.argv[1:])}'[:200])
+    saved = {k: os.environ.get(k) for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')}
+    os.environ['ROS_DOMAIN_ID'] = str(lock.domain)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    try:
+        yield lock.domain
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        lock.release()
+
 
 @pytest.fixture
-def ros_env():
+def ros_domain(request):
+    """A domain id held for this test alone (set-up to tear-down), host-wide."""
+    lock = DomainLock(request.node.nodeid)
+    try:
+        yield lock.domain
+    finally:
+        lock.release()
+
+
+@pytest.fixture
+def ros_env(ros_domain):
     """A copy of os.environ suitable for starting ROS 2 processes in a test."""
     env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(random.randint(1, 100))
+    env['ROS_DOMAIN_ID'] = str(ros_domain)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env['PYTHONUNBUFFERED'] = '1'
     # The ROS wheels do not set AMENT_PREFIX_PATH; the venv is itself an ament
@@ -33,13 +140,13 @@ def ros_env():
 
 
 @pytest.fixture
-def ros_context(monkeypatch):
-    """An rclpy context in this process on a random domain, localhost only; shut down afterwards."""
+def ros_context(monkeypatch, ros_domain):
+    """An rclpy context in this process on the test's domain, localhost only; shut down afterwards."""
     import rclpy
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(random.randint(1, 100)))
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(ros_domain))
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     ctx = rclpy.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=ros_domain)
     try:
         yield ctx
     finally:
