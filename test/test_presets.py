@@ -1,10 +1,13 @@
 """The seed-000 presets: derivation vs committed config files, physical targets, Plant and blocks."""
 import copy
+import inspect
 import math
 
 import numpy as np
 import pytest
+import scipy.optimize
 
+from piezo_control.identification import mpi_fit
 from piezo_control.modelfile import find_block, load_model
 from piezo_control.models.linear import SecondOrder
 from piezo_control.models.prandtl_ishlinskii import MPIParams, ModifiedPI
@@ -18,7 +21,26 @@ FS = 25000.0
 
 @pytest.fixture(scope="module")
 def derived():
-    return presets.derive()
+    """presets.derive(), watching the inverse's fit: its record (fit_mpi's x, y), the settings and the
+    outcome of the least_squares call inside fit_mpi."""
+    fit = {}
+    real_fit, real_lsq = presets.fit_mpi, mpi_fit.least_squares
+
+    def fit_mpi(x, y, **kw):
+        fit.update(x=np.asarray(x, float), y=np.asarray(y, float), kw=kw)
+        return real_fit(x, y, **kw)
+
+    def least_squares(fun, x0, **kw):
+        res = real_lsq(fun, x0, **kw)
+        fit.update(lsq_kw=kw, status=res.status, cost=res.cost, nfev=res.nfev)
+        return res
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(presets, "fit_mpi", fit_mpi)
+        mp.setattr(mpi_fit, "least_squares", least_squares)
+        nominal, stage = presets.derive()
+    assert "cost" in fit, "the inverse is no longer fitted by least_squares in fit_mpi: revisit the tolerance below"
+    return nominal, stage, fit
 
 
 @pytest.fixture(scope="module")
@@ -53,12 +75,69 @@ def assert_close_tree(a, b, path="", rel=1e-9):
 
 
 def test_derive_reproduces_committed_configs(derived, nominal, stage):
-    nom_d, stage_d = derived
+    """Everything but the inverse's fitted weights and polynomial is closed form, seeded draws and
+    rounding to the printed digits: the same on any machine (rel 1e-9 is far below the last printed
+    digit).  The fitted part is an optimizer's output: see the next test."""
+    nom_d, stage_d, _ = derived
     assert_close_tree(nom_d["blocks"], nominal["blocks"], "nominal.blocks")
-    assert_close_tree(nom_d["inverse"], nominal["inverse"], "nominal.inverse")
     assert_close_tree(stage_d["blocks"], stage["blocks"], "stage.blocks")
     assert_close_tree(nom_d["limits"], nominal["limits"], "nominal.limits")
+    assert set(nom_d["inverse"]) == set(nominal["inverse"]) == {"thresholds", "weights", "poly"}
+    assert_close_tree(nom_d["inverse"]["thresholds"], nominal["inverse"]["thresholds"], "nominal.inverse.thresholds")
+    assert set(map(int, nom_d["inverse"]["poly"])) == set(map(int, nominal["inverse"]["poly"])) == {1, 3, 5}
+    assert nom_d["inverse"]["poly"][1] == float(nominal["inverse"]["poly"][1]) == 1.0      # fixed, not fitted
+    assert len(nom_d["inverse"]["weights"]) == len(nominal["inverse"]["weights"])
     assert nom_d["sample_rate_hz"] == nominal["sample_rate_hz"] == FS
+
+
+def _inverse_jacobian(p: MPIParams, x):
+    """d(output)/d(w_0..w_n-1, c_3, c_5) of the modified PI p on the input x, in the model file's units."""
+    H = mpi_fit.operator_matrix(x, p.thresholds)
+    s = H @ np.asarray(p.weights)
+    slope = sum(j * c * s ** (j - 1) for j, c in p.poly.items())
+    return np.column_stack([H * slope[:, None]] + [s**j for j in sorted(p.poly) if j != 1])
+
+
+def _fitted(p: MPIParams):
+    return np.array([*p.weights, *(p.poly[j] for j in sorted(p.poly) if j != 1)], float)
+
+
+def test_derived_inverse_equals_committed_to_the_fit_tolerance(derived, nominal):
+    """The committed inverse is the source of truth; a re-derivation on another machine (other CPU,
+    other BLAS) lands elsewhere inside the optimizer's tolerance, and must agree to that, not further.
+
+    Tolerance: fit_mpi's least_squares stops on its ftol test once a step lowers the cost F = 1/2 |r|^2
+    by less than ftol F.  Near the minimum F(p* + dp) - F* = 1/2 |J dp|^2 (J: the Jacobian of the
+    inverse's output), so a stopped fit lies in |J dp|^2 <= 2 ftol F around the optimum p*, where a
+    fitted value p_j moves at most sqrt(2 ftol F [(J^T J)^-1]_jj) and the output by at most
+    sqrt(2 ftol F / N) RMS.  Two stopped fits (committed on one machine, derived on this one) are at
+    most twice that apart, plus the file's rounding (weights to 1e-8, polynomial to 9 digits).  With
+    ftol 1e-8 (least_squares' default, which fit_mpi keeps) and this problem's F = 37.1 V^2, N = 6000,
+    cond(J) ~ 1e3, that is 1e-4 on the small weights and 2e-5 V RMS on the output, against a fit RMSE
+    of 0.111 V.  Measured: 20 fits from starts perturbed by 1e-3 spread over <= 2 % of that band, and
+    the committed file differs from this machine's derivation by <= 0.6 % of it (w_8: 5.6e-7 of 1e-4);
+    the old rel 1e-9 sat far inside the optimizer's own scatter (w_0: 1.1e-7, another CPU's 1e-8)."""
+    nom_d, _, fit = derived
+    assert fit["status"] >= 1, fit                   # stopped by ftol/xtol/gtol, not by max_nfev (status 0)
+    ftol = fit["lsq_kw"].get("ftol", inspect.signature(scipy.optimize.least_squares).parameters["ftol"].default)
+    com, der = _mpi(nominal["inverse"]), _mpi(nom_d["inverse"])
+    x, y = fit["x"], fit["y"]
+    J = _inverse_jacobian(com, x)
+    F, N = fit["cost"], len(y)
+    col = np.linalg.norm(J, axis=0)                 # column scaling: w ~ 10, c_5 ~ 1e-11
+    Jn = J / col
+    cov_diag = np.diag(np.linalg.inv(Jn.T @ Jn)) / col**2
+    radius = 2 * np.sqrt(2 * ftol * F)              # two stopped fits, each within sqrt(2 ftol F) of p*
+    rounding = np.array([5e-9] * len(com.weights) + [5e-9 * abs(com.poly[j]) for j in sorted(com.poly) if j != 1])
+    tol = radius * np.sqrt(cov_diag) + 2 * rounding
+    pc, pd = _fitted(com), _fitted(der)
+    names = [f"weights[{i}]" for i in range(len(com.weights))] + [f"poly[{j}]" for j in sorted(com.poly) if j != 1]
+    for name, a, b, t in zip(names, pc, pd, tol):
+        assert abs(a - b) <= t, f"nominal.inverse.{name}: derived {b!r}, committed {a!r}, fit tolerance {t:.2e}"
+    # the inverse as a function on its record (what the feed-forward uses): the band in output terms
+    out_tol = radius / np.sqrt(N) + 2 * np.sqrt(np.mean((np.abs(J) @ rounding) ** 2))
+    rms = float(np.sqrt(np.mean((ModifiedPI(der).run(x) - ModifiedPI(com).run(x)) ** 2)))
+    assert rms <= out_tol, (rms, out_tol)
 
 
 def _virgin_peak(params, u_max=150.0, n=3000):
