@@ -261,6 +261,14 @@ class Listener:
     def clock(self):
         return [v for _, v in self.got["/clock"]]
 
+    def wait_for(self, topic, n, timeout_s=30.0):
+        """Until ``n`` messages of ``topic`` are drained (or the timeout: a generous bound, not a
+        measurement; the replay has already had them acknowledged, the drain thread may lag under load)."""
+        deadline = time.monotonic() + timeout_s
+        while len(self.got[topic]) < n and time.monotonic() < deadline:
+            time.sleep(0.02)
+        return len(self.got[topic])
+
     def reset(self):
         for v in self.got.values():
             v.clear()
@@ -270,6 +278,15 @@ class Listener:
         self.thread.join(5)
         self.node.destroy_node()
         self.ctx.shutdown()
+
+
+def seconds_per_message(arrivals, k=100):
+    """The pace seen by a reader: the median over windows of k consecutive messages of their receive-time
+    span, per message.  A stall of the reader or the replay (a loaded 2-core machine: 100 ms and more)
+    stretches or bunches only the windows it falls in, where the whole span (first to last) or a
+    mean takes all of it."""
+    t = np.asarray(arrivals, float)
+    return float(np.median(t[k:] - t[:-k])) / k
 
 
 def test_paced_replay_follows_the_rate_and_sigint_stops_a_loop(ros_env, tmp_path, monkeypatch):
@@ -285,13 +302,16 @@ def test_paced_replay_follows_the_rate_and_sigint_stops_a_loop(ros_env, tmp_path
                            env=ros_env, capture_output=True, text=True, timeout=60)
         assert p.returncode == 0, p.stdout + p.stderr
         assert "1000 messages on 2 topics (+50 /clock)" in p.stdout and "requested 1x" in p.stdout, p.stdout
-        time.sleep(0.2)
+        for topic, count in ((ref, n), ("/piezo/displacement", n), ("/clock", 50)):
+            lis.wait_for(topic, count)
         a = np.array(lis.got[ref])
         assert len(a) == n and np.array_equal(a[:, 1], np.arange(n)), len(a)       # all, in order
         assert np.array_equal(np.array(lis.got["/piezo/displacement"])[:, 1], -np.arange(n))
         assert lis.clock == list(range(0, 500_000_000, 10_000_000))               # /clock in bag time
-        span_1 = a[-1, 0] - a[0, 0]
-        assert 0.4 < span_1 < 1.0, span_1                                          # the recorded 0.499 s
+        pace_1 = seconds_per_message(a[:, 0])
+        # the recorded 1 ms a message; bounds wide for a reader on a loaded machine (timer jitter,
+        # delivery in bursts), narrow enough to tell 1x from 2.5x or from no pacing at all
+        assert 0.6e-3 < pace_1 < 1.6e-3, pace_1
 
         lis.reset()
         loop = subprocess.Popen([str(BIN / "piezo-replay"), str(bag), "--rate", "2.5", "--loop",
@@ -307,9 +327,9 @@ def test_paced_replay_follows_the_rate_and_sigint_stops_a_loop(ros_env, tmp_path
         assert "interrupted" in out and "passes" in out, out
         b = np.array(lis.got[ref])
         assert np.array_equal(b[:2 * n, 1], np.r_[np.arange(n), np.arange(n)])   # pass 2 = pass 1
-        span_25 = b[n - 1, 0] - b[0, 0]
+        pace_25 = seconds_per_message(b[:n, 0])
         # 2.5x faster: the spacing of the arrivals scales with --rate (generous: the machine is shared)
-        assert 1.8 < span_1 / span_25 < 3.5, (span_1, span_25)
+        assert 1.8 < pace_1 / pace_25 < 3.5, (pace_1, pace_25)
     finally:
         if loop is not None:
             stop_process(loop)
