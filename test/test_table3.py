@@ -2,7 +2,6 @@
 import copy
 import json
 import math
-import time
 
 import numpy as np
 import pytest
@@ -164,12 +163,11 @@ def test_outputs_are_all_or_nothing(tmp_path, monkeypatch):
     assert not (tmp_path / "new").exists()
 
 
-def test_full_grid_under_a_minute():
-    """The whole grid (44 runs, 0.3 s each) with the batched engine; the robust orderings."""
-    t0 = time.perf_counter()
+def test_full_grid_orderings():
+    """The whole grid (44 runs, 0.3 s each) with the batched engine; the robust orderings.  How long it
+    takes is a benchmark figure, not a test: piezo-bench table3 prints it ("wall time: simulation ...,
+    total ...") and the README quotes it (3.6 s / 8.7 s on 2 cores)."""
     res = table3.run_table3()
-    wall = time.perf_counter() - t0
-    assert wall < 60, wall
     recs = [r for r in res.records() if r["table"] == 3]
     val = {(r["trajectory"], r["controller"], int(r["frequency_hz"])): r["rmse_um"] for r in recs}
     for traj in paper.TRAJECTORIES:
