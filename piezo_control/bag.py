@@ -371,7 +371,8 @@ class BagWriter:
         if partial.exists():
             if not overwrite:
                 raise BagError(f"{partial}: a partial bag is in the way (a writer crashed or is still "
-                               "running); remove it or pass overwrite=True")
+                               "running); piezo-recover saves what it holds; remove it or pass "
+                               "overwrite=True")
             _remove(partial)
         self.path = final
         self.overwrite = overwrite
@@ -1159,7 +1160,8 @@ def read_parameter_events(bagdir) -> list[tuple[int, str, dict]]:
 
 
 def bag_info(bagdir) -> dict:
-    """Summary of a bag: path, files, message_count, start/end/duration (ns), topics."""
+    """Summary of a bag: path, files, message_count, start/end/duration (ns), topics, custom_data
+    (metadata.yaml's, {} without one)."""
     bag = _locate(bagdir)
     mcaps = []
     try:
@@ -1208,15 +1210,16 @@ def bag_info(bagdir) -> dict:
         "end_ns": start + duration if count else None,
         "duration_ns": duration if count else 0,
         "topics": topics,
+        "custom_data": dict((bag.meta or {}).get("custom_data") or {}),
     }
 
 
-def _qos_list(qos) -> list:
+def _qos_list(qos, loader=yaml.SafeLoader) -> list:
     """QoS profiles as a list, whether stored as a sequence (v9) or a YAML string (v4-v8, MCAP)."""
     if isinstance(qos, list):
         return qos
     try:
-        q = yaml.safe_load(qos) if isinstance(qos, str) and qos else []
+        q = yaml.load(qos, Loader=loader) if isinstance(qos, str) and qos else []
     except yaml.YAMLError:
         return []
     return q if isinstance(q, list) else []
@@ -1238,6 +1241,14 @@ def _qos_list(qos) -> list:
 _OP_NAMES = {int(op): op.name.lower().replace("_", " ") for op in Opcode}
 _MAX_CHUNK_BYTES = 1 << 32  # a chunk header claiming more than 4 GiB uncompressed is garbage
 _RECOVERY_KEY = "piezo.recovery"
+# libyaml when present: the pure-Python emitter costs ~10 ms per metadata.yaml
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_YAML_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
+def _dump_yaml(data, stream=None):
+    return yaml.dump(data, stream, Dumper=_YAML_DUMPER, sort_keys=False, default_flow_style=False,
+                     allow_unicode=True)
 
 
 class _Damage(Exception):
@@ -1423,8 +1434,12 @@ def _scan_chunk(scan: _Scan, body, offset: int) -> _ScannedChunk:
         raise _Damage("the chunk record is too short")
     (clen,) = struct.unpack_from("<Q", body, pos)
     pos += 8
-    if pos + clen > end:
-        raise _Damage("its compressed data runs past the record")
+    if pos + clen != end:
+        # Strict: MCAP v0 chunks have no fields after the data; a mismatch means garbage.
+        raise _Damage("its compressed data runs past the record" if pos + clen > end else
+                      f"its fields leave {end - pos - clen} bytes of the record unused")
+    if usize == 0:
+        raise _Damage("it is empty (writers never write an empty chunk: zeroed bytes?)")
     if usize > _MAX_CHUNK_BYTES:
         raise _Damage(f"its header claims {usize} bytes uncompressed")
     plain = _decompress(compression, memoryview(body)[pos:pos + clen], usize)
@@ -1746,15 +1761,15 @@ def recover_bag(partial_dir_or_mcap, out_bagdir, *, overwrite: bool = False) -> 
                     where = _damage_phrase(scan) if scan.damage else "it holds no messages"
                     raise BagError(f"{src}: nothing to recover: no complete chunk with messages "
                                    f"before the damage ({where})")
-                report = _recovery_report(scan, src, out)
-                info = _recovered_metadata(scan, mcap_name)
+                topics = _recovered_topics(scan)
+                report = _recovery_report(scan, src, out, topics)
+                info = _recovered_metadata(scan, mcap_name, topics)
                 info["custom_data"][_RECOVERY_KEY] = json.dumps(
                     {k: report[k] for k in ("source", "chunks", "messages", "complete", "damage",
                                             "file_size", "recovered_bytes")}, sort_keys=True)
                 sink.add_metadata("rosbag2", {
                     "ROS_DISTRO": info["ros_distro"],
-                    "serialized_metadata": yaml.safe_dump(info, sort_keys=False,
-                                                          default_flow_style=False)})
+                    "serialized_metadata": _dump_yaml(info)})
                 for md in scan.metadata:
                     if md.name != "rosbag2":
                         sink.add_metadata(md.name, md.metadata)
@@ -1762,8 +1777,7 @@ def recover_bag(partial_dir_or_mcap, out_bagdir, *, overwrite: bool = False) -> 
                 of.flush()
                 os.fsync(of.fileno())
             with open(tmp / "metadata.yaml", "w", encoding="utf-8") as fh:
-                yaml.safe_dump({"rosbag2_bagfile_information": info}, fh,
-                               sort_keys=False, default_flow_style=False)
+                _dump_yaml({"rosbag2_bagfile_information": info}, fh)
                 fh.flush()
                 os.fsync(fh.fileno())
             _move_dir_into_place(tmp, out, overwrite)
@@ -1783,13 +1797,13 @@ def _recovered_topics(scan: _Scan) -> dict[str, dict]:
         entry = topics.setdefault(ch.topic, {
             "type": schema.name if schema is not None else "", "count": 0,
             "serialization_format": ch.message_encoding,
-            "qos": _qos_list(ch.metadata.get("offered_qos_profiles", "")),
+            "qos": _qos_list(ch.metadata.get("offered_qos_profiles", ""), _YAML_LOADER),
             "hash": ch.metadata.get("topic_type_hash", "")})
         entry["count"] += scan.counts.get(cid, 0)
     return topics
 
 
-def _recovery_report(scan: _Scan, src: Path, out: Path) -> dict:
+def _recovery_report(scan: _Scan, src: Path, out: Path, topics: dict) -> dict:
     return {
         "source": str(src),
         "output": str(out),
@@ -1801,17 +1815,17 @@ def _recovery_report(scan: _Scan, src: Path, out: Path) -> dict:
         "end_ns": scan.t_max,
         "complete": scan.complete,
         "damage": dict(scan.damage) if scan.damage else None,
-        "topics": {t: {"type": e["type"], "count": e["count"]} for t, e in _recovered_topics(scan).items()},
+        "topics": {t: {"type": e["type"], "count": e["count"]} for t, e in topics.items()},
     }
 
 
-def _recovered_metadata(scan: _Scan, mcap_name: str) -> dict:
+def _recovered_metadata(scan: _Scan, mcap_name: str, topics: dict) -> dict:
     """rosbag2_bagfile_information (version 9) of the recovered bag, from the channels."""
     old = {}
     for md in scan.metadata:  # only a file that was finished once has this (its footer died)
         if md.name == "rosbag2":
             try:
-                old = yaml.safe_load(md.metadata.get("serialized_metadata", "")) or {}
+                old = yaml.load(md.metadata.get("serialized_metadata", ""), Loader=_YAML_LOADER) or {}
             except yaml.YAMLError:
                 old = {}
             old.setdefault("ros_distro", md.metadata.get("ROS_DISTRO"))
@@ -1838,7 +1852,7 @@ def _recovered_metadata(scan: _Scan, mcap_name: str) -> dict:
                 },
                 "message_count": e["count"],
             }
-            for topic, e in _recovered_topics(scan).items()
+            for topic, e in topics.items()
         ],
         "compression_format": "",
         "compression_mode": "",

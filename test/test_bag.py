@@ -400,3 +400,388 @@ def test_million_messages_is_fast(tmp_path):
     np.testing.assert_array_equal(s.t_ns, times)
     # ~0.7 s and ~0.3 s on the development machine; generous bounds against slow CI
     assert written - start < 4.0 and done - written < 3.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Crash safety: flush(), custom_data, and recovering what a killed writer left behind
+# ---------------------------------------------------------------------------------------------
+
+import json  # noqa: E402
+import random  # noqa: E402
+import re  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from mcap.records import Chunk  # noqa: E402
+from mcap.stream_reader import StreamReader, breakup_chunk  # noqa: E402
+
+from piezo_control import recover as recover_cli  # noqa: E402
+from piezo_control.bag import default_recovery_dir, qos_yaml, recover_bag  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _mcap_messages(path):
+    """(topic, log_time, publish_time, sequence, data) of every message, through mcap's reader."""
+    with open(path, 'rb') as f:
+        return [(ch.topic, m.log_time, m.publish_time, m.sequence, bytes(m.data))
+                for _, ch, m in make_reader(f).iter_messages(log_time_order=False)]
+
+
+def _chunk_messages(raw):
+    """Per chunk, the (topic, log_time, publish_time, sequence, data) of its messages, for every
+    chunk mcap's StreamReader reads whole and CRC-valid from the start of a (possibly cut) file;
+    stops at the first record it cannot read.  Independent of piezo_control.bag's own scan."""
+    import io
+    channels, out = {}, []
+    try:
+        for rec in StreamReader(io.BytesIO(raw), skip_magic=False, emit_chunks=True).records:
+            if not isinstance(rec, Chunk):
+                continue
+            msgs = []
+            for r in breakup_chunk(rec, validate_crc=True):
+                if hasattr(r, 'topic'):
+                    channels[r.id] = r.topic
+                elif hasattr(r, 'channel_id'):
+                    msgs.append((channels[r.channel_id], r.log_time, r.publish_time, r.sequence,
+                                 bytes(r.data)))
+            out.append(msgs)
+    except Exception:  # the cut: EndOfFile, bad opcode, decompression or CRC error ...
+        pass
+    return out
+
+
+def _messages_of_complete_chunks_bytes(raw):
+    return [m for chunk in _chunk_messages(raw) for m in chunk]
+
+
+def _messages_of_complete_chunks(path):
+    return _messages_of_complete_chunks_bytes(Path(path).read_bytes())
+
+
+def _recovered_messages(bagdir):
+    return _mcap_messages(next(Path(bagdir).glob('*.mcap')))
+
+
+def test_flush_puts_the_open_chunk_on_disk_and_custom_data_lands_in_metadata(tmp_path):
+    path = tmp_path / 'run'
+    w = BagWriter(path)
+    w.add_topic('/e', FLOAT64)
+    w.add_topic('/parameter_events', PARAMETER_EVENT)
+    for i in range(100):  # the per-message path: stays in the open chunk until flushed
+        w.write_float64('/e', float(i), T0 + i)
+    w.write('/parameter_events', parameter_event_cdr('/n', {'kp': 0.8}, T0), T0)
+    partial = tmp_path / 'run.partial'
+    with pytest.raises(BagError, match='nothing to recover'):
+        recover_bag(partial, tmp_path / 'early')  # nothing is on disk yet but the header
+    assert not (tmp_path / 'early').exists()
+    w.flush()
+    # the writer is still open: its file now holds a complete chunk (no fsync needed for that)
+    report = recover_bag(partial, tmp_path / 'snap')
+    assert report['topics']['/e']['count'] == 100 and report['topics']['/parameter_events']['count'] == 1
+    assert report['damage']['reason'].startswith('the file ends there')  # no footer yet
+    np.testing.assert_array_equal(read_bag(tmp_path / 'snap')['/e'].values, np.arange(100.0))
+    assert read_parameter_events(tmp_path / 'snap') == [(T0, '/n', {'kp': 0.8})]
+    w.flush()  # nothing new: writes no empty chunk
+    w.write_float64('/e', 100.0, T0 + 100)
+    with pytest.raises(BagError, match='custom_data'):
+        w.set_custom_data('piezo.recording', {'complete': True})
+    with pytest.raises(BagError, match='custom_data key'):
+        w.set_custom_data('', 'x')
+    w.set_custom_data('piezo.recording', 'draft')
+    w.set_custom_data('piezo.recording', json.dumps({'complete': True, 'dropped': 0}))
+    assert w.custom_data == {'piezo.recording': '{"complete": true, "dropped": 0}'}
+    w.close()
+    w.flush()  # a no-op once closed (a timer may fire after a signal handler closed the bag)
+    with pytest.raises(BagError, match='closed'):
+        w.set_custom_data('k', 'v')
+    meta = yaml.safe_load((path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['custom_data'] == {'piezo.recording': '{"complete": true, "dropped": 0}'}
+    assert json.loads(meta['custom_data']['piezo.recording']) == {'complete': True, 'dropped': 0}
+    assert bag_info(path)['custom_data'] == meta['custom_data']
+    # recovering a finished file (as if its footer had died) keeps its custom_data
+    recover_bag(path, tmp_path / 'again')
+    again = bag_info(tmp_path / 'again')['custom_data']
+    assert again['piezo.recording'] == meta['custom_data']['piezo.recording']
+    assert json.loads(again['piezo.recovery'])['damage'] is None
+    with Reader(path) as r:
+        assert r.storage.metadata.custom == meta["custom_data"]  # rosbags parses it too
+    assert read_bag(path)['/e'].values.tolist() == [float(i) for i in range(101)]
+    with open(path / 'run_0.mcap', 'rb') as f:
+        embedded = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert 'piezo.recording' in yaml.safe_load(embedded['rosbag2']['serialized_metadata'])['custom_data']
+
+
+_KILLED_WRITER = r'''
+import sys, time
+import numpy as np
+from piezo_control.bag import BagWriter, FLOAT64, qos_yaml
+T0, BLOCK = int(sys.argv[2]), 150
+w = BagWriter(sys.argv[1], chunk_size=4096)  # small chunks: a kill lands among many chunk writes
+w.add_topic('/u', FLOAT64, qos_yaml(depth=1000))
+w.add_topic('/y', FLOAT64)
+w.add_topic('/e', FLOAT64)
+n = ne = 0
+deadline = time.monotonic() + 30
+while time.monotonic() < deadline:
+    k = np.arange(n, n + BLOCK)
+    w.write_many_float64('/u', k * 0.5, T0 + k * 1000)
+    w.write_many_float64('/y', -k * 0.25, T0 + k * 1000)
+    for j in range(5):  # the per-message path, pushed out by flush()
+        w.write_float64('/e', float(ne), T0 + ne * 100_000)
+        ne += 1
+    n += BLOCK
+    w.flush()
+    print(n, ne, flush=True)  # everything up to here is in the OS's hands
+    time.sleep(0.002)  # ~100 000 messages/s: enough chunks, and the test's checks stay fast
+w.close()
+'''
+
+
+def test_sigkilled_writer_loses_only_the_chunk_being_built(tmp_path):
+    seed = random.randrange(1 << 30)
+    rng = random.Random(seed)
+    path = tmp_path / 'rec'
+    proc = subprocess.Popen([sys.executable, '-c', _KILLED_WRITER, str(path), str(T0)],
+                            cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    try:
+        first = proc.stdout.readline()  # some chunks exist
+        assert first, 'the writer died on its own'
+        time.sleep(rng.uniform(0.0, 0.4))
+        proc.send_signal(signal.SIGKILL)
+        lines = [first] + proc.stdout.readlines()
+    finally:
+        proc.kill()
+        proc.wait()
+    flushed_u, flushed_e = map(int, lines[-1].split())
+    partial = tmp_path / 'rec.partial'
+    assert not path.exists() and (partial / 'rec_0.mcap').exists()
+    report = recover_bag(partial, default_recovery_dir(partial))
+    assert report['output'] == str(path) and not report['complete'] and report['damage']
+    # every message of every complete chunk is back, byte for byte (seq and publish time too)
+    expected = _messages_of_complete_chunks(partial / 'rec_0.mcap')
+    got = _recovered_messages(path)
+    assert got == expected, f'seed {seed}'
+    counts = {t: report['topics'][t]['count'] for t in ('/u', '/y', '/e')}
+    assert counts['/u'] >= flushed_u and counts['/y'] >= flushed_u and counts['/e'] >= flushed_e, \
+        f'seed {seed}: lost flushed data ({counts} vs {flushed_u}, {flushed_e})'
+    for reader in (read_bag, read_bag_rosbags):
+        s = reader(path)
+        k = np.arange(counts['/u'])
+        np.testing.assert_array_equal(s['/u'].t_ns, T0 + k * 1000)
+        np.testing.assert_array_equal(s['/u'].values, k * 0.5)
+        np.testing.assert_array_equal(s['/y'].values, -np.arange(counts['/y']) * 0.25)
+        np.testing.assert_array_equal(s['/e'].values, np.arange(counts['/e'], dtype=float))
+        np.testing.assert_array_equal(s['/e'].t_ns, T0 + np.arange(counts['/e']) * 100_000)
+    info = bag_info(path)
+    assert info['topics']['/u']['qos'][0]['depth'] == 1000
+    assert json.loads(yaml.safe_load((path / 'metadata.yaml').read_text())
+                      ['rosbag2_bagfile_information']['custom_data']['piezo.recovery'])['damage']
+
+
+def _chunked_bag(path):
+    """A finished bag of ~25 small chunks: two bulk Float64 topics, one per-message Float64
+    topic and parameter events (variable-size records: the chunk walker's slow path)."""
+    n = 1500
+    k = np.arange(n)
+    with BagWriter(path, chunk_size=4096) as w:
+        w.add_topic('/u', FLOAT64, qos_yaml(depth=7))
+        w.add_topic('/y', FLOAT64)
+        w.add_topic('/e', FLOAT64)
+        w.add_topic('/parameter_events', PARAMETER_EVENT)
+        for b in range(0, n, 300):
+            w.write_many_float64('/u', k[b:b + 300] * 1.5, T0 + k[b:b + 300])
+            w.write_many_float64('/y', -k[b:b + 300] * 1.0, T0 + k[b:b + 300])
+            for j in range(b, b + 300, 10):
+                w.write_float64('/e', float(j), T0 + j)
+            w.write('/parameter_events', parameter_event_cdr('/n', {'b': b}, T0 + b), T0 + b)
+    return next(path.glob('*.mcap'))
+
+
+@pytest.fixture(scope='module')
+def chunked_bag(tmp_path_factory):
+    mcap = _chunked_bag(tmp_path_factory.mktemp('chunked') / 'full')
+    raw = mcap.read_bytes()
+    with open(mcap, 'rb') as f:
+        summary = make_reader(f).get_summary()
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 15
+    # per_chunk[k]: how many messages chunks 0..k hold, through mcap's own chunk decoding
+    per_chunk = np.cumsum([len(c) for c in _chunk_messages(raw)]).tolist()
+    assert len(per_chunk) == len(chunks)
+    everything = _mcap_messages(mcap)
+    return raw, chunks, per_chunk, everything
+
+
+def test_truncation_anywhere_recovers_exactly_the_chunks_before_the_cut(tmp_path, chunked_bag):
+    raw, chunks, per_chunk, everything = chunked_bag
+    rng = np.random.default_rng(5)
+    file_order = _messages_of_complete_chunks_bytes(raw)
+    assert sorted(file_order) == sorted(everything)
+    src = tmp_path / 'cut.partial'
+    src.mkdir()
+    n_cases = 0
+    for k in list(range(0, len(chunks), 3)) + [len(chunks) - 1]:
+        ci = chunks[k]
+        a, length = ci.chunk_start_offset, ci.chunk_length
+        expected = file_order[:per_chunk[k - 1]] if k else []
+        for cut in sorted({a, a + 9, a + int(rng.integers(10, length - 1)), a + length - 1}):
+            for tail in (b'', bytes(4096), rng.integers(0, 256, 3000, dtype=np.uint8).tobytes()):
+                data = raw[:cut] + tail
+                if data[a:a + length] == raw[a:a + length]:
+                    continue  # the tail happens to restore the chunk's last bytes (often a zero)
+                (src / 'cut_0.mcap').write_bytes(data)
+                out = tmp_path / f'out{n_cases}'
+                n_cases += 1
+                if not expected:
+                    with pytest.raises(BagError, match='nothing to recover'):
+                        recover_bag(src, out)
+                    assert not out.exists()
+                    continue
+                report = recover_bag(src, out)
+                if tail:  # the fast check: every Float64 stamp and value
+                    got = read_bag(out)
+                    for topic in ('/u', '/y', '/e'):
+                        want = [(m[1], decode_float64(m[4])) for m in expected if m[0] == topic]
+                        assert list(zip(got[topic].t_ns.tolist(), got[topic].values.tolist())) \
+                            == sorted(want), (k, cut - a, len(tail))
+                    assert report['messages'] == len(expected)
+                else:  # the whole check through mcap's reader: bytes, seq, publish times
+                    assert _recovered_messages(out) == expected, (k, cut - a)
+                d = report['damage']
+                assert d['chunk'] == k and d['offset'] == a and report['chunks'] == k, d
+                assert report['recovered_bytes'] == a
+    # a cut in chunk k's message indexes keeps chunk k; a cut in the summary loses nothing
+    k = len(chunks) // 2
+    end_k = chunks[k].chunk_start_offset + chunks[k].chunk_length
+    (src / 'cut_0.mcap').write_bytes(raw[:end_k + 20])
+    report = recover_bag(src, tmp_path / 'idx')
+    assert _recovered_messages(tmp_path / 'idx') == file_order[:per_chunk[k]]
+    assert report['damage']['record'] == 'message index' and report['damage']['chunk'] == k + 1
+    last = chunks[-1]
+    summary_start = struct.unpack_from('<Q', raw, len(raw) - 8 - 20)[0]
+    (src / 'cut_0.mcap').write_bytes(raw[:summary_start + 30])
+    report = recover_bag(src, tmp_path / 'summ')
+    assert report['damage'] is None and report['complete'] and report['chunks'] == len(chunks)
+    assert last.chunk_start_offset < summary_start
+    got = tmp_path / 'summ'
+    assert _recovered_messages(got) == everything  # the same file order as the original
+    full = read_bag(chunked_bag_path(raw, tmp_path))
+    for reader in (read_bag, read_bag_rosbags):
+        s = reader(got)
+        for topic in ('/u', '/y', '/e'):
+            np.testing.assert_array_equal(s[topic].t_ns, full[topic].t_ns)
+            np.testing.assert_array_equal(s[topic].values, full[topic].values)
+    assert len(read_parameter_events(got)) == 5
+    info = bag_info(got)
+    assert {t: e['count'] for t, e in info['topics'].items()} == \
+        {'/u': 1500, '/y': 1500, '/e': 150, '/parameter_events': 5}
+    assert info['topics']['/u']['qos'][0]['depth'] == 7
+    assert n_cases > 50
+
+
+def chunked_bag_path(raw, tmp_path):
+    """The original file as a standalone .mcap (read_bag accepts one)."""
+    p = tmp_path / 'original.mcap'
+    p.write_bytes(raw)
+    return p
+
+
+def test_recover_checks_chunk_crc_and_decompression(tmp_path, chunked_bag):
+    raw, chunks, per_chunk, _ = chunked_bag
+    file_order = _messages_of_complete_chunks_bytes(raw)
+    src = tmp_path / 'flip.partial'
+    src.mkdir()
+    k = 6
+    ci = chunks[k]
+    for where, reason in ((ci.chunk_start_offset + ci.chunk_length - 3, 'decompress|CRC'),
+                          (ci.chunk_start_offset + 9 + 16, 'header says|decompress|CRC')):
+        bad = bytearray(raw)
+        bad[where] ^= 0x5A
+        (src / 'flip_0.mcap').write_bytes(bytes(bad))
+        out = tmp_path / f'flip{where}'
+        report = recover_bag(src, out)
+        assert report['damage']['chunk'] == k and report['damage']['offset'] == ci.chunk_start_offset
+        assert re.search(reason, report['damage']['reason']), report['damage']
+        assert _recovered_messages(out) == file_order[:per_chunk[k - 1]]
+
+
+def test_read_bag_on_a_killed_writers_output_is_one_line(tmp_path, chunked_bag, capsys):
+    raw, chunks, _, _ = chunked_bag
+    partial = tmp_path / 'run.partial'
+    partial.mkdir()
+    k = 4
+    cut = chunks[k].chunk_start_offset + 100
+    mcap = partial / 'run_0.mcap'
+    mcap.write_bytes(raw[:cut] + bytes(5000))
+    for fn in (read_bag, bag_info, read_parameter_events):
+        with pytest.raises(BagError) as err:
+            fn(partial)
+        msg = str(err.value)
+        assert '\n' not in msg and str(mcap) in msg, msg
+        assert f'byte {chunks[k].chunk_start_offset}' in msg and f'in chunk {k}' in msg, msg
+        assert f'piezo-recover {partial}' in msg, msg
+    with pytest.raises(BagError, match=r'run\.partial exists.*piezo-recover'):
+        read_bag(tmp_path / 'run')
+    # a finished bag whose chunk is damaged names the chunk too
+    with pytest.raises(BagError, match=r'truncated or corrupt.*chunk 3.*piezo-recover'):
+        bad = bytearray(raw)
+        bad[chunks[3].chunk_start_offset + chunks[3].chunk_length - 2] ^= 0xFF
+        (tmp_path / 'bad.mcap').write_bytes(bytes(bad))
+        read_bag(tmp_path / 'bad.mcap')
+    from piezo_control.analysis import cli as analyze_cli
+    assert analyze_cli.main([str(partial), '--out', str(tmp_path / 'an')]) == 1
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and err.startswith('piezo-analyze: error: ') and 'piezo-recover' in err
+    assert not (tmp_path / 'an').exists()
+
+
+def test_piezo_recover_cli(tmp_path, chunked_bag, capsys):
+    raw, chunks, per_chunk, _ = chunked_bag
+    partial = tmp_path / 'run.partial'
+    partial.mkdir()
+    k = 9
+    (partial / 'run_0.mcap').write_bytes(raw[:chunks[k].chunk_start_offset + 77])
+    assert recover_cli.main([str(partial)]) == 0
+    out, err = capsys.readouterr()
+    assert err == ''
+    lines = out.splitlines()
+    topics = {line.split()[0]: int(line.split()[1]) for line in lines[:4]}
+    assert set(topics) == {'/u', '/y', '/e', '/parameter_events'}
+    assert sum(topics.values()) == per_chunk[k - 1]
+    assert lines[4].startswith(f'damage begins at byte {chunks[k].chunk_start_offset} of ')
+    assert f'in chunk {k} (chunks 0-{k - 1} are complete)' in lines[4]
+    assert (tmp_path / 'run' / 'metadata.yaml').exists() and (tmp_path / 'run' / 'run_0.mcap').exists()
+    assert len(_recovered_messages(tmp_path / 'run')) == per_chunk[k - 1]
+    assert partial.exists()  # the input is left alone
+
+    def error(argv):
+        before = sorted(p.name for p in tmp_path.iterdir())
+        assert recover_cli.main(argv) == 1
+        out, err = capsys.readouterr()
+        assert out == '' and err.count('\n') == 1 and err.startswith('piezo-recover: error: '), err
+        assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
+        return err
+
+    assert 'not empty' in error([str(partial)])  # run/ exists now
+    assert 'no such file' in error([str(tmp_path / 'absent.partial')])
+    (tmp_path / 'junk.mcap').write_bytes(b'not an mcap at all')
+    assert 'not an MCAP' in error([str(tmp_path / 'junk.mcap'), '--out', str(tmp_path / 'j')])
+    (tmp_path / 'empty.partial').mkdir()
+    assert 'no .mcap' in error([str(tmp_path / 'empty.partial')])
+    early = tmp_path / 'early.partial'
+    early.mkdir()
+    (early / 'early_0.mcap').write_bytes(raw[:chunks[0].chunk_start_offset + 50])
+    assert 'nothing to recover' in error([str(early)])
+    assert 'input itself' in error([str(partial), '--out', str(partial), '--overwrite'])
+    assert 'unrecognized arguments' in error([str(partial), '--bogus'])
+    # --overwrite replaces the earlier output; the console script is installed
+    (partial / 'run_0.mcap').write_bytes(raw)
+    script = Path(sys.executable).with_name('piezo-recover')
+    res = subprocess.run([str(script), str(partial), '--overwrite'], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert 'no damage' in res.stdout
+    assert bag_info(tmp_path / 'run')['message_count'] == len(_messages_of_complete_chunks_bytes(raw))
+    assert not list(tmp_path.glob('*.recovering-*'))
