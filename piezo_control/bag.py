@@ -2,7 +2,8 @@
 
 A bag is a directory ``BAGDIR/`` holding ``metadata.yaml`` and one ``BAGDIR_0.mcap``; ``ros2 bag``
 and ``rosbags`` open it like a bag recorded by ``ros2 bag record -s mcap``.  No rclpy import: the
-offline tools use this module too.
+offline tools use this module too.  recover_bag() (``piezo-recover``) turns what a killed writer
+left in ``BAGDIR.partial/`` into a bag (docs/recording.md).
 """
 
 from __future__ import annotations
@@ -1781,12 +1782,12 @@ def recover_bag(partial_dir_or_mcap, out_bagdir, *, overwrite: bool = False) -> 
                 fh.flush()
                 os.fsync(fh.fileno())
             _move_dir_into_place(tmp, out, overwrite)
-    except BagError:
-        _remove(tmp)
-        raise
     except (OSError, ValueError) as exc:
         _remove(tmp)
         raise BagError(f"{out}: cannot recover {src}: {_one_line(exc)}") from None
+    except BaseException:  # BagError, KeyboardInterrupt, ...: nothing half-written is left
+        _remove(tmp)
+        raise
     return report
 
 
