@@ -29,6 +29,7 @@ from pathlib import Path
 
 import yaml
 
+from . import graph
 from .modelfile import ModelFileError
 from .scenario import GRAPH_NODES, LAUNCHER, Scenario, scenario_from_cli
 
@@ -66,12 +67,81 @@ def _overrides(params: dict):
     return [Parameter(k, value=v) for k, v in params.items()]
 
 
-def run_composed(sc: Scenario, params: dict, record: bool, log=print) -> int:
+def child_env() -> dict:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE", None)
+    return env
+
+
+def _die_with_parent():
+    """In the child: SIGTERM when the launcher dies (even by SIGKILL), so no node is left running."""
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):   # pragma: no cover - not Linux
+        pass
+
+
+def start_node(name: str, params_file: Path, env: dict) -> subprocess.Popen:
+    """One node as its own process.  Its own session: a Ctrl-C in the terminal reaches the launcher only,
+    which stops the nodes in order (the loop, then the recorder, so that it gets everything)."""
+    return subprocess.Popen([sys.executable, "-m", MODULES[name], "--ros-args", "-r", f"__node:={name}",
+                             "--params-file", str(params_file)], env=env, start_new_session=True,
+                            preexec_fn=_die_with_parent)
+
+
+RECORDER_INCOMPLETE = 3   # the recorder's exit code for a bag it knows is incomplete
+
+
+def stop_recorder(rec: subprocess.Popen | None, log) -> int:
+    """Stop the recorder last; 0 if its bag is complete, else the launcher's exit code for it."""
+    if rec is None:
+        return 0
+    rc = stop_process(rec, timeout=30.0)
+    if rc == RECORDER_INCOMPLETE:
+        log("[piezo-launch] error: the recording is incomplete (the recorder's report above says what is missing)")
+        return 4
+    if rc not in (0, -signal.SIGINT, 130):
+        log(f"[piezo-launch] error: recorder exited with code {rc}: the bag may be incomplete "
+            "(piezo-recover BAG.partial gets back what was written)")
+        return 2
+    return 0
+
+
+class _Watch:
+    """Start/stall/death checks shared by both layouts (steady clock)."""
+
+    def __init__(self, start_s: float, stall_s: float):
+        self.t0 = time.monotonic()
+        self.start_s, self.stall_s = start_s, stall_s
+        self.last_k, self.last_t = -1, self.t0
+
+    def check(self, started: bool, k: int, procs: dict) -> tuple[int, str] | None:
+        dead = [n for n, p in procs.items() if p.poll() is not None]
+        if dead:
+            return 2, f"{dead[0]} exited (code {procs[dead[0]].returncode}) during the run"
+        now = time.monotonic()
+        if not started:
+            if now - self.t0 > self.start_s:
+                return 3, (f"the graph did not start within {self.start_s:g} s (the plant's 'waiting to start' "
+                           "lines say which pair never matched)")
+            return None
+        if k != self.last_k:
+            self.last_k, self.last_t = k, now
+        elif now - self.last_t > self.stall_s:
+            return 3, f"graph stalled at sample {k} for {self.stall_s:.0f} s"
+        return None
+
+
+def run_composed(sc: Scenario, params: dict, params_file: Path, record: bool, log=print,
+                 start_s: float = 120.0, stall_s: float = 30.0) -> int:
+    """The loop's four nodes in this process on one executor; the recorder in its own process, so that
+    its drains never delay the loop (in clock: wall they would push the timers' period error up)."""
     import rclpy
     from rclpy.parameter import Parameter
     from rclpy.signals import SignalHandlerOptions
 
-    from .nodes.base import install_stop_handlers
+    from .nodes.base import first_of, install_stop_handlers
     from .nodes.feedback_node import FeedbackNode
     from .nodes.feedforward_node import FeedforwardNode
     from .nodes.trajectory_node import TrajectoryNode
@@ -80,78 +150,124 @@ def run_composed(sc: Scenario, params: dict, record: bool, log=print) -> int:
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop = install_stop_handlers()
     nodes = {}
+    rec = None
+    code = 0
     try:
+        if record:
+            rec = start_node("recorder", params_file, child_env())
         classes = {"trajectory": TrajectoryNode, "feedforward": FeedforwardNode, "feedback": FeedbackNode,
                    "plant": PlantNode}
-        if record:
-            from .nodes.recorder_node import RecorderNode
-            classes["recorder"] = RecorderNode
         for name, cls in classes.items():
             nodes[name] = cls(parameter_overrides=_overrides(params[name]["ros__parameters"]))
         from rclpy.experimental import EventsExecutor
         ex = EventsExecutor()
         for n in nodes.values():
             ex.add_node(n)
-        plant = nodes["plant"]
-        pending = list(sc.schedule)
+        watch = _Watch(start_s, stall_s)
+        procs = {"recorder": rec} if rec is not None else {}
         if wall_clock(sc):
-            return _spin_wall(sc, nodes, ex, pending, stop, log)
-        if pending:
-            plant.pause_at = pending[0].sample(sc.fs)
-        t0 = time.perf_counter()
-        while not plant.done.done() and not stop.done():
-            ex.spin_until_future_complete(plant.done, timeout_sec=0.05)
-            if plant.paused.done():
-                k = plant.paused.result()
-                while pending and pending[0].sample(sc.fs) <= k:
-                    c = pending.pop(0)
-                    res = nodes[c.node].set_parameters([Parameter(c.param, value=c.value)])[0]
-                    log(f"[piezo-launch] sample {k}: {c.node}.{c.param} := {c.value}"
-                        + ("" if res.successful else f" rejected: {res.reason}"))
-                plant.pause_at = pending[0].sample(sc.fs) if pending else None
-                plant.resume()
-        wall = time.perf_counter() - t0
-        if stop.done():
-            log("[piezo-launch] interrupted: stopping")
+            code = _spin_wall(sc, nodes, ex, list(sc.schedule), stop, watch, procs, log)
         else:
-            log(f"[piezo-launch] {plant.k} samples in {wall:.2f} s wall: {plant.k / wall:.0f} samples/s, "
-                f"real-time factor {plant.k / sc.fs / wall:.3f}")
-        return 0 if not stop.done() else 130
+            code = _spin_sim(sc, nodes, ex, list(sc.schedule), stop, watch, procs, log)
     finally:
-        if "recorder" in nodes:
-            nodes["recorder"].finish()
+        # the loop first: each node waits for the recorder's acknowledgements and announces its final
+        # counts; then the recorder, which checks its bag against them
         for n in nodes.values():
             n.shutdown()
             n.destroy_node()
+        code_rec = stop_recorder(rec, log)
         if rclpy.ok():
             rclpy.shutdown()
+    return code or code_rec
+
+
+def _failures(nodes: dict):
+    return [n.link.failure for n in nodes.values()]
+
+
+def _failed(nodes: dict, log) -> bool:
+    failed = [f.result() for f in _failures(nodes) if f.done()]
+    if failed:
+        log(f"[piezo-launch] error: {failed[0]}")
+    return bool(failed)
+
+
+def _spin_sim(sc: Scenario, nodes: dict, ex, pending: list, stop, watch, procs, log) -> int:
+    """clock: sim, composed: lock-step until the plant's max_samples; scheduled changes exactly at their
+    sample (the plant pauses, the change goes through the node's own callback, the plant resumes)."""
+    from rclpy.parameter import Parameter
+
+    from .nodes.base import first_of
+    plant = nodes["plant"]
+    failures = _failures(nodes)
+    if pending:
+        plant.pause_at = pending[0].sample(sc.fs)
+    while not plant.done.done():
+        # spin on a future that every reason to look up completes (see base.first_of)
+        ex.spin_until_future_complete(first_of(plant.done, plant.paused, stop, *failures), timeout_sec=0.5)
+        if stop.done() or any(f.done() for f in failures):
+            break
+        bad = watch.check(plant.running, plant.k, procs)
+        if bad:
+            log(f"[piezo-launch] error: {bad[1]}")
+            return bad[0]
+        if plant.paused.done():
+            k = plant.paused.result()
+            while pending and pending[0].sample(sc.fs) <= k:
+                c = pending.pop(0)
+                res = nodes[c.node].set_parameters([Parameter(c.param, value=c.value)])[0]
+                log(f"[piezo-launch] sample {k}: {c.node}.{c.param} := {c.value}"
+                    + ("" if res.successful else f" rejected: {res.reason}"))
+            plant.pause_at = pending[0].sample(sc.fs) if pending else None
+            plant.resume()
+    if stop.done():
+        log("[piezo-launch] interrupted: stopping")
+        return 130
+    if _failed(nodes, log):
+        return 2
+    wall = time.perf_counter() - plant.t_start
+    log(f"[piezo-launch] {plant.k} samples in {wall:.2f} s wall: {plant.k / wall:.0f} samples/s, "
+        f"real-time factor {plant.k / sc.fs / wall:.3f}")
+    return 0
+
+
 
 
 def wall_clock(sc: Scenario) -> bool:
     return sc.params["plant"]["clock"] == "wall"
 
 
-def _spin_wall(sc: Scenario, nodes: dict, ex, pending: list, stop, log) -> int:
-    """clock: wall, composed: spin for duration_s of wall time; scheduled changes at their wall time."""
+def _spin_wall(sc: Scenario, nodes: dict, ex, pending: list, stop, watch, procs, log) -> int:
+    """clock: wall, composed: spin for duration_s of wall time after the start; scheduled changes at their
+    wall time."""
     from rclpy.parameter import Parameter
 
-    from .nodes.base import period_report
-    t0 = time.perf_counter()
-    while not stop.done():
-        elapsed = time.perf_counter() - t0
-        if elapsed >= sc.duration_s:
+    from .nodes.base import first_of, period_report
+    plant = nodes["plant"]
+    failures = _failures(nodes)
+    while not stop.done() and not any(f.done() for f in failures):
+        started = plant.running
+        elapsed = time.perf_counter() - plant.t_start if started else 0.0
+        if started and elapsed >= sc.duration_s:
             break
-        while pending and pending[0].at_s <= elapsed:
+        bad = watch.check(started, plant.k, procs)
+        if bad:
+            log(f"[piezo-launch] error: {bad[1]}")
+            return bad[0]
+        while started and pending and pending[0].at_s <= elapsed:
             c = pending.pop(0)
             res = nodes[c.node].set_parameters([Parameter(c.param, value=c.value)])[0]
             log(f"[piezo-launch] t = {elapsed:.3f} s: {c.node}.{c.param} := {c.value}"
                 + ("" if res.successful else f" rejected: {res.reason}"))
-        ex.spin_until_future_complete(stop, timeout_sec=min(0.05, sc.duration_s - elapsed))
-    wall = time.perf_counter() - t0
+        timer = first_of(stop, *failures)
+        ex.spin_until_future_complete(timer, timeout_sec=min(0.05, max(1e-3, sc.duration_s - elapsed)))
     if stop.done():
         log("[piezo-launch] interrupted: stopping")
         return 130
-    log(f"[piezo-launch] wall clock: {nodes['plant'].k} plant periods in {wall:.2f} s")
+    if _failed(nodes, log):
+        return 2
+    wall = time.perf_counter() - plant.t_start
+    log(f"[piezo-launch] wall clock: {plant.k} plant periods in {wall:.2f} s")
     for name, n in nodes.items():
         if getattr(n, "missed", None) is not None and n.missed.ticks:
             log(f"[piezo-launch] {name}: {period_report(n.fs, n.missed.summary())}")
@@ -171,92 +287,111 @@ def stop_process(p: subprocess.Popen, timeout: float = 10.0) -> int:
     return p.returncode
 
 
-def run_processes(sc: Scenario, params_file: Path, record: bool, log=print, stall_s: float = 30.0) -> int:
+def run_processes(sc: Scenario, params_file: Path, record: bool, log=print, start_s: float = 120.0,
+                  stall_s: float = 30.0, start_jitter_s: float = 0.0, seed: int | None = None) -> int:
+    """One process per node, started in order (recorder first) or, with ``start_jitter_s``, each after its
+    own random delay: the start barrier makes the order irrelevant (piezo-bench stress checks it)."""
+    import random
+
     import rclpy
     from rclpy.signals import SignalHandlerOptions
+    from std_msgs.msg import Float64, String
 
-    from .nodes.base import install_stop_handlers
+    from .nodes.base import STATUS_QOS, install_stop_handlers
+    from .nodes.recorder_node import SINK_QOS
     from .paramclient import ParamClient
-    from std_msgs.msg import Float64
 
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE", None)
+    env = child_env()
     names = [n for n in GRAPH_NODES if record or n != "recorder"]
     procs = {}
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop = install_stop_handlers()
     monitor = rclpy.create_node(LAUNCHER)
-    # progress is counted by taking /piezo/displacement in batches from a deep queue (one callback
-    # per message could not keep up with the loop and would drop samples)
-    from .nodes.recorder_node import SINK_QOS
+    peers = graph.PeerTable()
+    monitor.create_subscription(String, graph.STATUS_TOPIC,
+                                lambda m: _note(peers, m.data), STATUS_QOS)
+    # progress (the sample of the latest reading, from its sequence number) for the schedule, taken in
+    # batches from a deep queue (one callback per message could not keep up with the loop)
     sink = rclpy.create_node("_piezo_launch_sink", enable_rosout=False, start_parameter_services=False)
     progress = sink.create_subscription(Float64, "/piezo/displacement", lambda m: None, SINK_QOS, raw=True)
-    count = [0]
+    latest = [0]
 
     def take_progress():
-        while progress.handle.take_message(Float64, True) is not None:
-            count[0] += 1
+        while (r := progress.handle.take_message(Float64, True)) is not None:
+            latest[0] = max(latest[0], r[1].get("publication_sequence_number", latest[0] + 1))
     clients = {}
     code = 0
+    rng = random.Random(seed)
+    order = (["recorder"] if record else []) + [n for n in names if n != "recorder"]
+    if start_jitter_s > 0:
+        rng.shuffle(order)
+    delays = {n: (rng.uniform(0.0, start_jitter_s) if start_jitter_s > 0 else 0.0) for n in order}
+    t_launch = time.monotonic()
     try:
-        # the recorder first so that it is listening when the plant looks for it
-        for name in (["recorder"] if record else []) + [n for n in names if n != "recorder"]:
-            procs[name] = subprocess.Popen(
-                [sys.executable, "-m", MODULES[name], "--ros-args", "-r", f"__node:={name}",
-                 "--params-file", str(params_file)], env=env)
         pending = list(sc.schedule)
         for c in pending:
             clients.setdefault(c.node, ParamClient(monitor, c.node))
         futures = []
-        last, last_t, t0 = -1, time.monotonic(), None
-        n_target = sc.n_samples
+        watch = _Watch(start_s + start_jitter_s, stall_s)
         wall = wall_clock(sc)
+        t_run = None
         while not stop.done():
+            now = time.monotonic()
+            for n in order:
+                if n not in procs and now - t_launch >= delays[n]:
+                    procs[n] = start_node(n, params_file, env)
             rclpy.spin_once(monitor, timeout_sec=0.01)
             take_progress()
-            k = count[0]
-            if k and t0 is None:
-                t0 = time.perf_counter()
-            if wall:    # progress in wall seconds, counted from the first reading
-                k = int(round((time.perf_counter() - t0) * sc.fs)) if t0 else 0
-            dead = [n for n, p in procs.items() if p.poll() is not None]
-            if dead:
-                log(f"[piezo-launch] error: {', '.join(dead)} exited (code {procs[dead[0]].returncode})")
+            plant = [p for p in peers.by_nonce.values() if "plant" in p.roles]
+            plant_state = plant[-1].state if plant else "absent"
+            failed = [p for p in peers.by_nonce.values() if p.state == "error"]
+            if failed:
+                log(f"[piezo-launch] error: {failed[0].node}: {failed[0].error}")
                 code = 2
                 break
-            while pending and pending[0].sample(sc.fs) <= k:
+            started = plant_state in ("running", "done", "stopped")
+            if started and t_run is None:
+                t_run = time.perf_counter()
+            k = latest[0]
+            if wall:    # progress in wall seconds, counted from the start
+                k = int(round((time.perf_counter() - t_run) * sc.fs)) if t_run else 0
+            # stalls: the plant's own count (its status beats) in clock: wall, the readings in clock: sim
+            bad = watch.check(started, plant[-1].k if wall and plant else k, procs)
+            if bad:
+                log(f"[piezo-launch] error: {bad[1]}")
+                code = bad[0]
+                break
+            while started and pending and pending[0].sample(sc.fs) <= k:
                 c = pending.pop(0)
                 futures.append((c, k, clients[c.node].set_async({c.param: c.value})))
-            if k >= n_target:
+            if plant_state == "done" or (wall and started and k >= sc.n_samples):
                 break
-            if k != last:
-                last, last_t = k, time.monotonic()
-            elif time.monotonic() - last_t > stall_s:
-                log(f"[piezo-launch] error: graph stalled at sample {k} for {stall_s:.0f} s")
-                code = 3
-                break
-        elapsed = time.perf_counter() - t0 if t0 else 0.0
+        elapsed = time.perf_counter() - t_run if t_run else 0.0
         for c, k, fut in futures:
             rclpy.spin_until_future_complete(monitor, fut, timeout_sec=5.0)
             res = fut.result().results[0] if fut.done() else None
             log(f"[piezo-launch] ~sample {k}: {c.node}.{c.param} := {c.value}"
                 + ("" if res is None or res.successful else f" rejected: {res.reason}")
                 + (" (no answer)" if res is None else ""))
-        if code == 0 and not stop.done() and wall:
-            log(f"[piezo-launch] wall clock: {count[0]} readings in {elapsed:.2f} s "
-                "(each node reports its timer's period error when it stops)")
-        elif code == 0 and not stop.done():
-            log(f"[piezo-launch] {count[0]} samples in {elapsed:.2f} s wall: {count[0] / max(elapsed, 1e-9):.0f} samples/s, "
-                f"real-time factor {count[0] / sc.fs / max(elapsed, 1e-9):.3f}")
-        elif stop.done():
+        if stop.done():
             code = 130
+            log("[piezo-launch] interrupted: stopping")
+        elif code == 0 and wall:
+            log(f"[piezo-launch] wall clock: {elapsed:.2f} s from the start "
+                "(each node reports its timer's period error when it stops)")
+        elif code == 0:
+            n = sc.n_samples
+            log(f"[piezo-launch] {n} samples in {elapsed:.2f} s wall: {n / max(elapsed, 1e-9):.0f} samples/s, "
+                f"real-time factor {n / sc.fs / max(elapsed, 1e-9):.3f}")
     finally:
-        # the loop first, the recorder last, so that it drains everything before closing the bag
-        for name in [n for n in procs if n != "recorder"] + (["recorder"] if "recorder" in procs else []):
+        # the loop first, the recorder last, so that it has every final count before closing the bag
+        for name in [n for n in procs if n != "recorder"]:
             rc = stop_process(procs[name])
             if rc not in (0, -signal.SIGINT, 130) and code == 0:
                 log(f"[piezo-launch] error: {name} exited with code {rc}")
                 code = 2
+        code_rec = stop_recorder(procs.get("recorder"), log)
+        code = code or code_rec
         monitor.destroy_node()
         sink.destroy_node()
         if rclpy.ok():
@@ -264,38 +399,51 @@ def run_processes(sc: Scenario, params_file: Path, record: bool, log=print, stal
     return code
 
 
+def _note(peers, text):
+    p = graph.parse_status(text, time.monotonic())
+    if p is not None:
+        peers.update(p)
+
+
 def parse_args(argv):
-    ap = argparse.ArgumentParser(prog="piezo-launch", description=__doc__.split("\n\n")[0])
+    from .cli_util import ArgumentParser, nonnegative, positive     # one-line usage errors, exit code 1
+    ap = ArgumentParser(prog="piezo-launch", description=__doc__.split("\n\n")[0])
     ap.add_argument("items", nargs="*", help="CONFIG.yaml files (later ones win) and node.param:=value overrides")
     ap.add_argument("--processes", action="store_true", help="one process per node (default: composed)")
-    ap.add_argument("--duration", type=float, help="simulated duration in seconds (overrides piezo_launch.duration_s)")
+    ap.add_argument("--duration", type=positive, help="simulated duration in seconds (overrides piezo_launch.duration_s)")
     ap.add_argument("--out", default="runs/launch", help="output directory (bag in OUT/bag)")
     ap.add_argument("--no-record", action="store_true", help="run without the recorder")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing OUT/bag")
+    ap.add_argument("--start-jitter", type=nonnegative, default=0.0, metavar="S",
+                    help="--processes: start the nodes in random order, each after a random delay in [0, S] s "
+                         "(the start barrier makes the order irrelevant; piezo-bench stress uses it)")
+    ap.add_argument("--seed", type=int, default=None, help="seed of --start-jitter's order and delays")
     return ap.parse_args(argv)
 
 
 def main(argv=None) -> int:
+    from .outputs import check_output_dir, output_dir
     a = parse_args(sys.argv[1:] if argv is None else argv)
+    record = not a.no_record
     try:
         sc = scenario_from_cli(a.items, a.duration)
-        # fail fast on model files and cores before starting any process
+        # fail fast on model files, cores and the output directory before starting any process
         from piezo_sim.engine import GraphCores
         GraphCores(sc)
-    except (ModelFileError, ValueError) as exc:
-        print(f"piezo-launch: error: {exc}", file=sys.stderr)
+        out = check_output_dir(a.out)
+        bag = out / "bag"
+        if record and os.path.lexists(bag) and not a.overwrite:
+            raise ModelFileError(f"{bag} exists (use --overwrite or another --out)")
+        if record:
+            check_output_dir(bag)
+        params_file = out / "params.yaml"
+        with output_dir(out):         # the directories it makes go again if this fails
+            if record and bag.exists():
+                shutil.rmtree(bag)
+            params = write_params(sc, params_file, bag, record)
+    except (ModelFileError, ValueError, OSError) as exc:
+        print(f"piezo-launch: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 1
-    out = Path(a.out)
-    bag = out / "bag"
-    record = not a.no_record
-    if record and bag.exists():
-        if not a.overwrite:
-            print(f"piezo-launch: error: {bag} exists (use --overwrite or another --out)", file=sys.stderr)
-            return 1
-        shutil.rmtree(bag)
-    out.mkdir(parents=True, exist_ok=True)
-    params_file = out / "params.yaml"
-    params = write_params(sc, params_file, bag, record, listeners=1 if a.processes else 0)
     if wall_clock(sc):
         print(f"[piezo-launch] {'processes' if a.processes else 'composed'}, clock wall: {sc.duration_s:g} s of wall "
               f"time, timers at {sc.params['plant']['wall_rate_hz']:g} Hz, stage simulated at {sc.fs:g} Hz, bag -> {bag if record else '(none)'}", flush=True)
@@ -303,8 +451,8 @@ def main(argv=None) -> int:
         print(f"[piezo-launch] {'processes' if a.processes else 'composed'}: {sc.n_samples} samples "
               f"({sc.duration_s:g} s at {sc.fs:g} Hz), bag -> {bag if record else '(none)'}", flush=True)
     if a.processes:
-        return run_processes(sc, params_file, record)
-    return run_composed(sc, params, record)
+        return run_processes(sc, params_file, record, start_jitter_s=a.start_jitter, seed=a.seed)
+    return run_composed(sc, params, params_file, record)
 
 
 if __name__ == "__main__":

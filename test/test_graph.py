@@ -125,36 +125,76 @@ print('GET', fb.get(['mode', 'kp']), tr.get(['frequency']))
     assert len(ref) == 62500
 
 
-def test_recorder_sigint_leaves_a_complete_bag(ros_env, tmp_path):
-    env = dict(ros_env)
-    bagdir = tmp_path / "bag"
-    rec = subprocess.Popen([str(BIN / "recorder"), "--ros-args", "-p", f"bag_dir:={bagdir}"], env=env,
-                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    pub = None
-    try:
-        code = """
-import time, rclpy
+PUBLISHER = """
+import sys, time, rclpy
+from rclpy.duration import Duration
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
-from piezo_control.nodes.base import LOOP_QOS
+from piezo_control.nodes.base import PUB_QOS
 rclpy.init(); n = rclpy.create_node('pub')
-p = n.create_publisher(Float64, '/piezo/displacement', LOOP_QOS)
+depth, count = int(sys.argv[1]), int(sys.argv[2])
+qos = PUB_QOS if depth == 0 else QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+p = n.create_publisher(Float64, '/piezo/displacement', qos)
 while p.get_subscription_count() < 1: time.sleep(0.05)
 time.sleep(0.5)
-for i in range(3000): p.publish(Float64(data=float(i)))
-time.sleep(2.0)
-print('sent', flush=True)
+for i in range(count): p.publish(Float64(data=float(i)))
+print('acked', p.wait_for_all_acked(Duration(seconds=20)), flush=True)
+print('sent', count, flush=True)
 """
-        pub = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
-        assert "sent" in pub.stdout, pub.stderr
-        assert stop_process(rec) == 0
+
+
+def _record(env, bagdir, depth, count):
+    """A recorder process, a publisher process (depth 0: our PUB_QOS), SIGINT to the recorder."""
+    rec = subprocess.Popen([str(BIN / "recorder"), "--ros-args", "-p", f"bag_dir:={bagdir}"], env=env,
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        pub = subprocess.run([sys.executable, "-c", PUBLISHER, str(depth), str(count)], env=env,
+                             capture_output=True, text=True, timeout=120)
+        assert f"sent {count}" in pub.stdout, pub.stderr
+        code = stop_process(rec)
     finally:
         stop_process(rec)
-    out = rec.stdout.read()
-    assert "bag complete" in out, out
-    b = read_bag(bagdir)
-    v = b["/piezo/displacement"].values
+    return code, rec.stdout.read()
+
+
+def _report(bagdir):
+    import yaml
+    from piezo_control.bag import bag_info
+    from piezo_control.nodes.recorder_node import CUSTOM_DATA_KEY
+    return yaml.safe_load(bag_info(bagdir)["custom_data"][CUSTOM_DATA_KEY])
+
+
+def test_recorder_sigint_leaves_a_complete_bag(ros_env, tmp_path):
+    """Our writers' QoS (depth 10 000) and an acknowledged end: every sample is in the bag, exit 0."""
+    bagdir = tmp_path / "bag"
+    code, out = _record(ros_env, bagdir, 0, 3000)
+    assert code == 0 and "bag complete" in out, out
+    v = read_bag(bagdir)["/piezo/displacement"].values
     np.testing.assert_array_equal(v, np.arange(3000.0))
     assert len(read_bag_rosbags(bagdir)["/piezo/displacement"]) == 3000
+    rep = _report(bagdir)
+    assert rep["complete"] and rep["topics"]["/piezo/displacement"] == {"recorded": 3000, "lost": 0, "first_seq": 1}
+
+
+def test_recorder_reports_what_a_foreign_burst_lost(ros_env, tmp_path):
+    """A foreign writer (keep-last 1000, volatile) bursts 20 000 samples faster than the recorder takes them:
+    what the writer overwrote cannot be recorded, but it is counted (message-lost events and sequence
+    gaps): recorded + reported lost == sent, and the recorder says so and exits 3."""
+    bagdir = tmp_path / "bag"
+    code, out = _record(ros_env, bagdir, 1000, 20000)
+    rep = _report(bagdir)
+    t = rep["topics"]["/piezo/displacement"]
+    recorded = len(read_bag(bagdir)["/piezo/displacement"])
+    assert recorded == t["recorded"]
+    assert t["recorded"] + t["lost"] == 20000, (t, out)
+    if t["lost"]:
+        assert code == 3 and "bag INCOMPLETE" in out and "lost in transport" in out, out
+        assert not rep["complete"]
+    else:       # a machine fast enough to take the whole burst in time
+        assert code == 0 and rep["complete"]
+    # the stamps come from the writer's sequence numbers: a lost sample leaves its gap in time
+    b = read_bag(bagdir)["/piezo/displacement"]
+    np.testing.assert_array_equal(b.t_ns, np.round(b.values * 40_000).astype(np.int64))
 
 
 @pytest.mark.parametrize("exe, args, words", [
@@ -242,28 +282,28 @@ def test_feedback_holds_on_stale_measurement_in_wall_mode(ros_context):
     node.destroy_node()
 
 
-def test_recorder_records_a_volatile_foreign_publisher(ros_context, tmp_path):
-    """Our publishers offer transient-local durability (a late reader still gets the first samples); a
-    foreign driver's default (volatile) publisher cannot match a transient-local reader, so the recorder
-    switches that topic to a volatile reader and records it."""
+def test_recorder_records_a_best_effort_foreign_publisher(ros_context, tmp_path):
+    """A foreign driver that offers best-effort only cannot match a reliable reader, so the recorder gives
+    that topic a best-effort reader and records it; the other topics keep reliable readers."""
     import time
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
-    from rclpy.qos import QoSProfile
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64
     from piezo_control.nodes.recorder_node import RecorderNode
     rec = RecorderNode(context=ros_context, parameter_overrides=[
         Parameter("clock", value="wall"), Parameter("bag_dir", value=str(tmp_path / "bag"))])
     driver = rclpy.create_node("driver", context=ros_context)
-    pub = driver.create_publisher(Float64, "/piezo/displacement", QoSProfile(depth=10))   # volatile
+    pub = driver.create_publisher(Float64, "/piezo/displacement",
+                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(rec)
     ex.add_node(driver)
     t_end = time.monotonic() + 1.5
-    while time.monotonic() < t_end:
+    while time.monotonic() < t_end and not (rec.best_effort["/piezo/displacement"] and pub.get_subscription_count()):
         ex.spin_once(timeout_sec=0.01)
-    assert rec.durable["/piezo/displacement"] is False and rec.durable["/piezo/u"] is True
+    assert rec.best_effort["/piezo/displacement"] is True and rec.best_effort["/piezo/u"] is False
     for v in (1.0, 2.0, 3.0):
         pub.publish(Float64(data=v))
     t_end = time.monotonic() + 1.0

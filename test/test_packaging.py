@@ -32,6 +32,7 @@ CONSOLE_SCRIPTS = {
     'piezo-analyze': 'piezo_control.analysis.cli:main',
     'piezo-replay': 'piezo_control.replay:main',
     'piezo-diagnose': 'piezo_sim.diagnose.cli:main',
+    'piezo-recover': 'piezo_control.recover:main',
 }
 EXEC_DEPENDS = {
     'rclpy', 'std_msgs', 'rosgraph_msgs', 'rcl_interfaces',

@@ -229,16 +229,15 @@ class Listener:
         from rosgraph_msgs.msg import Clock
         from std_msgs.msg import Float64
 
-        from piezo_control.nodes.recorder_node import SINK_QOS, SINK_QOS_VOLATILE
+        from piezo_control.nodes.recorder_node import SINK_QOS
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=int(env["ROS_DOMAIN_ID"]),
                    signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("replay_listener", context=self.ctx)
         self.subs = [(t, Float64, self.node.create_subscription(Float64, t, lambda m: None, SINK_QOS, raw=True))
                      for t in topics]
-        # /clock is published volatile (as the plant does): a transient-local reader would not match it
         self.subs.append(("/clock", Clock, self.node.create_subscription(Clock, "/clock", lambda m: None,
-                                                                         SINK_QOS_VOLATILE, raw=True)))
+                                                                         SINK_QOS, raw=True)))
         self.got = {t: [] for t, _, _ in self.subs}
         self.running = True
         self.thread = threading.Thread(target=self._drain, daemon=True)

@@ -7,16 +7,21 @@ objects and roughly halves the per-message cost, which is what limits the lock-s
 """
 from __future__ import annotations
 
+import os
 import struct
 import sys
 import time
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import Float64
+from rclpy.task import Future
+from std_msgs.msg import Float64, String
 
+from .. import graph
 from ..modelfile import ModelFileError
 from ..params import NODE_PARAMS, ParamSpec
 
@@ -24,15 +29,17 @@ _F64 = struct.Struct("<d")
 _CDR_LE = b"\x00\x01\x00\x00"
 
 # Lock-step needs every sample delivered: reliable, deep enough that a slow reader never drops one.
-# Publishers offer transient-local durability: a reader that matches a little late (a recorder on a
-# loaded machine) still gets the first samples from the writer's history.  Loop subscriptions stay
-# volatile, so they match any publisher (a hardware driver's default QoS included).
+# Everything is volatile: a late `ros2 topic echo` sees live data, not a burst of the past; no sample of
+# a run is published before every reader is matched (the start barrier of piezo_control.graph).
 LOOP_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 # Depth 10 000: Fast DDS can only repair a sample a slow reader missed while it is still in the
-# writer's history (a reader in another process that lagged 1 000 samples lost some; a reader's own
-# queue holds at most 5 000, Fast DDS's default resource limit).
-PUB_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# writer's history (a reader in another process that lagged 1 000 samples lost some).  A loss beyond
+# that is reported by the recorder (message-lost events, sequence gaps, the writers' final counts).
+PUB_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# /piezo/status: each node's latest status is durable (late joiners see who is there), nothing more.
+STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+ACK_TIMEOUT_S = 5.0      # at shutdown, how long the writers wait for their readers' acknowledgements
 
 
 def f64_bytes(x: float) -> bytes:
@@ -49,17 +56,206 @@ class Float64Out:
     """A std_msgs/Float64 publisher with a one-call fast path: ``send(x)`` hands the serialised CDR bytes
     straight to rcl.  Publisher.publish() does the same after a type check and a handle lock (~5 µs);
     at ten messages a lock-step sample that is worth skipping.  Only called from the node's own
-    callbacks, i.e. while the node (and so the handle) is alive."""
-
-    __slots__ = ("publisher", "send")
+    callbacks, i.e. while the node (and so the handle) is alive.  ``n`` counts what was sent (the
+    recorder checks its bag against these counts)."""
 
     def __init__(self, publisher):
         self.publisher = publisher
-        publish_raw, pack = publisher.handle.publish_raw, _F64.pack
-        self.send = lambda x: publish_raw(_CDR_LE + pack(x))
+        self._raw = publisher.handle.publish_raw
+        self.n = 0
+
+    def send(self, x):
+        self._raw(_CDR_LE + _F64.pack(x))
+        self.n += 1
 
     def get_subscription_count(self) -> int:
         return self.publisher.get_subscription_count()
+
+
+class _GraphView:
+    """piezo_control.graph's view of the graph, answered by rclpy for one node."""
+
+    def __init__(self, link: "GraphLink"):
+        self.link = link
+
+    @staticmethod
+    def _fqn(info) -> str:
+        ns = info.node_namespace.rstrip("/")
+        return f"{ns}/{info.node_name}"
+
+    def subscriptions(self, topic):
+        pub_qos = self.link.pubs[topic][1]
+        return [graph.Endpoint(self._fqn(i), _compatible(pub_qos, i.qos_profile))
+                for i in self.link.node.get_subscriptions_info_by_topic(topic)]
+
+    def publishers(self, topic):
+        sub_qos = self.link.subs[topic][1] if topic in self.link.subs else LOOP_QOS
+        return [graph.Endpoint(self._fqn(i), _compatible(i.qos_profile, sub_qos))
+                for i in self.link.node.get_publishers_info_by_topic(topic)]
+
+    def matched_readers(self, topic):
+        return self.link.pubs[topic][0].get_subscription_count()
+
+    def matched_writers(self, topic):
+        return self.link.subs[topic][0].get_publisher_count()
+
+
+def _compatible(pub_qos, sub_qos) -> bool:
+    """DDS request-offered matching on the two policies our endpoints set (rclpy's qos_check_compatible
+    also flags the graph's 'infinite' deadline/lease against a profile's 'default')."""
+    if sub_qos.reliability == ReliabilityPolicy.RELIABLE and pub_qos.reliability == ReliabilityPolicy.BEST_EFFORT:
+        return False
+    if sub_qos.durability == DurabilityPolicy.TRANSIENT_LOCAL and pub_qos.durability == DurabilityPolicy.VOLATILE:
+        return False
+    return True
+
+
+class GraphLink:
+    """A node's part in the start/stop protocol of piezo_control.graph (status, barrier, conflicts).
+
+    ``roles``: what the node is in the graph; ``endpoints``: the node that holds its topic endpoints (the
+    recorder's live on a helper node).  Register the node's loop publishers and subscriptions with
+    ``add_pub`` / ``add_sub``.  ``failure`` completes (with the reason) on a conflict; ``plant_running``
+    when the plant has started the loop.  Timers run on the steady clock.
+    """
+
+    def __init__(self, node: Node, roles, endpoints: Node | None = None):
+        self.graph = graph
+        self.node = node
+        self.roles = tuple(roles)
+        self.name = node.get_fully_qualified_name()
+        self.endpoints = (endpoints or node).get_fully_qualified_name()
+        self.nonce = graph.new_nonce()
+        self.pubs: dict[str, tuple] = {}    # topic -> (publisher, qos, Float64Out | None)
+        self.subs: dict[str, tuple] = {}    # topic -> (subscription, qos)
+        self.peers = graph.PeerTable()
+        self.state = "waiting"
+        self.waiting_for = "starting"
+        self.progress = lambda: 0          # the plant reports its sample count in its status
+        self.error = ""
+        self.failure = Future()
+        self.plant_running = Future()
+        self.view = _GraphView(self)
+        self._last_sent = None
+        self._last_beat = -1e9
+        self._last_check = -1e9
+        self.strict = True          # stop on a conflict (the recorder only reports it)
+        self.status_pub = node.create_publisher(String, graph.STATUS_TOPIC, STATUS_QOS)
+        self.status_sub = node.create_subscription(String, graph.STATUS_TOPIC, self._on_status, STATUS_QOS)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.timer = node.create_timer(0.1, self.tick, clock=self._steady)
+
+    # --- endpoints -------------------------------------------------------------------------
+    def add_pub(self, topic, publisher, qos, out=None):
+        self.pubs[topic] = (publisher, qos, out)
+
+    def add_sub(self, topic, subscription, qos):
+        self.subs[topic] = (subscription, qos)
+
+    def sent(self) -> dict:
+        return {t: o.n for t, (_, _, o) in self.pubs.items() if o is not None}
+
+    # --- status ----------------------------------------------------------------------------
+    def _on_status(self, msg):
+        p = self.graph.parse_status(msg.data, time.monotonic())
+        if p is None or p.nonce == self.nonce:
+            return
+        self.peers.update(p)
+        if "plant" in p.roles and p.state in ("running", "done"):
+            self._running(p.nonce)
+
+    def _running(self, plant_nonce):
+        if not self.plant_running.done():
+            self.plant_running.set_result(plant_nonce)
+        if self.state in ("waiting", "ready"):
+            self.state, self.waiting_for = "running", ""
+
+    def alive(self):
+        return self.peers.alive(time.monotonic())
+
+    def poll(self):
+        """Take the statuses waiting in the reader without an executor (the node is shutting down)."""
+        while True:
+            r = self.status_sub.handle.take_message(String, False)
+            if r is None:
+                return
+            self._on_status(r[0])
+
+    def me(self):
+        """This node's status as a Peer (what the barrier sees of it before it is published)."""
+        g = self.graph
+        return g.Peer(nonce=self.nonce, roles=self.roles, node=self.name, endpoints=self.endpoints,
+                      pid=os.getpid(), state=self.state, seen_s=time.monotonic(),
+                      peers=tuple(p.nonce for p in self.alive()), waiting_for=self.waiting_for,
+                      sent=self.sent(), k=self.progress(), reads=tuple(self.subs), writes=tuple(self.pubs))
+
+    def publish(self, force=False):
+        text = self.graph.status_text(self.nonce, self.roles, self.name, self.endpoints, self.state,
+                                      peers=[p.nonce for p in self.alive()], waiting_for=self.waiting_for,
+                                      sent=self.sent(), k=self.progress(), error=self.error,
+                                      reads=list(self.subs), writes=list(self.pubs))
+        now = time.monotonic()
+        key = (self.state, self.waiting_for, tuple(sorted(p.nonce for p in self.alive())))
+        if force or key != self._last_sent or now - self._last_beat >= self.graph.BEAT_S:
+            self.status_pub.publish(String(data=text))
+            self._last_sent, self._last_beat = key, now
+
+    def set_state(self, state, waiting_for=""):
+        self.state, self.waiting_for = state, waiting_for
+        if state == "running" and "plant" in self.roles:
+            self._running(self.nonce)
+        self.publish(force=True)
+
+    def fail(self, reason: str):
+        if self.failure.done():
+            return
+        self.error = reason
+        self.state = "error"
+        self.node.get_logger().error(reason)
+        self.publish(force=True)
+        self.failure.set_result(reason)
+
+    def tick(self):
+        """Every 0.1 s: readiness while waiting, conflicts every half second, the heartbeat."""
+        if self.failure.done() or self.state == "stopped":
+            return
+        now = time.monotonic()
+        if self.state in ("waiting", "ready"):
+            problems = self.graph.endpoint_problems(self.nonce, list(self.pubs), list(self.subs), self.alive(),
+                                                    self.view)
+            if problems:
+                self.state, self.waiting_for = "waiting", "; ".join(problems)
+            else:
+                self.state, self.waiting_for = "ready", ""
+        if self.strict and now - self._last_check >= self.graph.BEAT_S:
+            self._last_check = now
+            bad = self.graph.conflicts(self.nonce, self.roles, self.alive())
+            bad += self.graph.second_writers(list(self.subs), self.view)
+            if bad:
+                self.fail(bad[0])
+                return
+        self.publish()
+
+    def finish(self, timeout_s: float = ACK_TIMEOUT_S):
+        """At shutdown: wait until every reader acknowledged what we sent, then publish the final counts."""
+        deadline = time.monotonic() + timeout_s
+        unacked = []
+        for t, (pub, _, _) in self.pubs.items():
+            left = max(0.0, deadline - time.monotonic())
+            try:
+                if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                    unacked.append(t)
+            except Exception:     # the context is going away: nothing more to wait for
+                unacked.append(t)
+        if self.state != "error":
+            self.state = "stopped"
+        self.waiting_for = ("not acknowledged: " + ", ".join(unacked)) if unacked else ""
+        try:
+            self.publish(force=True)
+            self.status_pub.wait_for_all_acked(Duration(seconds=1))
+        except Exception:
+            pass
+        return unacked
 
 
 def descriptor(spec: ParamSpec) -> ParameterDescriptor:
@@ -99,6 +295,12 @@ class PiezoNode(Node):
         self.clock_mode = self.p["clock"]
         self.fs = self.p["sample_rate_hz"] if self.clock_mode == "sim" else self.p["wall_rate_hz"]
         self.core_params = dict(self.p, sample_rate_hz=self.fs)
+        self.link = GraphLink(self, (self.NODE,), self.endpoint_node())
+        self.exit_code = 0
+
+    def endpoint_node(self) -> Node | None:
+        """The node that holds this node's topic endpoints (None: itself)."""
+        return None
 
     # --- parameters ----------------------------------------------------------------------
     def _on_set(self, params) -> SetParametersResult:
@@ -129,17 +331,27 @@ class PiezoNode(Node):
 
     # --- topics ---------------------------------------------------------------------------
     def pub(self, topic: str) -> "Float64Out":
-        return Float64Out(self.create_publisher(Float64, topic, PUB_QOS))
+        out = Float64Out(self.create_publisher(Float64, topic, PUB_QOS))
+        self.link.add_pub(topic, out.publisher, PUB_QOS, out)
+        return out
 
     def sub(self, topic: str, cb):
-        return self.create_subscription(Float64, topic, cb, LOOP_QOS, raw=True)
+        s = self.create_subscription(Float64, topic, cb, LOOP_QOS, raw=True)
+        self.link.add_sub(topic, s, LOOP_QOS)
+        return s
 
     # --- clock: wall ----------------------------------------------------------------------
-    def start_wall_timer(self, callback):
-        """A fixed-rate wall timer whose skipped periods are counted (and reported at shutdown)."""
+    def start_wall_timer(self, callback, gate=None):
+        """A fixed-rate wall timer whose skipped periods are counted (and reported at shutdown).
+
+        Nothing is published before the graph runs: the timer calls ``callback`` only once ``gate``
+        (default: the plant has announced that it started) is done, so the recorder sees every sample."""
         self.missed = MissedPeriodCounter(1.0 / self.fs)
+        gate = self.link.plant_running if gate is None else gate
 
         def tick():
+            if not gate.done():
+                return
             if self.missed.tick():
                 self.warn_throttled("missed", f"{self.missed.missed} timer periods missed so far")
             callback()
@@ -147,11 +359,15 @@ class PiezoNode(Node):
         self.create_timer(1.0 / self.fs, tick)
 
     def shutdown(self):
-        """Called once before the node is destroyed; subclasses extend it."""
+        """Called once before the node is destroyed; subclasses extend it (and call this first)."""
         missed = getattr(self, "missed", None)
         if missed is not None and missed.ticks:
             text = period_report(self.fs, missed.summary())
             (self.get_logger().warning if missed.missed else self.get_logger().info)(text)
+        unacked = self.link.finish()
+        if unacked:
+            self.get_logger().warning(f"not acknowledged by every reader within {ACK_TIMEOUT_S:g} s: "
+                                      + ", ".join(unacked))
 
     def warn_throttled(self, key: str, text: str, period_s: float = 1.0):
         now = time.monotonic()
@@ -215,13 +431,28 @@ def period_report(rate_hz: float, st: dict) -> str:
             f"{st['p50_percent']:.1f} %, p99 {st['p99_percent']:.1f} %, max {st['max_percent']:.1f} %")
 
 
+def first_of(*futures) -> Future:
+    """A future that completes as soon as any of ``futures`` does (its result: that future).
+
+    An executor's spin_until_future_complete only returns when *its* future completes: under a
+    continuous stream of callbacks the EventsExecutor (rclpy 7.1) does not honour its timeout, so a
+    stop request has to complete the very future being spun on."""
+    out = Future()
+
+    def done(f):
+        if not out.done():
+            out.set_result(f)
+    for f in futures:
+        f.add_done_callback(done)
+    return out
+
+
 def spin(nodes, stop=None):
     """Spin on the EventsExecutor (falls back to SingleThreadedExecutor) until ``stop`` or Ctrl-C.
 
     The EventsExecutor's spin() without a timeout busy-waits and ignores SIGINT (rclpy 7.1), so we
-    spin in 0.1 s slices.
+    spin in 0.1 s slices on ``stop`` itself (see first_of).
     """
-    from rclpy.task import Future
     try:
         from rclpy.experimental import EventsExecutor
         ex = EventsExecutor()
@@ -242,14 +473,16 @@ def spin(nodes, stop=None):
 
 def install_stop_handlers():
     """SIGINT/SIGTERM end the spin loop instead of tearing the context down under us, so a node can
-    finish its work (the recorder drains and closes its bag) before rclpy shuts down."""
+    finish its work (the recorder drains and closes its bag) before rclpy shuts down.  A second signal
+    while shutting down is the user insisting: exit now (130)."""
     import signal
-    from rclpy.task import Future
     stop = Future()
 
     def handler(signum, frame):
         if not stop.done():
             stop.set_result(signum)
+        else:
+            os._exit(130)
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
@@ -257,7 +490,10 @@ def install_stop_handlers():
 
 
 def run_node(cls, args=None):
-    """main(): init, construct (one clear line and exit 1 on a bad config), spin, clean shutdown."""
+    """main(): init, construct (one clear line and exit 1 on a bad config), spin, clean shutdown.
+
+    Exit codes: 0 after a clean stop; 1 for a bad configuration or a conflict on the graph (a second
+    graph on the domain); the node's own ``exit_code`` otherwise (the recorder's 3: bag incomplete)."""
     from rclpy.signals import SignalHandlerOptions
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = install_stop_handlers()
@@ -265,7 +501,10 @@ def run_node(cls, args=None):
     code = 0
     try:
         node = cls()
-        spin([node], stop)
+        spin([node], first_of(stop, node.link.failure))
+        if node.link.failure.done():
+            print(f"[{cls.NODE}] error: {node.link.failure.result()}", file=sys.stderr)
+            code = 1
     except (ModelFileError, ValueError) as exc:
         print(f"[{cls.NODE}] error: {exc}", file=sys.stderr)
         code = 1
@@ -283,6 +522,7 @@ def run_node(cls, args=None):
             except Exception as exc:   # report, but keep shutting down
                 print(f"[{cls.NODE}] error during shutdown: {exc}", file=sys.stderr)
                 code = code or 1
+            code = code or node.exit_code
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()

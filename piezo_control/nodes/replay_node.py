@@ -24,7 +24,7 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 
-from .base import LOOP_QOS, PUB_QOS, Float64Out, f64_value
+from .base import LOOP_QOS, PUB_QOS, Float64Out, GraphLink, f64_value
 
 SLICE = 256            # messages between two deadline checks
 CHUNK_S = 0.02          # rate max: wall time published per timer callback
@@ -35,7 +35,7 @@ _TIME = struct.Struct("<iI")
 
 
 def replay_qos(per_topic: int) -> QoSProfile:
-    """PUB_QOS (reliable, transient local, keep last) with a history deep enough to hold the whole replay of a
+    """PUB_QOS (reliable, volatile, keep last) with a history deep enough to hold the whole replay of a
     topic (1000 .. MAX_DEPTH): at --rate max a reader may lag the publisher by thousands of messages, and
     Fast DDS can only repair a lost sample that is still in the writer's history (depth 1000 lost ~1 %
     of 50 000 messages into a recorder; a deep history lost none).  Compatible with every reader that
@@ -199,30 +199,22 @@ class ReplayNode(Node):
 class LiveDriveNode(Node):
     """Lock-step controller for a ``plant`` process: answers each reading d_k with the command u_k.
 
-    The plant (clock: sim) waits for the loop's subscribers before it publishes d_0
-    (piezo_sim.nodes.plant_node.LOOP_SUBSCRIBERS); the readers of the nodes that are not there
-    (feed-forward, feedback) are stood in for by placeholder subscriptions on a hidden node that is
-    never spun, so they cost nothing.
+    The plant (clock: sim) starts when the loop's roles are present and ready (the barrier of
+    piezo_control.graph): this node stands in for trajectory, feed-forward and feedback, and announces
+    the topics it really reads and writes.
     """
 
     def __init__(self, u, name: str = "replay"):
         super().__init__(name)
-        from piezo_sim.nodes.plant_node import LOOP_SUBSCRIBERS
         self.u = [float(x) for x in u]
         self.n = len(self.u)
         self.d, self.U = [], []
         self.done = Future()
+        self.link = GraphLink(self, ("trajectory", "feedforward", "feedback"))
         self.pub_u = Float64Out(self.create_publisher(Float64, "/piezo/u", PUB_QOS))
-        self.create_subscription(Float64, "/piezo/displacement", self.on_reading, LOOP_QOS, raw=True)
-        self.create_subscription(Float64, "/piezo/amplified_voltage", self.on_voltage, LOOP_QOS, raw=True)
-        self.stand_in = Node("_replay_stand_in", context=self.context, use_global_arguments=False,
-                             enable_rosout=False, start_parameter_services=False)
-        mine = {"/piezo/displacement": 1, "/piezo/u": 1}    # ours, and the plant's own /piezo/u reader
-        self.placeholders = []
-        for topic, need in LOOP_SUBSCRIBERS.items():
-            for _ in range(max(0, need - mine.get(topic, 0))):
-                self.placeholders.append(self.stand_in.create_subscription(
-                    Float64, topic, lambda m: None, QoSProfile(depth=1), raw=True))
+        self.link.add_pub("/piezo/u", self.pub_u.publisher, PUB_QOS, self.pub_u)
+        for topic, cb in (("/piezo/displacement", self.on_reading), ("/piezo/amplified_voltage", self.on_voltage)):
+            self.link.add_sub(topic, self.create_subscription(Float64, topic, cb, LOOP_QOS, raw=True), LOOP_QOS)
         self.t_first = None
         self.t_last = None
 
@@ -247,5 +239,5 @@ class LiveDriveNode(Node):
             self.done.set_result(self.n)
 
     def destroy_node(self):
-        self.stand_in.destroy_node()
+        self.link.finish(timeout_s=2.0)
         return super().destroy_node()

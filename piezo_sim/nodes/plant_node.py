@@ -1,11 +1,12 @@
 """plant: /piezo/u (V) -> /piezo/displacement (µm), /piezo/amplified_voltage (V); also /clock.
 
-clock: sim — the plant is the lock-step's tick: once every node of the loop is matched it publishes the
-reading d_0, and then one reading per command received, so one sample goes once around
+clock: sim — the plant is the lock-step's tick: once the start barrier of piezo_control.graph holds
+(every node of the loop and every recorder present, ready and agreeing on who is there) it publishes
+the reading d_0, and then one reading per command received, so one sample goes once around
 trajectory -> feedforward -> feedback -> plant.  Simulated time is k / sample_rate_hz; /clock is
 published every 10 ms of simulated time (not per sample: that would cost more than the loop).
 A steady-clock watchdog reports a stalled graph.
-clock: wall — a fixed-rate wall timer (wall_rate_hz) publishes the latest reading and then advances the
+clock: wall — after the same barrier, a fixed-rate wall timer (wall_rate_hz) publishes the latest reading and then advances the
 simulated stage, at its own sample_rate_hz, by the wall time elapsed since the previous tick with the
 latest command held: the stage moves between two reads as a real one does, whatever the timer does.
 """
@@ -18,14 +19,10 @@ from rclpy.qos import QoSProfile
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from piezo_control.params import TOPICS
+from piezo_control import graph
 from piezo_control.nodes.base import PiezoNode, f64_value, run_node
 
 from ..plant_factory import make_plant
-
-# who must be listening before sample 0 (topic -> subscribers); the recorder adds one to each
-LOOP_SUBSCRIBERS = {"/piezo/displacement": 2, "/piezo/reference": 2, "/piezo/u_ff": 1, "/piezo/u": 1}
-ALL_TOPICS = TOPICS
 
 
 class PlantNode(PiezoNode):
@@ -42,57 +39,63 @@ class PlantNode(PiezoNode):
         self.recorders = self.p["recorders"]
         self.k = 0
         self.running = False
+        self.t_start = None
         self.done = Future()
         self.pause_at = None            # the launcher's hook for exact, deterministic schedules
         self.paused = Future()
         self.u_latest = 0.0
         self.clock_every = max(1, int(round(self.fs * 0.01)))
+        self.link.progress = lambda: self.k
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._ready_timer = self.create_timer(0.05, self.try_start, clock=steady)
+        self._matched_at = None
+        self._waiting = "starting"
+        self._t_created = time.monotonic()
+        self._last_k, self._last_progress = -1, time.monotonic()
+        self.create_timer(0.5, self.watchdog, clock=steady)
         if self.clock_mode == "sim":
             self.sub("/piezo/u", self.on_command)
-            steady = Clock(clock_type=ClockType.STEADY_TIME)
-            self._ready_timer = self.create_timer(0.05, self.try_start, clock=steady)
-            self._last_k, self._last_progress = -1, time.monotonic()
-            self.create_timer(0.5, self.watchdog, clock=steady)
-            self._matched_at = None
         else:
             self.sub("/piezo/u", self.on_command_latest)
             self.d, self.U = self.core.initial_output()
             self._t_last, self._substeps, self.stage_time_lost_s = None, 0.0, 0.0
-            self.start_wall_timer(self.on_timer)
         self._started = True
 
     def apply_params(self, changes):
         if set(changes) - {"max_samples", "watchdog_s"}:
             raise ValueError(f"{', '.join(sorted(set(changes) - {'max_samples', 'watchdog_s'}))} cannot change at run time")
 
-    # --- lock-step start: wait until every endpoint is matched --------------------------------
-    def ready(self) -> bool:
-        need = {t: n + self.recorders for t, n in LOOP_SUBSCRIBERS.items()}
-        need["/piezo/displacement"] += self.p["listeners"]
-        if self.recorders:
-            for t in ALL_TOPICS:
-                need.setdefault(t, self.recorders)
-        return all(self.count_subscribers(t) >= n for t, n in need.items()) and \
-            self.pub_d.get_subscription_count() >= need["/piezo/displacement"]
-
+    # --- start: the barrier of piezo_control.graph ---------------------------------------------
     def try_start(self):
-        if self.running:
+        if self.running or self.link.failure.done():
             return
-        if not self.ready():
-            self._matched_at = None
+        wait = graph.barrier(self.link.me(), self.link.alive(), self.recorders)
+        if not wait and self.pub_d.get_subscription_count() < self.p["listeners"]:
+            wait = f"{self.pub_d.get_subscription_count()} of {self.p['listeners']} extra /piezo/displacement readers"
+        if wait:
+            self._matched_at, self._waiting = None, wait
             return
-        # the graph is discovered; give the DDS endpoints a moment to finish matching
+        # everyone is ready and agrees on who is there: hold it for SETTLE_S (a late reader flips it back)
+        now = time.monotonic()
         if self._matched_at is None:
-            self._matched_at = time.monotonic()
+            self._matched_at = now
             return
-        if time.monotonic() - self._matched_at < 0.3:
+        if now - self._matched_at < graph.SETTLE_S:
             return
         self._ready_timer.cancel()
         self.running = True
-        self.get_logger().info(f"lock-step start at {self.fs:g} Hz"
-                               + (f", {self.p['max_samples']} samples" if self.p["max_samples"] else ""))
-        d0, U0 = self.core.initial_output()
-        self._publish(d0, U0)
+        self.t_start = time.perf_counter()
+        self.link.set_state("running")
+        peers = sorted(p.node for p in self.link.alive())
+        if self.clock_mode == "sim":
+            self.get_logger().info(f"lock-step start at {self.fs:g} Hz"
+                                   + (f", {self.p['max_samples']} samples" if self.p["max_samples"] else "")
+                                   + f" (graph: {', '.join(peers)})")
+            d0, U0 = self.core.initial_output()
+            self._publish(d0, U0)
+        else:
+            self.get_logger().info(f"wall-clock start at {self.fs:g} Hz (graph: {', '.join(peers)})")
+            self.start_wall_timer(self.on_timer)
 
     def _publish(self, d, U):
         if self.clock_mode == "sim" and self.k % self.clock_every == 0:
@@ -104,6 +107,8 @@ class PlantNode(PiezoNode):
         self.pub_U.send(U)
 
     def on_command(self, raw):
+        if self.done.done():
+            return
         d, U = self.core.step(f64_value(raw))     # NaN/inf commands are held by the core
         self.k += 1
         n = self.p["max_samples"]
@@ -111,6 +116,7 @@ class PlantNode(PiezoNode):
             self.running = False
             if not self.done.done():
                 self.get_logger().info(f"done: {self.k} samples ({self.k / self.fs:.4g} s simulated)")
+                self.link.set_state("done")
                 self.done.set_result(self.k)
             return
         if self.pause_at is not None and self.k >= self.pause_at:
@@ -127,9 +133,13 @@ class PlantNode(PiezoNode):
         self._publish(d, U)
 
     def watchdog(self):
-        if not self.running:
-            return
         now = time.monotonic()
+        if not self.running:
+            if not self.done.done() and now - self._t_created > self.p["watchdog_s"]:
+                self.warn_throttled("start", f"waiting to start: {self._waiting}", period_s=self.p["watchdog_s"])
+            return
+        if self.clock_mode != "sim":
+            return
         if self.k != self._last_k:
             self._last_k, self._last_progress = self.k, now
         elif now - self._last_progress > self.p["watchdog_s"] and self.pause_at is None and not self.paused.done():
