@@ -48,7 +48,9 @@ class DomainLock:
         deadline = time.monotonic() + timeout_s
         while True:
             order = list(ids)
-            random.shuffle(order)             # no two runs walk the ids in the same order
+            # no two runs walk the ids in the same order (the OS's entropy: a test that seeds the
+            # module-level random must not make every pytest process try the same ids first)
+            random.SystemRandom().shuffle(order)
             for domain in order:
                 fd = self._try(domain)
                 if fd is not None:
