@@ -1,8 +1,55 @@
-"""Output directories that leave nothing behind when a command fails."""
+"""Outputs that leave nothing behind when a command fails.
+
+``check_output_dir`` / ``check_output_file`` tell before a command starts its work whether a
+destination can be made at all (a path under a regular file, a directory where a file is wanted, a
+parent that cannot be written), so that a bad ``--out`` is one error line and not a traceback after the
+run.  ``output_dir`` makes a directory and removes again what it made if the block fails;
+``output_files`` writes several files all or nothing.
+"""
 from __future__ import annotations
 
 import contextlib
+import os
 from pathlib import Path
+
+
+class OutputError(ValueError):
+    """A destination that cannot be written (every command reports ValueError as one error line)."""
+
+
+def _nearest_existing(p: Path) -> Path:
+    while not os.path.lexists(p):
+        if p.parent == p:
+            break
+        p = p.parent
+    return p
+
+
+def _check_base(target: Path, base: Path, verb: str):
+    if not base.is_dir():
+        raise OutputError(f"cannot {verb} {target}: {base} is not a directory")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise OutputError(f"cannot {verb} {target}: {base} is not writable")
+
+
+def check_output_dir(out) -> Path:
+    """Raise OutputError unless ``out`` is a writable directory or can be made as one."""
+    out = Path(out)
+    base = _nearest_existing(out)
+    if base == out and not out.is_dir():
+        raise OutputError(f"{out}: exists and is not a directory")
+    _check_base(out, base, "write in" if base == out else "create")
+    return out
+
+
+def check_output_file(path) -> Path:
+    """Raise OutputError unless a file can be written (or replaced) at ``path``; its directory may be
+    missing."""
+    p = Path(path)
+    if os.path.lexists(p) and not p.is_file():
+        raise OutputError(f"{p}: exists and is not a regular file")
+    _check_base(p, _nearest_existing(p.parent), "write")
+    return p
 
 
 @contextlib.contextmanager
@@ -27,3 +74,29 @@ def output_dir(out: Path):
             except OSError:
                 pass
         raise
+
+
+@contextlib.contextmanager
+def output_files(*paths):
+    """Write several files all or nothing: checks every destination first, then yields one temporary
+    path per destination (beside it, not yet created; its directory made if missing) for the block to
+    write; when the block returns, each is moved onto its destination.  If anything fails, the
+    temporaries and the directories made are removed and no destination has changed."""
+    dests = [check_output_file(p) for p in paths]
+    if len({os.path.abspath(p) for p in dests}) != len(dests):
+        raise OutputError(f"the same file is given for two outputs ({', '.join(map(str, dests))})")
+    tmps = [p.with_name(f".{p.name}.{os.getpid()}.tmp") for p in dests]
+    with contextlib.ExitStack() as stack:
+        try:
+            for p in dests:
+                stack.enter_context(output_dir(p.parent))
+            yield tmps
+            for t in tmps:
+                if not t.is_file():
+                    raise OutputError(f"{t}: not written")
+            for t, p in zip(tmps, dests):
+                os.replace(t, p)
+        finally:
+            for t in tmps:
+                with contextlib.suppress(OSError):
+                    t.unlink()
