@@ -108,10 +108,15 @@ def load_scenario(paths=(), overrides=()) -> Scenario:
     launcher = dict(LAUNCHER_PARAMS)
     sources = []
     for path in paths:
-        data = load_yaml(path)
+        try:
+            data = load_yaml(path)
+        except UnicodeDecodeError:
+            raise ConfigError(f"{path}: not a text file (expected a YAML parameter file)") from None
         sources.append(str(path))
         wildcard = {}
         for key, body in data.items():
+            if not isinstance(key, str):
+                raise ConfigError(f"{path}: top-level key {key!r} is not a node name (expected node: ros__parameters: ...)")
             if not isinstance(body, dict) or "ros__parameters" not in body:
                 raise ConfigError(f"{path}: '{key}' has no ros__parameters (expected node: ros__parameters: ...)")
             rp = body["ros__parameters"] or {}
@@ -155,6 +160,8 @@ def load_scenario(paths=(), overrides=()) -> Scenario:
     if isinstance(dur, bool) or not isinstance(dur, (int, float)) or not math.isfinite(dur) or dur <= 0:
         raise ConfigError(f"{LAUNCHER}.duration_s must be a positive number of seconds")
     schedule = []
+    if not isinstance(launcher.get("schedule") or [], list):
+        raise ConfigError(f"{LAUNCHER}.schedule must be a list of 'SECONDS node.param:=value' entries")
     for item in launcher.get("schedule") or []:
         if not isinstance(item, str) or " " not in item.strip():
             raise ConfigError(f"schedule entry '{item}': expected 'SECONDS node.param:=value'")
@@ -162,7 +169,9 @@ def load_scenario(paths=(), overrides=()) -> Scenario:
         try:
             at = float(t)
         except ValueError:
-            raise ConfigError(f"schedule entry '{item}': '{t}' is not a time in seconds") from None
+            at = float("nan")
+        if not (math.isfinite(at) and at >= 0):
+            raise ConfigError(f"schedule entry '{item}': '{t}' is not a time in seconds >= 0")
         node, p, v = parse_override(ov)
         schedule.append(ScheduledChange(at, node, p, _check(node, p, v, f"schedule {item}")))
     schedule.sort(key=lambda c: c.at_s)
