@@ -18,44 +18,53 @@ start of a real record is unknown).
 """
 from __future__ import annotations
 
-import argparse
-import shutil
+import os
 import sys
-from pathlib import Path
 
+from piezo_control.cli_util import ArgumentParser, nonnegative, positive
 from piezo_control.modelfile import ModelFileError
 from piezo_control.scenario import scenario_from_cli
 
 
 def cmd_run(a) -> int:
+    from piezo_control.bag import BagError
+    from piezo_control.outputs import check_output_dir, output_dir
+
     from .engine import run_scenario, write_recording
     try:
         sc = scenario_from_cli(a.items, a.duration)
-        bag = Path(a.out) / "bag"
-        if bag.exists() and not a.overwrite:
+        out = check_output_dir(a.out)
+        bag = out / "bag"
+        if os.path.lexists(bag) and not a.overwrite:
             raise ModelFileError(f"{bag} exists (use --overwrite or another --out)")
+        check_output_dir(bag)
         rec = run_scenario(sc, progress=sys.stderr.isatty())
-    except (ModelFileError, ValueError) as exc:
-        print(f"piezo-sim: error: {exc}", file=sys.stderr)
-        return 1
-    if bag.exists():
-        shutil.rmtree(bag)
-    write_recording(rec, bag)
+        with output_dir(out):
+            write_recording(rec, bag, overwrite=a.overwrite)      # an existing bag is replaced when complete
+    except (ModelFileError, BagError, ValueError, OSError) as exc:
+        return _error(exc)
     print(f"piezo-sim: {rec.n} samples in {rec.wall_s:.2f} s ({rec.n / rec.wall_s:.0f} samples/s), bag -> {bag}")
     return 0
 
 
-def cmd_predict(a) -> int:
-    import os
+def _error(exc) -> int:
+    msg = " ".join(str(exc).split()) or type(exc).__name__
+    print(f"piezo-sim: error: {msg}", file=sys.stderr)
+    return 1
 
+
+def cmd_predict(a) -> int:
     import numpy as np
 
     from piezo_control.identification.data import DataError, load_record
     from piezo_control.identification.cli import columns_of
     from piezo_control.modelfile import load_model
+    from piezo_control.outputs import check_output_file, output_files
 
     from .plant import Plant
     try:
+        if a.out:
+            check_output_file(a.out)
         model = load_model(a.model)
         rec = load_record(a.data, columns_of(a))
         plant = Plant(model, sample_rate_hz=rec.fs)
@@ -63,12 +72,15 @@ def cmd_predict(a) -> int:
         sign = float(ident.get("output_sign", 1))
         if sign not in (1.0, -1.0):
             raise ModelFileError(f"{a.model}: identification.output_sign must be 1 or -1")
-        d0, _ = plant.initial_output()
-        d_model, _ = plant.run(rec.u[:-1])
-        d_pred = sign * np.concatenate([[d0], d_model])
         k0 = int(round(a.skip * rec.fs))
         if k0 >= rec.n - 1:
             raise DataError(f"--skip {a.skip:g} s leaves no samples of the {rec.duration_s:.3g} s record")
+        span = float(np.ptp(rec.d[k0:]))
+        if span == 0.0:
+            raise DataError(f"{a.data}: the output is constant after --skip {a.skip:g} s: nothing to compare")
+        d0, _ = plant.initial_output()
+        d_model, _ = plant.run(rec.u[:-1])
+        d_pred = sign * np.concatenate([[d0], d_model])
         if a.offset == "fit":
             offset = float(np.mean(rec.d[k0:] - d_pred[k0:]))
         elif a.offset == "model":
@@ -79,24 +91,12 @@ def cmd_predict(a) -> int:
         e = rec.d[k0:] - d_pred[k0:]
         err = float(np.sqrt(np.mean(e**2)))
         clamped = int(np.sum((rec.u < plant.u_min) | (rec.u > plant.u_max)))
-    except (ModelFileError, DataError, ValueError) as exc:
-        print(f"piezo-sim: error: {exc}", file=sys.stderr)
-        return 1
-    if a.out:
-        out = Path(a.out)
-        tmp = out.with_name(out.name + ".tmp")
-        try:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            np.savetxt(tmp, np.column_stack([rec.t, rec.u, rec.d, d_pred]), delimiter=",", header="t,u,d,d_pred",
-                       comments="", fmt="%.10g")
-            os.replace(tmp, out)
-        except OSError as exc:
-            print(f"piezo-sim: error: cannot write {out}: {exc.strerror}", file=sys.stderr)
-            return 1
-        finally:
-            if tmp.exists():
-                tmp.unlink()
-    span = float(np.ptp(rec.d[k0:]))
+        if a.out:
+            with output_files(a.out) as (tmp,):
+                np.savetxt(tmp, np.column_stack([rec.t, rec.u, rec.d, d_pred]), delimiter=",",
+                           header="t,u,d,d_pred", comments="", fmt="%.10g")
+    except (ModelFileError, DataError, ValueError, OSError) as exc:
+        return _error(exc)
     how = {"fit": f"offset {offset:+.5g} µm fitted", "model": f"model's offset {offset:+.5g} µm", "none": "no offset"}[a.offset]
     print(f"prediction RMSE: {err:.6g} µm ({100 * err / span:.3g} % of the {span:.4g} µm span; {rec.n - k0} samples"
           f"{f' from {a.skip:g} s' if k0 else ''}; {how})")
@@ -108,12 +108,12 @@ def cmd_predict(a) -> int:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="piezo-sim", description="Offline engine for the piezo control graph")
+    ap = ArgumentParser(prog="piezo-sim", description="Offline engine for the piezo control graph")
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run a scenario without ROS and write a bag")
     r.add_argument("items", nargs="+", help="CONFIG.yaml files and node.param:=value overrides")
     r.add_argument("--out", required=True, help="output directory (bag in OUT/bag)")
-    r.add_argument("--duration", type=float, help="simulated seconds (overrides piezo_launch.duration_s)")
+    r.add_argument("--duration", type=positive, help="simulated seconds (overrides piezo_launch.duration_s)")
     r.add_argument("--overwrite", action="store_true")
     from piezo_control.identification.cli import add_column_options
     p = sub.add_parser("predict", help="simulate a model file on a recording's input and compare with its output")
@@ -122,7 +122,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", metavar="PRED.csv", help="write t,u,d,d_pred")
     p.add_argument("--offset", choices=["fit", "model", "none"], default="fit",
                    help="sensor offset added to the prediction (default: least-squares fit)")
-    p.add_argument("--skip", type=float, default=0.0, metavar="S", help="seconds left out of the RMSE")
+    p.add_argument("--skip", type=nonnegative, default=0.0, metavar="S", help="seconds left out of the RMSE")
     add_column_options(p)
     a = ap.parse_args(argv)
     if a.cmd == "predict":
