@@ -52,6 +52,14 @@ def check_output_file(path) -> Path:
     return p
 
 
+def check_output_files(*paths) -> list:
+    """check_output_file for each, and no file given twice."""
+    dests = [check_output_file(p) for p in paths]
+    if len({os.path.abspath(p) for p in dests}) != len(dests):
+        raise OutputError(f"the same file is given for two outputs ({', '.join(map(str, dests))})")
+    return dests
+
+
 @contextlib.contextmanager
 def output_dir(out: Path):
     """Create ``out`` (and its missing parents) for the block; if the block raises, remove again the
@@ -82,9 +90,7 @@ def output_files(*paths):
     path per destination (beside it, not yet created; its directory made if missing) for the block to
     write; when the block returns, each is moved onto its destination.  If anything fails, the
     temporaries and the directories made are removed and no destination has changed."""
-    dests = [check_output_file(p) for p in paths]
-    if len({os.path.abspath(p) for p in dests}) != len(dests):
-        raise OutputError(f"the same file is given for two outputs ({', '.join(map(str, dests))})")
+    dests = check_output_files(*paths)
     tmps = [p.with_name(f".{p.name}.{os.getpid()}.tmp") for p in dests]
     with contextlib.ExitStack() as stack:
         try:

@@ -10,7 +10,8 @@ The slow sine and the sweep may be two DATA or one after the other in one file. 
 
 Errors (missing column, NaN, too few samples, non-uniform time, an input that does not excite the
 model, ...): one line ``piezo-identify: error: ...`` on stderr, exit code 1, and no model file
-(the file is written atomically, at the end).  Usage errors: exit code 2.
+(the outputs are checked first and written all or nothing, at the end); a bad argument is one
+such line too.
 """
 from __future__ import annotations
 
@@ -18,7 +19,9 @@ import argparse
 import json
 import sys
 
+from ..cli_util import ArgumentParser, finite, positive, positive_int
 from ..modelfile import ModelFileError, dump_model
+from ..outputs import check_output_files, output_files
 from .data import Columns, DataError, load_record
 from .pipeline import STRUCTURES, Options, format_report, identify
 
@@ -30,7 +33,7 @@ def add_column_options(ap: argparse.ArgumentParser) -> None:
     g.add_argument("--output", metavar="COL", help="output d [µm] (default 'd'; bags: /piezo/displacement)")
     g.add_argument("--amplified", metavar="COL",
                    help="amplified voltage U [V] (default 'U' / /piezo/amplified_voltage when present; 'none' to ignore)")
-    g.add_argument("--sample-rate", metavar="HZ", type=float, help="sample rate (needed without a time column)")
+    g.add_argument("--sample-rate", metavar="HZ", type=positive, help="sample rate (needed without a time column)")
     g.add_argument("--input-unit", default="V", choices=["V", "mV"])
     g.add_argument("--output-unit", default="um", choices=["um", "nm", "mm", "m"])
 
@@ -41,24 +44,24 @@ def columns_of(a) -> Columns:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="piezo-identify", description=__doc__.split("\n\n")[1].replace("\n", " "))
+    ap = ArgumentParser(prog="piezo-identify", description=__doc__.split("\n\n")[1].replace("\n", " "))
     ap.add_argument("data", nargs="+", metavar="DATA", help="recording(s): bag dir/.mcap, .csv, .dat, .npy, .npz")
     ap.add_argument("--structure", required=True, metavar="STRUCT", help=f"model family: {', '.join(STRUCTURES)}")
     ap.add_argument("--out", required=True, metavar="MODEL.yaml")
     add_column_options(ap)
     g = ap.add_argument_group("model")
-    g.add_argument("--operators", type=int, default=10, help="backlash operators (default 10, as seed 000)")
-    g.add_argument("--poly-order", type=int, default=5, help="highest odd polynomial order (default 5)")
-    g.add_argument("--amplifier-gain", type=float,
+    g.add_argument("--operators", type=positive_int, default=10, help="backlash operators (default 10, as seed 000)")
+    g.add_argument("--poly-order", type=positive_int, default=5, help="highest odd polynomial order (default 5)")
+    g.add_argument("--amplifier-gain", type=positive,
                    help="amplifier gain k1 to assume when U is not recorded (default: PEA limit / input limit, 15)")
-    g.add_argument("--input-limits", type=float, nargs=2, metavar=("LO", "HI"), default=[0.0, 10.0],
+    g.add_argument("--input-limits", type=finite, nargs=2, metavar=("LO", "HI"), default=[0.0, 10.0],
                    help="amplifier input range written to the model (V, default 0 10)")
-    g.add_argument("--pea-limits", type=float, nargs=2, metavar=("LO", "HI"),
+    g.add_argument("--pea-limits", type=finite, nargs=2, metavar=("LO", "HI"),
                    help="PEA voltage range (V, default k1 x the input range)")
     g.add_argument("--name", help="model name (default identified-STRUCT)")
     g = ap.add_argument_group("segments")
-    g.add_argument("--split-at", type=float, metavar="S", help="one-file data: the sweep starts at S seconds")
-    g.add_argument("--slow-max-hz", type=float, default=5.0, help="local frequency up to which the input is the slow sine")
+    g.add_argument("--split-at", type=positive, metavar="S", help="one-file data: the sweep starts at S seconds")
+    g.add_argument("--slow-max-hz", type=positive, default=5.0, help="local frequency up to which the input is the slow sine")
     ap.add_argument("--report-json", metavar="PATH", help="also write the report as JSON")
     ap.add_argument("--quiet", action="store_true", help="no report, no progress bar")
     return ap
@@ -66,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run(a) -> int:
     try:
+        check_output_files(a.out, *([a.report_json] if a.report_json else []))     # before the fit, not after it
         cols = columns_of(a)
         records = [load_record(p, cols) for p in a.data]
         opts = Options(structure=a.structure, n_operators=a.operators, poly_order=a.poly_order,
@@ -77,12 +81,14 @@ def run(a) -> int:
         print(f"piezo-identify: error: {exc}", file=sys.stderr)
         return 1
     try:
-        dump_model(model, a.out)
-        if a.report_json:
-            with open(a.report_json, "w") as f:
-                json.dump(model["identification"], f, indent=1)
-    except OSError as exc:
-        print(f"piezo-identify: error: cannot write {exc.filename}: {exc.strerror}", file=sys.stderr)
+        with output_files(a.out, *([a.report_json] if a.report_json else [])) as tmps:
+            dump_model(model, tmps[0])
+            if a.report_json:
+                with open(tmps[1], "w") as f:
+                    json.dump(model["identification"], f, indent=1)
+    except (OSError, ValueError) as exc:
+        msg = f"cannot write {exc.filename}: {exc.strerror}" if isinstance(exc, OSError) and exc.filename else exc
+        print(f"piezo-identify: error: {msg}", file=sys.stderr)
         return 1
     if not a.quiet:
         print(format_report(rep))

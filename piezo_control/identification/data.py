@@ -171,7 +171,7 @@ def _pick(path, header, cols: dict, role: str, want: str | None, default: str | 
         keys = list(cols)
         if 1 <= i <= len(keys):
             return (keys[i - 1] if names else want), cols[keys[i - 1]]
-        raise DataError(f"{path}: --{role} {want}: there are only {len(keys)} columns")
+        raise DataError(f"{path}: --{role} {want}: columns are numbered 1..{len(keys)}")
     if names is None:
         raise DataError(f"{path}: no header row: name the {role} column by number (1..{len(cols)}), not '{want}'")
     raise DataError(f"{path}: no {role} column '{want}' (columns: {', '.join(names)})")

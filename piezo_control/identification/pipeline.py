@@ -134,8 +134,12 @@ def identify(records: list[Record], opts: Options) -> tuple[dict, dict]:
         if abs(r.fs - fs) > 1e-6 * fs:
             raise IdentificationError(f"{r.source}: sample rate {r.fs:g} Hz differs from {records[0].source}'s {fs:g} Hz")
     lo_u, hi_u = (float(v) for v in opts.input_limits)
-    if not lo_u < hi_u:
+    if not (math.isfinite(lo_u) and math.isfinite(hi_u) and lo_u < hi_u):
         raise IdentificationError("--input-limits must be LO HI with LO < HI")
+    if opts.pea_limits is not None:
+        lo_p, hi_p = (float(v) for v in opts.pea_limits)
+        if not (math.isfinite(lo_p) and math.isfinite(hi_p) and lo_p < hi_p):
+            raise IdentificationError("--pea-limits must be LO HI with LO < HI")
     for r in records:
         span = hi_u - lo_u
         if r.u.min() < lo_u - 1e-6 * span or r.u.max() > hi_u + 1e-6 * span:
@@ -143,6 +147,10 @@ def identify(records: list[Record], opts: Options) -> tuple[dict, dict]:
                                       f"amplifier input range {lo_u:g}..{hi_u:g} V (set --input-limits)")
     if opts.n_operators < 1 or opts.poly_order < 1 or opts.poly_order % 2 == 0:
         raise IdentificationError("--operators must be >= 1 and --poly-order odd >= 1")
+    if not (math.isfinite(opts.slow_max_hz) and opts.slow_max_hz > 0):
+        raise IdentificationError("--slow-max-hz must be a positive frequency")
+    if opts.split_at_s is not None and not (math.isfinite(opts.split_at_s) and opts.split_at_s > 0):
+        raise IdentificationError("--split-at must be a positive time in seconds")
     has_U = all(r.U is not None for r in records)
     notes = []
     if not has_U and any(r.U is not None for r in records):
@@ -348,6 +356,9 @@ def _sweep_mask(r: Record, sp) -> np.ndarray:
 
 def _default_gain(opts: Options) -> float:
     if opts.pea_limits is not None:
+        if float(opts.input_limits[1]) <= 0:
+            raise IdentificationError("the amplifier gain is taken as PEA limit / input limit, which needs an input "
+                                      "range ending above 0 V; give --amplifier-gain")
         return float(opts.pea_limits[1]) / float(opts.input_limits[1])
     return 15.0
 
