@@ -9,7 +9,7 @@ the plant node and piezo-sim load it as they are).
 Errors (a recording or model that cannot be used, columns that do not exist, NaN, a wrong sample
 rate, an input that never moves, a record too short): one line ``piezo-diagnose: error: ...`` on
 stderr, exit code 1, nothing written in DIR (everything is written to a temporary directory first
-and moved in at the end).  Usage errors: exit code 2.
+and moved in at the end); a bad argument is one such line too.
 """
 from __future__ import annotations
 
@@ -20,13 +20,15 @@ import sys
 import tempfile
 from pathlib import Path
 
+from piezo_control.cli_util import ArgumentParser, nonnegative, nonnegative_int, positive
 from piezo_control.modelfile import ModelFileError, dump_model, load_model
+from piezo_control.outputs import check_output_dir, output_dir
 
 OUTPUTS = ("report.json", "report.md", "residual.png", "spectrum.png", "heldout.png", "augmented.yaml")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="piezo-diagnose", description=__doc__.split("\n\n")[1].replace("\n", " "))
+    ap = ArgumentParser(prog="piezo-diagnose", description=__doc__.split("\n\n")[1].replace("\n", " "))
     ap.add_argument("data", metavar="DATA", help="recording: bag dir/.mcap, .csv, .dat, .npy, .npz")
     ap.add_argument("--model", required=True, metavar="MODEL.yaml", help="the simulation's plant model (preset or identified)")
     ap.add_argument("--out", default="diagnosis", metavar="DIR", help="output directory (default ./diagnosis)")
@@ -34,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--time", metavar="COL", help="time column [s] (name or 1-based number; default 't' if present)")
     g.add_argument("--input", metavar="COL", help="input u [V] (default 'u'; bags: /piezo/u)")
     g.add_argument("--output", metavar="COL", help="output d [µm] (default 'd'; bags: /piezo/displacement)")
-    g.add_argument("--sample-rate", metavar="HZ", type=float, help="sample rate (needed without a time column)")
+    g.add_argument("--sample-rate", metavar="HZ", type=positive, help="sample rate (needed without a time column)")
     g.add_argument("--input-unit", default="V", choices=["V", "mV"])
     g.add_argument("--output-unit", default="um", choices=["um", "nm", "mm", "m"])
     g = ap.add_argument_group("diagnosis")
@@ -42,8 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--heldout-fraction", type=float, default=0.5, help="last part of the record held out (default 0.5)")
     g.add_argument("--heldout", metavar="FILE",
                    help="a second recording (same columns) held out whole; DATA is then fitted whole")
-    g.add_argument("--skip", type=float, metavar="S", help="seconds skipped at the start (default: automatic)")
-    g.add_argument("--max-effects", type=int, default=3, help="most effects added by forward selection (default 3)")
+    g.add_argument("--skip", type=nonnegative, metavar="S", help="seconds skipped at the start (default: automatic)")
+    g.add_argument("--max-effects", type=nonnegative_int, default=3, help="most effects added by forward selection (default 3)")
     g.add_argument("--effects", metavar="A,B,..", help="only these catalog effects (default all ten)")
     g.add_argument("--any-rate", action="store_true",
                    help="simulate the model at the record's rate even if it differs from the model's sample_rate_hz")
@@ -60,7 +62,6 @@ def run(a) -> int:
     from .report import figures, markdown, write_json
 
     out = Path(a.out)
-    tmp = None
     try:
         if not 0.1 <= a.heldout_fraction <= 0.9:
             raise DiagnoseError("--heldout-fraction must be between 0.1 and 0.9")
@@ -70,8 +71,11 @@ def run(a) -> int:
         if a.effects:
             effects = tuple(e.strip() for e in a.effects.split(",") if e.strip())
             bad = [e for e in effects if e not in EFFECT_NAMES]
+            if not effects:
+                raise DiagnoseError(f"--effects names no effect (known: {', '.join(EFFECT_NAMES)})")
             if bad:
                 raise DiagnoseError(f"unknown effect(s) {', '.join(bad)} (known: {', '.join(EFFECT_NAMES)})")
+        check_output_dir(out)
         model = load_model(a.model)
         cols = Columns(time=a.time, input=a.input, output=a.output, amplified="none", sample_rate=a.sample_rate,
                        input_unit=a.input_unit, output_unit=a.output_unit)
@@ -90,25 +94,24 @@ def run(a) -> int:
         if held is not None:
             rep["data"]["heldout"] = {"source": str(a.heldout), "samples": held.n, "fs_hz": held.fs}
         rep["model"] = str(a.model)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-        dump_model(aug, tmp / "augmented.yaml")
-        load_model(tmp / "augmented.yaml")          # loadable as written (raises ModelFileError otherwise)
-        write_json(rep, tmp / "report.json")
-        (tmp / "report.md").write_text(markdown(rep, str(a.data), str(a.model)))
-        if not a.no_figures:
-            figures(dg, rep, tmp)
-        out.mkdir(parents=True, exist_ok=True)
-        for name in OUTPUTS:
-            if (tmp / name).exists():
-                os.replace(tmp / name, out / name)
+        with output_dir(out):         # the directories it makes go again if anything below fails
+            tmp = Path(tempfile.mkdtemp(prefix=".piezo-diagnose-", dir=out))
+            try:
+                dump_model(aug, tmp / "augmented.yaml")
+                load_model(tmp / "augmented.yaml")          # loadable as written (raises ModelFileError otherwise)
+                write_json(rep, tmp / "report.json")
+                (tmp / "report.md").write_text(markdown(rep, str(a.data), str(a.model)))
+                if not a.no_figures:
+                    figures(dg, rep, tmp)
+                for name in OUTPUTS:
+                    if (tmp / name).exists():
+                        os.replace(tmp / name, out / name)
+            finally:
+                shutil.rmtree(tmp, ignore_errors=True)
     except (DataError, ModelFileError, DiagnoseError, ValueError, OSError) as exc:
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         print(f"piezo-diagnose: error: {msg}", file=sys.stderr)
         return 1
-    finally:
-        if tmp is not None and tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
     if not a.quiet:
         print(summary(rep, out))
     return 0

@@ -254,6 +254,11 @@ class Diagnosis:
     def _skip(self) -> int:
         o = self.opts
         if o.skip_s is not None:
+            if not (math.isfinite(o.skip_s) and o.skip_s >= 0):
+                raise DiagnoseError(f"--skip must be a time in seconds >= 0 (got {o.skip_s})")
+            if o.skip_s * self.fs >= len(self.u):
+                raise DiagnoseError(f"{self.rec.source}: --skip {o.skip_s:g} s is past the end of the "
+                                    f"{len(self.u) / self.fs:.4g} s record")
             return int(round(o.skip_s * self.fs))
         return self._skip_of(self.u)
 
