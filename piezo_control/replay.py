@@ -46,8 +46,9 @@ from pathlib import Path
 import numpy as np
 
 from .bag import FLOAT64, BagError, BagWriter, bag_info, read_bag
+from .cli_util import ArgumentParser, finite, nonnegative, nonnegative_int, positive
 from .launcher import stop_process
-from .outputs import output_dir
+from .outputs import check_output_dir, output_dir
 from .modelfile import ModelFileError
 
 PROG = "piezo-replay"
@@ -451,18 +452,18 @@ def _nonneg(text: str) -> float:
 
 
 def parse_args(argv):
-    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0],
-                                 epilog="Everything after --ros-args goes to rclpy (remaps, node name).")
+    ap = ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0],
+                        epilog="Everything after --ros-args goes to rclpy (remaps, node name).")
     ap.add_argument("bag", help="bag directory (with metadata.yaml) or .mcap file")
     ap.add_argument("--rate", type=_rate, default=1.0, metavar="R",
                     help="pace factor: 1 recorded pace, 2 twice as fast, 0 or 'max' as fast as possible")
     ap.add_argument("--topics", nargs="+", metavar="T", help="Float64 topics to replay (default: all)")
     ap.add_argument("--loop", action="store_true", help="replay again and again until Ctrl-C")
     ap.add_argument("--start", type=_nonneg, default=0.0, metavar="S", help="skip the first S s of the bag")
-    ap.add_argument("--duration", type=_nonneg, metavar="S", help="replay (or drive) only S s from --start")
-    ap.add_argument("--clock-hz", type=float, default=100.0, metavar="HZ",
+    ap.add_argument("--duration", type=positive, metavar="S", help="replay (or drive) only S s from --start")
+    ap.add_argument("--clock-hz", type=nonnegative, default=100.0, metavar="HZ",
                     help="publish /clock every 1/HZ s of bag time (0: no /clock; default %(default)g)")
-    ap.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
+    ap.add_argument("--wait-for-subscribers", type=nonnegative_int, default=0, metavar="N",
                     help="start once every replayed topic has N subscribers (default 0: at once)")
     g = ap.add_argument_group("drive the simulated plant")
     g.add_argument("--drive-plant", action="store_true",
@@ -471,8 +472,8 @@ def parse_args(argv):
                    help="run a plant process in lock-step over ROS instead of offline")
     g.add_argument("--model", default="stage_seed000.yaml", help="stage model file (default %(default)s)")
     g.add_argument("--seed", type=int, default=-1, help="noise seed (-1: the model file's; default %(default)s)")
-    g.add_argument("--temperature", type=float, default=25.0, metavar="C", help="stage temperature (°C)")
-    g.add_argument("--sample-rate", type=float, metavar="HZ",
+    g.add_argument("--temperature", type=finite, default=25.0, metavar="C", help="stage temperature (°C)")
+    g.add_argument("--sample-rate", type=positive, metavar="HZ",
                    help="plant sample rate (default: the bag's, when its /piezo/u is uniformly stamped)")
     g.add_argument("--out", metavar="DIR", help="output directory (default: drive/ next to the bag)")
     g.add_argument("--overwrite", action="store_true", help="replace an existing DIR/bag")
@@ -495,10 +496,6 @@ def main(argv=None) -> int:
                 ap.error(f"{flag} needs --drive-plant")
     elif a.rate != 1.0 or a.loop or a.topics:
         ap.error("--rate, --loop and --topics are for replay, not --drive-plant")
-    if not math.isfinite(a.clock_hz) or a.clock_hz < 0:
-        ap.error("--clock-hz must be >= 0")
-    if a.wait_for_subscribers < 0:
-        ap.error("--wait-for-subscribers must be >= 0")
     try:
         if a.drive_plant:
             return _main_drive(a)
@@ -520,6 +517,7 @@ def _main_drive(a) -> int:
     bag = Path(a.bag)
     out = Path(a.out) if a.out else bag.parent / "drive"
     try:
+        check_output_dir(out)
         doc = drive_plant(a.bag, out, model=a.model, seed=a.seed, temperature=a.temperature,
                           sample_rate=a.sample_rate, start_s=a.start, duration_s=a.duration,
                           overwrite=a.overwrite, live=a.live)

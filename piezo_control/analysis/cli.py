@@ -10,7 +10,6 @@ DIR.  Errors: one line "piezo-analyze: error: ..." on stderr and exit code 1.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -18,7 +17,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-from ..outputs import output_dir
+from ..cli_util import ArgumentParser
+from ..outputs import check_output_dir, output_dir
 from ..bag import BagError
 from . import figures as fig
 from .core import DEFAULT_TOPICS, AnalysisError, compute, load_run, segments  # noqa: F401
@@ -90,7 +90,7 @@ def _fmt(x, spec):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="piezo-analyze", description=__doc__.splitlines()[0])
+    ap = ArgumentParser(prog="piezo-analyze", description=__doc__.splitlines()[0])
     ap.add_argument("bag", help="bag directory (with metadata.yaml) or .mcap file")
     ap.add_argument("--out", help="output directory (default: the directory holding the bag)")
     ap.add_argument("--reference", default=DEFAULT_TOPICS["reference"],
@@ -111,6 +111,7 @@ def main(argv=None) -> int:
     bag = Path(a.bag)
     out = Path(a.out) if a.out else (bag.parent if bag.name else Path.cwd())
     try:
+        check_output_dir(out)
         res = analyze(a.bag, out, a.reference, a.measured, a.mode_topic, a.skip, a.command,
                       figures=not a.no_figures)
     except (BagError, AnalysisError, OSError, ValueError) as exc:
