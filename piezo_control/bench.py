@@ -6,7 +6,6 @@ on the offline engine's objects, the same code the nodes run).
 """
 from __future__ import annotations
 
-import argparse
 import re
 import subprocess
 import sys
@@ -14,6 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from .cli_util import ArgumentParser, positive
 from .scenario import load_scenario
 
 
@@ -41,7 +41,7 @@ def graph_rate(processes: bool, duration: float) -> tuple[float, float]:
         p = subprocess.run(cmd, capture_output=True, text=True)
         m = re.search(r"(\d+) samples/s, real-time factor ([0-9.]+)", p.stdout + p.stderr)
         if p.returncode != 0 or not m:
-            raise RuntimeError(f"piezo-launch failed: {p.stderr[-500:]}")
+            raise RuntimeError(f"piezo-launch failed (exit code {p.returncode}): {_last_line(p.stderr)}")
         return float(m.group(1)), float(m.group(2))
 
 
@@ -53,7 +53,7 @@ def wall_periods(processes: bool, duration: float) -> dict:
                "--duration", str(duration), "--out", tmp] + (["--processes"] if processes else [])
         p = subprocess.run(cmd, capture_output=True, text=True)
         if p.returncode != 0:
-            raise RuntimeError(f"piezo-launch (wall) failed: {p.stderr[-500:]}")
+            raise RuntimeError(f"piezo-launch (wall) failed (exit code {p.returncode}): {_last_line(p.stderr)}")
         out = {}
         pat = (r"\[(trajectory|feedforward|feedback|plant)\].*?after the first [0-9.]+ s: (\d+) periods, (\d+) missed, "
                r"period error p50 ([0-9.]+) %, p99 ([0-9.]+) %, max ([0-9.]+) %")
@@ -63,24 +63,58 @@ def wall_periods(processes: bool, duration: float) -> dict:
         return out
 
 
+def _last_line(text: str) -> str:
+    lines = [x.strip() for x in text.splitlines() if x.strip()]
+    return lines[-1] if lines else "no output"
+
+
+def _check_diagnose_args(ap, a):
+    """piezo-bench diagnose's arguments, before its pools start (a bad one was a worker's traceback)."""
+    from piezo_sim.diagnose.bench import EFFECT_NAMES
+    from .outputs import OutputError, check_output_dir
+    if a.effects is not None:
+        bad = [e for e in a.effects.split(",") if e not in EFFECT_NAMES]
+        if "" in bad:
+            ap.error(f"--effects '{a.effects}': an empty effect name (give A,B with no spaces)")
+        if bad:
+            ap.error(f"--effects: unknown effect(s) {', '.join(map(repr, bad))} (known: {', '.join(EFFECT_NAMES)})")
+    for flag, v in (("--jobs", a.jobs), ("--sweep-seeds", a.sweep_seeds), ("--test-seeds", a.test_seeds),
+                    ("--null-seeds", a.null_seeds)):
+        if v is not None and v < 1:
+            ap.error(f"{flag} must be >= 1, got {v}")
+    if a.out:
+        try:
+            check_output_dir(a.out)
+        except OutputError as exc:
+            ap.error(str(exc))
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="piezo-bench", description="benchmarks")
+    ap = ArgumentParser(prog="piezo-bench", description="benchmarks")
     sub = ap.add_subparsers(dest="what", required=True)
     g = sub.add_parser("graph", help="lock-step graph throughput and per-node compute")
-    g.add_argument("--duration", type=float, default=0.4, help="simulated seconds per layout")
-    g.add_argument("--wall-duration", type=float, default=5.0, help="wall seconds of the clock: wall runs")
+    g.add_argument("--duration", type=positive, default=0.4, help="simulated seconds per layout")
+    g.add_argument("--wall-duration", type=positive, default=5.0, help="wall seconds of the clock: wall runs")
     from .table3 import add_arguments as table3_arguments
-    table3_arguments(sub.add_parser("table3", help="seed 000 Tables 3-5 on the simulated stage (offline engine)"))
+    t3 = sub.add_parser("table3", help="seed 000 Tables 3-5 on the simulated stage (offline engine)")
+    table3_arguments(t3)
     from piezo_sim.diagnose.bench import add_arguments as diagnose_arguments
-    diagnose_arguments(sub.add_parser("diagnose", help="piezo-diagnose on concealed effects (confusion matrix, FP rates)"))
+    dg = diagnose_arguments(sub.add_parser("diagnose", help="piezo-diagnose on concealed effects (confusion matrix, FP rates)"))
     from piezo_sim.diagnose.realdata import add_arguments as real_arguments
     real_arguments(sub.add_parser("diagnose-real", help="piezo-diagnose on the real PICMA record, with injected effects"))
     a = ap.parse_args(argv)
     if a.what == "table3":
+        from .outputs import OutputError, check_output_dir
         from .table3 import main as table3_main
+        try:
+            if a.out:
+                check_output_dir(a.out)         # before the runs, not after them
+        except OutputError as exc:
+            t3.error(str(exc))
         return table3_main(a)
     if a.what == "diagnose":
         from piezo_sim.diagnose.bench import main as diagnose_main
+        _check_diagnose_args(dg, a)
         return diagnose_main(a)
     if a.what == "diagnose-real":
         from piezo_sim.diagnose.realdata import main as real_main
@@ -90,15 +124,19 @@ def main(argv=None) -> int:
     print(f"  {'mode':12s} {'trajectory':>10s} {'feedforward':>11s} {'feedback':>9s} {'plant':>7s}")
     for mode, c in costs.items():
         print(f"  {mode:12s} {c['trajectory']:10.1f} {c['feedforward']:11.1f} {c['feedback']:9.1f} {c['plant']:7.1f}")
-    for processes in (False, True):
-        rate, rtf = graph_rate(processes, a.duration)
-        print(f"{'multi-process' if processes else 'composed':14s} graph + recorder: {rate:7.0f} samples/s, "
-              f"real-time factor {rtf:.3f} at 25 kHz")
-    print(f"clock: wall at 1 kHz (config/wall.yaml, {a.wall_duration:g} s, recorder on; the first second left out):")
-    for processes in (False, True):
-        for node, st in wall_periods(processes, a.wall_duration).items():
-            print(f"  {'multi-process' if processes else 'composed':13s} {node:11s} period error p50 {st['p50']:5.1f} %  "
-                  f"p99 {st['p99']:6.1f} %  max {st['max']:6.1f} %  missed {st['missed']} of {st['periods']}")
+    try:
+        for processes in (False, True):
+            rate, rtf = graph_rate(processes, a.duration)
+            print(f"{'multi-process' if processes else 'composed':14s} graph + recorder: {rate:7.0f} samples/s, "
+                  f"real-time factor {rtf:.3f} at 25 kHz")
+        print(f"clock: wall at 1 kHz (config/wall.yaml, {a.wall_duration:g} s, recorder on; the first second left out):")
+        for processes in (False, True):
+            for node, st in wall_periods(processes, a.wall_duration).items():
+                print(f"  {'multi-process' if processes else 'composed':13s} {node:11s} period error p50 {st['p50']:5.1f} %  "
+                      f"p99 {st['p99']:6.1f} %  max {st['max']:6.1f} %  missed {st['missed']} of {st['periods']}")
+    except RuntimeError as exc:
+        print(f"piezo-bench graph: error: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 
