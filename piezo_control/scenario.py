@@ -163,6 +163,8 @@ def load_scenario(paths=(), overrides=()) -> Scenario:
     if not isinstance(launcher.get("schedule") or [], list):
         raise ConfigError(f"{LAUNCHER}.schedule must be a list of 'SECONDS node.param:=value' entries")
     for item in launcher.get("schedule") or []:
+        if item == "":          # [""]: how a parameter file (DIR/params.yaml) spells an empty schedule
+            continue
         if not isinstance(item, str) or " " not in item.strip():
             raise ConfigError(f"schedule entry '{item}': expected 'SECONDS node.param:=value'")
         t, ov = item.strip().split(None, 1)
