@@ -102,7 +102,12 @@ def main(argv=None) -> int:
     dg = diagnose_arguments(sub.add_parser("diagnose", help="piezo-diagnose on concealed effects (confusion matrix, FP rates)"))
     from piezo_sim.diagnose.realdata import add_arguments as real_arguments
     real_arguments(sub.add_parser("diagnose-real", help="piezo-diagnose on the real PICMA record, with injected effects"))
+    from .stress import add_arguments as stress_arguments
+    stress_arguments(sub)
     a = ap.parse_args(argv)
+    if a.what in ("stress", "soak"):
+        from .stress import run as stress_run
+        return stress_run(a, ap)
     if a.what == "table3":
         from .outputs import OutputError, check_output_dir
         from .table3 import main as table3_main

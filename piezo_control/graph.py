@@ -134,16 +134,15 @@ class PeerTable:
         return out
 
 
-def conflicts(my_nonce: str, my_roles, peers: list[Peer]) -> list[str]:
-    """Loop roles held by another live node than this one: a second graph on the domain."""
+def conflicts(peers: list[Peer]) -> list[str]:
+    """Loop roles held by more than one live node (``peers`` includes the caller): two graphs on the domain."""
     out = []
     for role in UNIQUE_ROLES:
-        if role not in my_roles:
-            continue
-        others = [p for p in peers if role in p.roles and p.nonce != my_nonce]
-        for p in others:
-            out.append(f"a second {role} is running on this ROS domain ({p.node}, pid {p.pid}): "
-                       "another graph shares ROS_DOMAIN_ID")
+        holders = sorted({p.nonce: p for p in peers if role in p.roles}.values(), key=lambda p: p.nonce)
+        if len(holders) > 1:
+            out.append(f"{len(holders)} {role} nodes on this ROS domain ("
+                       + ", ".join(f"{p.node} pid {p.pid}" for p in holders)
+                       + "): another graph shares ROS_DOMAIN_ID")
     return out
 
 
@@ -201,7 +200,7 @@ def second_writers(my_sub_topics, view) -> list[str]:
         pubs = view.publishers(t)
         if len(pubs) > 1:
             out.append(f"{t} has {len(pubs)} writers ({', '.join(sorted(e.node for e in pubs))}): "
-                       "a second graph or a foreign publisher on this ROS domain")
+                       "a second graph or a foreign publisher shares ROS_DOMAIN_ID")
     return out
 
 
@@ -219,9 +218,13 @@ def barrier(me: Peer, peers: list[Peer], recorders: int) -> str:
         waits.append("no " + ", ".join(missing))
     if n_rec < recorders:
         waits.append(f"{n_rec} of {recorders} recorders")
+    waits += conflicts(list(everyone.values()))
     nonces = set(everyone)
     for p in everyone.values():
-        if p.state not in ("ready", "running"):
+        if p.state == "running" and p.nonce != me.nonce:
+            # running already: it belongs to a loop another plant started (its state would not fit a new run)
+            waits.append(f"{p.node} is already running with another plant (restart it)")
+        elif p.state != "ready":
             waits.append(f"{p.node}: {p.waiting_for or p.state}")
         elif set(p.peers) | {p.nonce} != nonces:
             waits.append(f"{p.node} has not seen every peer yet")

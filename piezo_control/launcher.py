@@ -85,7 +85,11 @@ def _die_with_parent():
 def start_node(name: str, params_file: Path, env: dict) -> subprocess.Popen:
     """One node as its own process.  Its own session: a Ctrl-C in the terminal reaches the launcher only,
     which stops the nodes in order (the loop, then the recorder, so that it gets everything)."""
-    return subprocess.Popen([sys.executable, "-m", MODULES[name], "--ros-args", "-r", f"__node:={name}",
+    # SIGINT keeps its default action (end quietly) until the node installs its own handler: a stop that
+    # lands while the child still imports numpy and rclpy must not print a KeyboardInterrupt traceback
+    boot = ("import runpy, signal; signal.signal(signal.SIGINT, signal.SIG_DFL); "
+            f"runpy.run_module({MODULES[name]!r}, run_name='__main__', alter_sys=True)")
+    return subprocess.Popen([sys.executable, "-c", boot, "--ros-args", "-r", f"__node:={name}",
                              "--params-file", str(params_file)], env=env, start_new_session=True,
                             preexec_fn=_die_with_parent)
 

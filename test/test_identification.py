@@ -297,10 +297,10 @@ def test_bad_input_is_one_clear_error_and_no_file(tmp_path, capsys, case, words)
     assert not out.exists() and not list(tmp_path.glob("model.yaml*"))
 
 
-def test_usage_error_exit_code_2(tmp_path):
+def test_usage_error_exit_code_1(tmp_path):
     with pytest.raises(SystemExit) as e:
         ident_cli.main([str(tmp_path / "x.csv"), "--out", str(tmp_path / "m.yaml")])     # no --structure
-    assert e.value.code == 2
+    assert e.value.code == 1
 
 
 def test_console_script_runs(tmp_path):

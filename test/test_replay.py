@@ -189,9 +189,9 @@ def test_errors_are_one_line_and_write_nothing(small_bag, tmp_path, capsys):
     assert replay.main([str(small_bag), "--drive-plant", "--overwrite", "--out", str(out)]) == 0
     assert not np.array_equal(read_bag(out / "bag")["/piezo/displacement"].values, before)
 
-    with pytest.raises(SystemExit) as ex:          # argparse: usage line + one error line, exit 2
+    with pytest.raises(SystemExit) as ex:          # one error line, exit 1 (cli_util.ArgumentParser)
         replay.main([str(small_bag), "--rate", "-1"])
-    assert ex.value.code == 2 and "piezo-replay: error: argument --rate" in capsys.readouterr().err
+    assert ex.value.code == 1 and "piezo-replay: error: argument --rate" in capsys.readouterr().err
 
 
 # --- replay over ROS ---------------------------------------------------------------------------

@@ -40,6 +40,7 @@ PUB_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE, histor
 STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ACK_TIMEOUT_S = 5.0      # at shutdown, how long the writers wait for their readers' acknowledgements
+HELD_MAX = 100000        # loop messages held before the node's plant starts (another graph's are dropped)
 
 
 def f64_bytes(x: float) -> bytes:
@@ -116,7 +117,9 @@ class GraphLink:
     ``roles``: what the node is in the graph; ``endpoints``: the node that holds its topic endpoints (the
     recorder's live on a helper node).  Register the node's loop publishers and subscriptions with
     ``add_pub`` / ``add_sub``.  ``failure`` completes (with the reason) on a conflict; ``plant_running``
-    when the plant has started the loop.  Timers run on the steady clock.
+    when the plant this node belongs to has started the loop (a plant whose agreed peer set holds this
+    node: another graph's plant does not count).  Until then ``bound`` is False and the node's loop
+    callbacks hold what arrives (PiezoNode.sub), so a node never answers another graph's samples.  Timers run on the steady clock.
     """
 
     def __init__(self, node: Node, roles, endpoints: Node | None = None):
@@ -135,6 +138,8 @@ class GraphLink:
         self.error = ""
         self.failure = Future()
         self.plant_running = Future()
+        self.bound = False
+        self.on_bound = []          # called once, when the plant this node belongs to starts
         self.view = _GraphView(self)
         self._last_sent = None
         self._last_beat = -1e9
@@ -161,14 +166,23 @@ class GraphLink:
         if p is None or p.nonce == self.nonce:
             return
         self.peers.update(p)
-        if "plant" in p.roles and p.state in ("running", "done"):
+        if self.strict and any(r in self.graph.UNIQUE_ROLES for r in p.roles):
+            bad = self.graph.conflicts(self.alive() + [self.me()])
+            if bad:          # at once: a second graph must not get to exchange a single sample with us
+                self.fail(bad[0])
+                return
+        if "plant" in p.roles and p.state in ("running", "done") and self.nonce in p.peers:
             self._running(p.nonce)
 
     def _running(self, plant_nonce):
-        if not self.plant_running.done():
-            self.plant_running.set_result(plant_nonce)
+        if self.bound:
+            return
+        self.bound = True
         if self.state in ("waiting", "ready"):
             self.state, self.waiting_for = "running", ""
+        self.plant_running.set_result(plant_nonce)
+        for cb in self.on_bound:
+            cb()
 
     def alive(self):
         return self.peers.alive(time.monotonic())
@@ -229,7 +243,7 @@ class GraphLink:
                 self.state, self.waiting_for = "ready", ""
         if self.strict and now - self._last_check >= self.graph.BEAT_S:
             self._last_check = now
-            bad = self.graph.conflicts(self.nonce, self.roles, self.alive())
+            bad = self.graph.conflicts(self.alive() + [self.me()])
             bad += self.graph.second_writers(list(self.subs), self.view)
             if bad:
                 self.fail(bad[0])
@@ -296,6 +310,8 @@ class PiezoNode(Node):
         self.fs = self.p["sample_rate_hz"] if self.clock_mode == "sim" else self.p["wall_rate_hz"]
         self.core_params = dict(self.p, sample_rate_hz=self.fs)
         self.link = GraphLink(self, (self.NODE,), self.endpoint_node())
+        self._held = []
+        self.link.on_bound.append(self._release_held)
         self.exit_code = 0
 
     def endpoint_node(self) -> Node | None:
@@ -336,9 +352,24 @@ class PiezoNode(Node):
         return out
 
     def sub(self, topic: str, cb):
-        s = self.create_subscription(Float64, topic, cb, LOOP_QOS, raw=True)
+        """A loop subscription whose messages wait until the node's own plant started (GraphLink.bound):
+        a reading can arrive before the plant's 'running' status does, and another graph's must not be
+        answered at all."""
+        link, held = self.link, self._held
+
+        def gated(raw):
+            if link.bound:
+                cb(raw)
+            elif len(held) < HELD_MAX:
+                held.append((cb, raw))
+        s = self.create_subscription(Float64, topic, gated, LOOP_QOS, raw=True)
         self.link.add_sub(topic, s, LOOP_QOS)
         return s
+
+    def _release_held(self):
+        held, self._held[:] = list(self._held), []
+        for cb, raw in held:
+            cb(raw)
 
     # --- clock: wall ----------------------------------------------------------------------
     def start_wall_timer(self, callback, gate=None):

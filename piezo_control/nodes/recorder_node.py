@@ -17,7 +17,7 @@ Completeness: for every topic the recorder counts what it took, the samples the 
 writers' sequence numbers; the graph's nodes announce on /piezo/status how many messages they sent
 (piezo_control.graph).  On SIGINT/SIGTERM the queues are drained until every announced message is in
 (or FINISH_WAIT_S passes), the comparison goes into the bag's metadata (``custom_data``,
-``piezo_control.recording``) and is printed; an incomplete bag exits with code 3 and says what is missing.
+``piezo.recording``) and is printed; an incomplete bag exits with code 3 and says what is missing.
 """
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ SINK_QOS = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE, hist
 SINK_QOS_BEST_EFFORT = QoSProfile(depth=100000, reliability=ReliabilityPolicy.BEST_EFFORT,
                                   history=HistoryPolicy.KEEP_LAST)
 FIXED_TOPICS = TOPICS
-CUSTOM_DATA_KEY = "piezo_control.recording"
+CUSTOM_DATA_KEY = "piezo.recording"
 
 
 @dataclass
@@ -185,15 +185,7 @@ class RecorderNode(PiezoNode):
 
     def _duplicates(self) -> list[str]:
         """Two live nodes with one loop role, or two writers on a loop topic: two graphs share the domain."""
-        out = []
-        alive = self.link.alive()
-        for role in graph.UNIQUE_ROLES:
-            holders = [p for p in alive if role in p.roles]
-            if len(holders) > 1:
-                out.append(f"{len(holders)} {role} nodes on this ROS domain (pids "
-                           f"{', '.join(str(p.pid) for p in holders)}): another graph shares ROS_DOMAIN_ID")
-        out += graph.second_writers(list(self.subs), self.link.view)
-        return out
+        return graph.conflicts(self.link.alive()) + graph.second_writers(list(self.subs), self.link.view)
 
     def poll_lost(self):
         """Message-lost status of every reader.  The sink is never spun, so its event handlers are polled

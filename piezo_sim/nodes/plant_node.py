@@ -83,6 +83,9 @@ class PlantNode(PiezoNode):
         if now - self._matched_at < graph.SETTLE_S:
             return
         self._ready_timer.cancel()
+        if self._held:      # no command of this run exists before its start: someone else's
+            self.get_logger().warning(f"{len(self._held)} /piezo/u messages arrived before the start: dropped")
+            self._held.clear()
         self.running = True
         self.t_start = time.perf_counter()
         self.link.set_state("running")

@@ -1,0 +1,157 @@
+"""The start/stop protocol's decisions (piezo_control.graph), without DDS: a fake graph view answers what
+rclpy would, so each race of the start-up can be set up exactly."""
+from piezo_control import graph
+from piezo_control.graph import Endpoint, Peer, barrier, conflicts, endpoint_problems, parse_status, status_text
+from piezo_control.nodes.recorder_node import TopicCount, completeness
+
+
+class View:
+    """subscriptions/publishers: topic -> [Endpoint]; matched: topic -> count (our side)."""
+
+    def __init__(self, subs=None, pubs=None, readers=None, writers=None):
+        self.s, self.p = subs or {}, pubs or {}
+        self.r, self.w = readers or {}, writers or {}
+
+    def subscriptions(self, t):
+        return self.s.get(t, [])
+
+    def publishers(self, t):
+        return self.p.get(t, [])
+
+    def matched_readers(self, t):
+        return self.r.get(t, 0)
+
+    def matched_writers(self, t):
+        return self.w.get(t, 0)
+
+
+def peer(nonce, role, state="ready", peers=(), reads=(), writes=(), node=None, sent=None):
+    return Peer(nonce=nonce, roles=(role,), node=node or f"/{role}", endpoints=node or f"/{role}", pid=1,
+                state=state, seen_s=0.0, peers=tuple(peers), reads=tuple(reads), writes=tuple(writes),
+                sent=sent or {})
+
+
+def graph_of(state="ready", recorder=True):
+    ps = [peer("t", "trajectory", state, reads=["/piezo/displacement"], writes=["/piezo/reference"]),
+          peer("f", "feedforward", state, reads=["/piezo/reference"], writes=["/piezo/u_ff", "/piezo/reference_lead"]),
+          peer("b", "feedback", state, reads=["/piezo/reference", "/piezo/u_ff", "/piezo/displacement"],
+               writes=["/piezo/u"]),
+          peer("p", "plant", state, reads=["/piezo/u"], writes=["/piezo/displacement"])]
+    if recorder:
+        ps.append(peer("r", "recorder", state, reads=list(graph.WRITER), node="/_recorder_sink"))
+    everyone = tuple(p.nonce for p in ps)
+    for p in ps:
+        p.peers = everyone
+    return ps
+
+
+def test_status_round_trip_and_foreign_strings_ignored():
+    text = status_text("n1", ("feedback",), "/feedback", "/feedback", "stopped", peers=["b", "a"],
+                       sent={"/piezo/u": 7}, k=3, reads=["/piezo/u_ff"], writes=["/piezo/u"])
+    p = parse_status(text, 12.5)
+    assert (p.nonce, p.roles, p.state, p.sent, p.k, p.peers, p.reads, p.writes, p.seen_s) == \
+        ("n1", ("feedback",), "stopped", {"/piezo/u": 7}, 3, ("a", "b"), ("/piezo/u_ff",), ("/piezo/u",), 12.5)
+    assert parse_status("hello", 0.0) is None and parse_status('{"nonce": 1}', 0.0) is None
+
+
+def test_barrier_holds_only_when_everyone_is_ready_and_agrees():
+    ps = graph_of()
+    me, others = ps[3], [p for p in ps if p.nonce != "p"]
+    assert barrier(me, others, recorders=1) == ""
+    # a missing recorder, a node still waiting, a node that has not seen everyone yet
+    assert "0 of 1 recorders" in barrier(me, others[:3], recorders=1)
+    ps2 = graph_of()
+    ps2[2].state, ps2[2].waiting_for = "waiting", "/piezo/u: 0 of 2 readers matched"
+    assert "0 of 2 readers matched" in barrier(ps2[3], ps2[:3] + ps2[4:], recorders=1)
+    ps3 = graph_of()
+    ps3[0].peers = ("t", "f", "b", "p")          # the trajectory has not heard the recorder yet
+    assert "has not seen every peer" in barrier(ps3[3], ps3[:3] + ps3[4:], recorders=0)
+    # no trajectory at all
+    assert "no trajectory" in barrier(me, others[1:], recorders=1)
+
+
+def test_barrier_refuses_nodes_of_another_running_graph():
+    ps = graph_of(state="running")
+    me = peer("p2", "plant", "ready")
+    others = [p for p in ps if p.nonce != "p"]
+    for p in others:
+        p.peers = tuple(q.nonce for q in others) + ("p2",)
+    me.peers = tuple(p.nonce for p in others)
+    assert "already running with another plant" in barrier(me, others, recorders=0)
+
+
+def test_conflicts_name_a_second_graph():
+    ps = graph_of() + [peer("t2", "trajectory", node="/trajectory")]
+    c = conflicts(ps)
+    assert len(c) == 1 and "2 trajectory nodes" in c[0] and "another graph shares ROS_DOMAIN_ID" in c[0]
+    assert conflicts(graph_of() + [peer("r2", "recorder")]) == []          # two recorders are fine
+
+
+def test_endpoint_problems_writer_side_waits_for_every_discovered_reader():
+    ps = graph_of()
+    traj = ps[0]
+    ok = View(subs={"/piezo/reference": [Endpoint("/feedforward", True), Endpoint("/feedback", True),
+                                          Endpoint("/_recorder_sink", True)]},
+              pubs={"/piezo/displacement": [Endpoint("/plant", True)]},
+              readers={"/piezo/reference": 3}, writers={"/piezo/displacement": 1})
+    assert endpoint_problems("t", ["/piezo/reference"], ["/piezo/displacement"], ps, ok) == []
+    # a stray `ros2 topic echo` the writer has not matched yet: wait for it too
+    stray = View(subs={"/piezo/reference": ok.s["/piezo/reference"] + [Endpoint("/echo", True)]},
+                 pubs=ok.p, readers={"/piezo/reference": 3}, writers=ok.w)
+    assert "3 of 4 readers matched" in endpoint_problems("t", ["/piezo/reference"], ["/piezo/displacement"], ps,
+                                                          stray)[0]
+    # ... unless it cannot match (a transient-local reader of a volatile writer)
+    stray.s["/piezo/reference"][-1] = Endpoint("/echo", False)
+    assert endpoint_problems("t", ["/piezo/reference"], ["/piezo/displacement"], ps, stray) == []
+    # the stray fills the count, but the feedback's reader is not discovered yet: not ready (the race
+    # that a count alone would let through)
+    race = View(subs={"/piezo/reference": [Endpoint("/feedforward", True), Endpoint("/_recorder_sink", True),
+                                            Endpoint("/echo", True)]},
+                pubs=ok.p, readers={"/piezo/reference": 3}, writers=ok.w)
+    assert any("no reader of /feedback" in x
+               for x in endpoint_problems("t", ["/piezo/reference"], ["/piezo/displacement"], ps, race))
+    assert traj.roles == ("trajectory",)
+
+
+def test_endpoint_problems_reader_side():
+    ps = graph_of()
+    v = View(pubs={"/piezo/u": [Endpoint("/feedback", True)]}, writers={"/piezo/u": 0})
+    assert endpoint_problems("p", [], ["/piezo/u"], ps, v) == ["/piezo/u: 0 of 1 writers matched"]
+    v.w["/piezo/u"] = 1
+    assert endpoint_problems("p", [], ["/piezo/u"], ps, v) == []
+    assert "no feedback announced" in endpoint_problems("p", [], ["/piezo/u"], ps[:2], v)[0]
+    # a driver's extra topic outside the graph: nothing to wait for
+    assert endpoint_problems("r", [], ["/piezo/extra"], ps, View()) == []
+
+
+def test_second_writer_on_a_loop_topic():
+    v = View(pubs={"/piezo/u": [Endpoint("/feedback", True), Endpoint("/feedback", True)]})
+    assert "2 writers" in graph.second_writers(["/piezo/u"], v)[0]
+    assert graph.second_writers(["/piezo/u_fb"], View(pubs={"/piezo/u_fb": [Endpoint("/a", True)] * 2})) == []
+
+
+def test_topic_count_gaps_and_interleaving():
+    c = TopicCount()
+    c.take([1, 2, 3])
+    c.take([5, 6])
+    assert (c.recorded, c.first_seq, c.last_seq, c.gaps, c.lost) == (5, 1, 6, 1, 1)
+    c.rmw_lost = 3                      # the RMW saw more (e.g. the last ones, which no gap shows)
+    assert c.lost == 3
+    d = TopicCount()
+    d.take([1, 2, 1, 3])                # two writers
+    assert d.interleaved and d.lost == 0
+
+
+def test_completeness_compares_with_the_final_counts():
+    c = TopicCount()
+    c.take(list(range(1, 101)))
+    rep = completeness({"/piezo/u": c}, {"/piezo/u": [(100, True)]}, [])
+    assert rep["complete"] and rep["topics"]["/piezo/u"]["sent"] == 100
+    rep = completeness({"/piezo/u": c}, {"/piezo/u": [(101, True)]}, [])
+    assert not rep["complete"] and "100 of 101 samples recorded" in rep["problems"][0]
+    rep = completeness({"/piezo/u": c}, {"/piezo/u": [(150, False)]}, [])     # a killed writer
+    assert not rep["complete"] and "at least 150 sent" in rep["problems"][0]
+    rep = completeness({"/piezo/u": c}, {"/piezo/u": [(90, False)]}, [])      # still running
+    assert rep["complete"] and "not final" in rep["notes"][0]
+    rep = completeness({"/piezo/u": c}, {}, ["2 plant nodes ..."])
+    assert not rep["complete"]
