@@ -1,5 +1,7 @@
 """The start/stop protocol's decisions (piezo_control.graph), without DDS: a fake graph view answers what
 rclpy would, so each race of the start-up can be set up exactly."""
+import pytest
+
 from piezo_control import graph
 from piezo_control.graph import Endpoint, Peer, barrier, conflicts, endpoint_problems, parse_status, status_text
 from piezo_control.nodes.recorder_node import TopicCount, completeness
@@ -155,3 +157,31 @@ def test_completeness_compares_with_the_final_counts():
     assert rep["complete"] and "not final" in rep["notes"][0]
     rep = completeness({"/piezo/u": c}, {}, ["2 plant nodes ..."])
     assert not rep["complete"]
+
+
+def test_period_counter_quantiles_from_its_histogram(monkeypatch):
+    """The wall timers' period report: p50/p99 from a fixed-size histogram agree with numpy's percentiles
+    of the same periods to the bin width (0.05 %), the late ticks are counted as missed periods."""
+    import numpy as np
+    import piezo_control.nodes.base as base
+    clock = [0.0]
+    monkeypatch.setattr(base.time, "perf_counter", lambda: clock[0])
+    m = base.MissedPeriodCounter(0.001)
+    rng = np.random.default_rng(1)
+    dts = 0.001 * (1 + np.abs(rng.normal(0, 0.03, 30000)))
+    dts[::500] = 0.003                      # 60 ticks two periods late
+    for dt in dts:
+        m.tick()
+        clock[0] += dt
+    ticks_t = np.concatenate(([0.0], np.cumsum(dts)))[:-1]
+    keep = ticks_t[1:] >= m.SETTLE_S        # the first second is left out
+    err = np.abs(dts[:-1] / 0.001 - 1)[keep] * 100
+    s = m.summary()
+    assert s["periods"] == keep.sum()
+    assert abs(s["p50_percent"] - np.percentile(err, 50)) <= 0.051
+    assert abs(s["p99_percent"] - np.percentile(err, 99)) <= 0.051
+    assert s["max_percent"] == pytest.approx(err.max())
+    # missed = periods of the clock minus ticks; at least the two of each late tick
+    assert s["missed"] == round(np.sum(dts[:-1][keep] / 0.001) - keep.sum())
+    assert s["missed"] >= 2 * (dts[:-1][keep] >= 0.0025).sum()
+    assert len(m.hist) == len(m.EDGES) < 20000      # fixed size, whatever the run's length
