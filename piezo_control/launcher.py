@@ -18,7 +18,6 @@ works for ``ros2 launch piezo_control piezo.launch.py config:=DIR/params.yaml`` 
 """
 from __future__ import annotations
 
-import argparse
 import os
 import shutil
 import signal
@@ -142,10 +141,9 @@ def run_composed(sc: Scenario, params: dict, params_file: Path, record: bool, lo
     """The loop's four nodes in this process on one executor; the recorder in its own process, so that
     its drains never delay the loop (in clock: wall they would push the timers' period error up)."""
     import rclpy
-    from rclpy.parameter import Parameter
     from rclpy.signals import SignalHandlerOptions
 
-    from .nodes.base import first_of, install_stop_handlers
+    from .nodes.base import install_stop_handlers
     from .nodes.feedback_node import FeedbackNode
     from .nodes.feedforward_node import FeedforwardNode
     from .nodes.trajectory_node import TrajectoryNode
@@ -189,17 +187,28 @@ def _failures(nodes: dict):
     return [n.link.failure for n in nodes.values()]
 
 
-def _failed(nodes: dict, log) -> bool:
+def _stopped_early(stop, nodes: dict, log) -> int | None:
+    """130 after a stop request, 2 after a node's failure (both said in one line), None otherwise."""
+    if stop.done():
+        log("[piezo-launch] interrupted: stopping")
+        return 130
     failed = [f.result() for f in _failures(nodes) if f.done()]
     if failed:
         log(f"[piezo-launch] error: {failed[0]}")
-    return bool(failed)
+        return 2
+    return None
+
+
+def _apply(nodes: dict, c, where: str, log):
+    """A scheduled change through the node's own parameter callback (the same checks as a service call)."""
+    from rclpy.parameter import Parameter
+    res = nodes[c.node].set_parameters([Parameter(c.param, value=c.value)])[0]
+    log(f"[piezo-launch] {where}: {c.node}.{c.param} := {c.value}" + ("" if res.successful else f" rejected: {res.reason}"))
 
 
 def _spin_sim(sc: Scenario, nodes: dict, ex, pending: list, stop, watch, procs, log) -> int:
     """clock: sim, composed: lock-step until the plant's max_samples; scheduled changes exactly at their
     sample (the plant pauses, the change goes through the node's own callback, the plant resumes)."""
-    from rclpy.parameter import Parameter
 
     from .nodes.base import first_of
     plant = nodes["plant"]
@@ -218,17 +227,12 @@ def _spin_sim(sc: Scenario, nodes: dict, ex, pending: list, stop, watch, procs, 
         if plant.paused.done():
             k = plant.paused.result()
             while pending and pending[0].sample(sc.fs) <= k:
-                c = pending.pop(0)
-                res = nodes[c.node].set_parameters([Parameter(c.param, value=c.value)])[0]
-                log(f"[piezo-launch] sample {k}: {c.node}.{c.param} := {c.value}"
-                    + ("" if res.successful else f" rejected: {res.reason}"))
+                _apply(nodes, pending.pop(0), f"sample {k}", log)
             plant.pause_at = pending[0].sample(sc.fs) if pending else None
             plant.resume()
-    if stop.done():
-        log("[piezo-launch] interrupted: stopping")
-        return 130
-    if _failed(nodes, log):
-        return 2
+    early = _stopped_early(stop, nodes, log)
+    if early is not None:
+        return early
     wall = time.perf_counter() - plant.t_start
     log(f"[piezo-launch] {plant.k} samples in {wall:.2f} s wall: {plant.k / wall:.0f} samples/s, "
         f"real-time factor {plant.k / sc.fs / wall:.3f}")
@@ -244,7 +248,6 @@ def wall_clock(sc: Scenario) -> bool:
 def _spin_wall(sc: Scenario, nodes: dict, ex, pending: list, stop, watch, procs, log) -> int:
     """clock: wall, composed: spin for duration_s of wall time after the start; scheduled changes at their
     wall time."""
-    from rclpy.parameter import Parameter
 
     from .nodes.base import first_of, period_report
     plant = nodes["plant"]
@@ -259,17 +262,12 @@ def _spin_wall(sc: Scenario, nodes: dict, ex, pending: list, stop, watch, procs,
             log(f"[piezo-launch] error: {bad[1]}")
             return bad[0]
         while started and pending and pending[0].at_s <= elapsed:
-            c = pending.pop(0)
-            res = nodes[c.node].set_parameters([Parameter(c.param, value=c.value)])[0]
-            log(f"[piezo-launch] t = {elapsed:.3f} s: {c.node}.{c.param} := {c.value}"
-                + ("" if res.successful else f" rejected: {res.reason}"))
+            _apply(nodes, pending.pop(0), f"t = {elapsed:.3f} s", log)
         timer = first_of(stop, *failures)
         ex.spin_until_future_complete(timer, timeout_sec=min(0.05, max(1e-3, sc.duration_s - elapsed)))
-    if stop.done():
-        log("[piezo-launch] interrupted: stopping")
-        return 130
-    if _failed(nodes, log):
-        return 2
+    early = _stopped_early(stop, nodes, log)
+    if early is not None:
+        return early
     wall = time.perf_counter() - plant.t_start
     log(f"[piezo-launch] wall clock: {plant.k} plant periods in {wall:.2f} s")
     for name, n in nodes.items():

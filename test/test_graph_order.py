@@ -5,7 +5,6 @@ one parameter file), with the recorder first, a stray subscriber and one node la
 domain; SIGINT and SIGKILL at awkward moments.  Every process a test starts is stopped by the test,
 SIGINT first.
 """
-import os
 import signal
 import subprocess
 import sys
@@ -67,6 +66,14 @@ def wait_started(p, timeout_s=180):
             break
     assert any("lock-step start" in ln for ln in lines), "".join(lines)
     return lines
+
+
+def kill_child(p, module):
+    """SIGKILL the one child process of launcher ``p`` that runs ``module``."""
+    import psutil
+    kids = [c for c in psutil.Process(p.pid).children(recursive=True) if module in " ".join(c.cmdline())]
+    assert len(kids) == 1, kids
+    kids[0].send_signal(signal.SIGKILL)
 
 
 def report(bagdir):
@@ -192,11 +199,7 @@ def test_sigkill_of_a_node_mid_run_is_named_and_the_bag_is_readable(ros_env, tmp
     try:
         lines = wait_started(p)
         time.sleep(2.0)
-        import psutil
-        fb = [c for c in psutil.Process(p.pid).children(recursive=True)
-              if "piezo_control.nodes.feedback_node" in " ".join(c.cmdline())]
-        assert len(fb) == 1
-        fb[0].send_signal(signal.SIGKILL)
+        kill_child(p, "piezo_control.nodes.feedback_node")
         rest, _ = p.communicate(timeout=120)
     finally:
         stop_process(p)
@@ -246,11 +249,7 @@ def test_recorder_killed_mid_run_leaves_a_recoverable_bag(ros_env, tmp_path):
     try:
         lines = wait_started(p)
         time.sleep(4.0)      # a few 1 s chunks
-        import psutil
-        rec = [c for c in psutil.Process(p.pid).children(recursive=True)
-               if "piezo_control.nodes.recorder_node" in " ".join(c.cmdline())]
-        assert len(rec) == 1
-        rec[0].send_signal(signal.SIGKILL)
+        kill_child(p, "piezo_control.nodes.recorder_node")
         rest, _ = p.communicate(timeout=120)
     finally:
         stop_process(p)
