@@ -210,14 +210,15 @@ def _spin_sim(sc: Scenario, nodes: dict, ex, pending: list, stop, watch, procs, 
     """clock: sim, composed: lock-step until the plant's max_samples; scheduled changes exactly at their
     sample (the plant pauses, the change goes through the node's own callback, the plant resumes)."""
 
-    from .nodes.base import first_of
+    from .nodes.base import Waker
     plant = nodes["plant"]
     failures = _failures(nodes)
     if pending:
         plant.pause_at = pending[0].sample(sc.fs)
+    # every reason to look up ends the spin (see base.Waker); the checks below run at least twice a second
+    waker = Waker(plant, 0.5, plant.done, plant.paused, stop, *failures)
     while not plant.done.done():
-        # spin on a future that every reason to look up completes (see base.first_of)
-        ex.spin_until_future_complete(first_of(plant.done, plant.paused, stop, *failures), timeout_sec=0.5)
+        waker.wait(ex, 1.0)
         if stop.done() or any(f.done() for f in failures):
             break
         bad = watch.check(plant.running, plant.k, procs)
@@ -230,6 +231,7 @@ def _spin_sim(sc: Scenario, nodes: dict, ex, pending: list, stop, watch, procs, 
                 _apply(nodes, pending.pop(0), f"sample {k}", log)
             plant.pause_at = pending[0].sample(sc.fs) if pending else None
             plant.resume()
+            waker.watch(plant.paused)
     early = _stopped_early(stop, nodes, log)
     if early is not None:
         return early
@@ -249,9 +251,10 @@ def _spin_wall(sc: Scenario, nodes: dict, ex, pending: list, stop, watch, procs,
     """clock: wall, composed: spin for duration_s of wall time after the start; scheduled changes at their
     wall time."""
 
-    from .nodes.base import first_of, period_report
+    from .nodes.base import Waker, period_report
     plant = nodes["plant"]
     failures = _failures(nodes)
+    waker = Waker(plant, 0.02, stop, *failures)        # the duration and the schedule to 20 ms
     while not stop.done() and not any(f.done() for f in failures):
         started = plant.running
         elapsed = time.perf_counter() - plant.t_start if started else 0.0
@@ -263,8 +266,7 @@ def _spin_wall(sc: Scenario, nodes: dict, ex, pending: list, stop, watch, procs,
             return bad[0]
         while started and pending and pending[0].at_s <= elapsed:
             _apply(nodes, pending.pop(0), f"t = {elapsed:.3f} s", log)
-        timer = first_of(stop, *failures)
-        ex.spin_until_future_complete(timer, timeout_sec=min(0.05, max(1e-3, sc.duration_s - elapsed)))
+        waker.wait(ex, 0.1)
     early = _stopped_early(stop, nodes, log)
     if early is not None:
         return early

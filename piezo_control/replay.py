@@ -367,7 +367,7 @@ def drive_live(u_grid, p: dict, log=print, start_timeout_s: float = 60.0, stall_
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from .nodes.base import install_stop_handlers
+    from .nodes.base import Waker, install_stop_handlers
     from .nodes.replay_node import LiveDriveNode
 
     n = len(u_grid)
@@ -390,10 +390,11 @@ def drive_live(u_grid, p: dict, log=print, start_timeout_s: float = 60.0, stall_
         log(f"[{PROG}] live: plant process {proc.pid} in lock-step, {n} samples at {p['sample_rate_hz']:g} Hz")
         t0 = last_t = time.monotonic()
         last_k = 0
+        waker = Waker(node, 0.1, node.done, stop)     # back in time whatever the load (base.Waker)
         while not node.done.done():
             if stop.done():
                 raise Interrupted()
-            ex.spin_until_future_complete(node.done, timeout_sec=0.1)
+            waker.wait(ex, 0.2)
             if node.done.done():
                 break
             if proc.poll() is not None:

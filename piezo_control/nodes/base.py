@@ -495,6 +495,39 @@ def first_of(*futures) -> Future:
     return out
 
 
+class Waker:
+    """Brings an executor's spin back: every ``period_s`` (a steady-clock timer on ``node``) and as soon as
+    any of ``futures`` completes.
+
+    Under a continuous stream of callbacks the EventsExecutor (rclpy 7.1) does not honour the timeout
+    of spin_until_future_complete (a wall-clock run at 1 kHz went on past its duration; SIGINT was not
+    seen until the run ended): only the completion of the future being spun on ends it, so ``wait()``
+    spins on a future that the timer and the watched futures complete.
+    """
+
+    def __init__(self, node: Node, period_s: float, *futures):
+        self.future = Future()
+        self.node = node
+        self.timer = node.create_timer(period_s, self.poke, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        for f in futures:
+            self.watch(f)
+
+    def watch(self, future):
+        future.add_done_callback(lambda _: self.poke())
+
+    def poke(self):
+        if not self.future.done():
+            self.future.set_result(True)
+
+    def wait(self, ex, timeout_s: float):
+        if self.future.done():
+            self.future = Future()
+        ex.spin_until_future_complete(self.future, timeout_sec=timeout_s)
+
+    def destroy(self):
+        self.node.destroy_timer(self.timer)
+
+
 def spin(nodes, stop=None):
     """Spin on the EventsExecutor (falls back to SingleThreadedExecutor) until ``stop`` or Ctrl-C.
 
