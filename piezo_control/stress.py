@@ -223,6 +223,12 @@ def add_arguments(sub):
 
 
 def run(a, ap) -> int:
+    from .outputs import OutputError, check_output_file, output_files
+    if a.json:
+        try:
+            check_output_file(a.json)      # before the runs, not after them
+        except OutputError as exc:
+            ap.error(str(exc))
     if a.what == "stress":
         layouts = [x.strip() for x in a.layouts.split(",") if x.strip()]
         bad = [x for x in layouts if x not in ("processes", "composed")]
@@ -234,5 +240,6 @@ def run(a, ap) -> int:
         res = soak(a.minutes, a.processes)
         ok = res["exit_code"] == 0 and res["complete"]
     if a.json:
-        Path(a.json).write_text(json.dumps(res, indent=2))
+        with output_files(a.json) as (tmp,):
+            Path(tmp).write_text(json.dumps(res, indent=2))
     return 0 if ok else 1

@@ -141,6 +141,12 @@ CASES = [
     ("bench-diagnose-out-is-file", ["piezo-bench", "diagnose", "--out", "afile"]),
     ("bench-diagnose-real-missing", ["piezo-bench", "diagnose-real", "--data", "missing"]),
     ("bench-diagnose-real-file", ["piezo-bench", "diagnose-real", "--data", "afile"]),
+    ("bench-stress-runs-0", ["piezo-bench", "stress", "--runs", "0"]),
+    ("bench-stress-unknown-layout", ["piezo-bench", "stress", "--layouts", "composed,nope"]),
+    ("bench-stress-jitter-negative", ["piezo-bench", "stress", "--jitter", "-1"]),
+    ("bench-stress-json-under-file", ["piezo-bench", "stress", "--json", "afile/x.json"]),
+    ("bench-soak-minutes-0", ["piezo-bench", "soak", "--minutes", "0"]),
+    ("bench-soak-json-is-dir", ["piezo-bench", "soak", "--json", "adir"]),
     # --- piezo-identify ---------------------------------------------------------------------------------
     ("identify-no-structure", ["piezo-identify", P885, "--out", "m.yaml"]),
     ("identify-input-limits-hi-0", ["piezo-identify", "negative.csv", "--structure", "mpi", "--out", "m.yaml",
