@@ -390,10 +390,12 @@ def drive_live(u_grid, p: dict, log=print, start_timeout_s: float = 60.0, stall_
         log(f"[{PROG}] live: plant process {proc.pid} in lock-step, {n} samples at {p['sample_rate_hz']:g} Hz")
         t0 = last_t = time.monotonic()
         last_k = 0
-        waker = Waker(node, 0.1, node.done, stop)     # back in time whatever the load (base.Waker)
+        waker = Waker(node, 0.1, node.done, stop, node.link.failure)   # back in time whatever the load
         while not node.done.done():
             if stop.done():
                 raise Interrupted()
+            if node.link.failure.done():     # e.g. a graph already runs on this ROS domain
+                raise ReplayError(node.link.failure.result())
             waker.wait(ex, 0.2)
             if node.done.done():
                 break
