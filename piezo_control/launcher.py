@@ -216,22 +216,22 @@ def _spin_sim(sc: Scenario, nodes: dict, ex, pending: list, stop, watch, procs, 
     if pending:
         plant.pause_at = pending[0].sample(sc.fs)
     # every reason to look up ends the spin (see base.Waker); the checks below run at least twice a second
-    waker = Waker(plant, 0.5, plant.done, plant.paused, stop, *failures)
-    while not plant.done.done():
-        waker.wait(ex, 1.0)
-        if stop.done() or any(f.done() for f in failures):
-            break
-        bad = watch.check(plant.running, plant.k, procs)
-        if bad:
-            log(f"[piezo-launch] error: {bad[1]}")
-            return bad[0]
-        if plant.paused.done():
-            k = plant.paused.result()
-            while pending and pending[0].sample(sc.fs) <= k:
-                _apply(nodes, pending.pop(0), f"sample {k}", log)
-            plant.pause_at = pending[0].sample(sc.fs) if pending else None
-            plant.resume()
-            waker.watch(plant.paused)
+    with Waker(0.5, plant.done, plant.paused, stop, *failures) as waker:
+        while not plant.done.done():
+            waker.wait(ex, 1.0)
+            if stop.done() or any(f.done() for f in failures):
+                break
+            bad = watch.check(plant.running, plant.k, procs)
+            if bad:
+                log(f"[piezo-launch] error: {bad[1]}")
+                return bad[0]
+            if plant.paused.done():
+                k = plant.paused.result()
+                while pending and pending[0].sample(sc.fs) <= k:
+                    _apply(nodes, pending.pop(0), f"sample {k}", log)
+                plant.pause_at = pending[0].sample(sc.fs) if pending else None
+                plant.resume()
+                waker.watch(plant.paused)
     early = _stopped_early(stop, nodes, log)
     if early is not None:
         return early
@@ -254,19 +254,19 @@ def _spin_wall(sc: Scenario, nodes: dict, ex, pending: list, stop, watch, procs,
     from .nodes.base import Waker, period_report
     plant = nodes["plant"]
     failures = _failures(nodes)
-    waker = Waker(plant, 0.02, stop, *failures)        # the duration and the schedule to 20 ms
-    while not stop.done() and not any(f.done() for f in failures):
-        started = plant.running
-        elapsed = time.perf_counter() - plant.t_start if started else 0.0
-        if started and elapsed >= sc.duration_s:
-            break
-        bad = watch.check(started, plant.k, procs)
-        if bad:
-            log(f"[piezo-launch] error: {bad[1]}")
-            return bad[0]
-        while started and pending and pending[0].at_s <= elapsed:
-            _apply(nodes, pending.pop(0), f"t = {elapsed:.3f} s", log)
-        waker.wait(ex, 0.1)
+    with Waker(0.02, stop, *failures) as waker:        # the duration and the schedule to 20 ms
+        while not stop.done() and not any(f.done() for f in failures):
+            started = plant.running
+            elapsed = time.perf_counter() - plant.t_start if started else 0.0
+            if started and elapsed >= sc.duration_s:
+                break
+            bad = watch.check(started, plant.k, procs)
+            if bad:
+                log(f"[piezo-launch] error: {bad[1]}")
+                return bad[0]
+            while started and pending and pending[0].at_s <= elapsed:
+                _apply(nodes, pending.pop(0), f"t = {elapsed:.3f} s", log)
+            waker.wait(ex, 0.1)
     early = _stopped_early(stop, nodes, log)
     if early is not None:
         return early

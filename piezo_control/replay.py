@@ -390,25 +390,25 @@ def drive_live(u_grid, p: dict, log=print, start_timeout_s: float = 60.0, stall_
         log(f"[{PROG}] live: plant process {proc.pid} in lock-step, {n} samples at {p['sample_rate_hz']:g} Hz")
         t0 = last_t = time.monotonic()
         last_k = 0
-        waker = Waker(node, 0.1, node.done, stop, node.link.failure)   # back in time whatever the load
-        while not node.done.done():
-            if stop.done():
-                raise Interrupted()
-            if node.link.failure.done():     # e.g. a graph already runs on this ROS domain
-                raise ReplayError(node.link.failure.result())
-            waker.wait(ex, 0.2)
-            if node.done.done():
-                break
-            if proc.poll() is not None:
-                raise ReplayError(f"the plant process exited (code {proc.returncode}) after "
-                                  f"{len(node.d)} of {n} samples: {_last_line(logf)}")
-            now, k = time.monotonic(), len(node.d)
-            if k != last_k:
-                last_k, last_t = k, now
-            elif k == 0 and now - t0 > start_timeout_s:
-                raise ReplayError(f"the plant process did not start within {start_timeout_s:g} s")
-            elif k and now - last_t > stall_s:
-                raise ReplayError(f"lock-step stalled at sample {k} of {n} for {stall_s:g} s")
+        with Waker(0.1, node.done, stop, node.link.failure) as waker:   # back in time whatever the load
+            while not node.done.done():
+                if stop.done():
+                    raise Interrupted()
+                if node.link.failure.done():     # e.g. a graph already runs on this ROS domain
+                    raise ReplayError(node.link.failure.result())
+                waker.wait(ex, 0.2)
+                if node.done.done():
+                    break
+                if proc.poll() is not None:
+                    raise ReplayError(f"the plant process exited (code {proc.returncode}) after "
+                                      f"{len(node.d)} of {n} samples: {_last_line(logf)}")
+                now, k = time.monotonic(), len(node.d)
+                if k != last_k:
+                    last_k, last_t = k, now
+                elif k == 0 and now - t0 > start_timeout_s:
+                    raise ReplayError(f"the plant process did not start within {start_timeout_s:g} s")
+                elif k and now - last_t > stall_s:
+                    raise ReplayError(f"lock-step stalled at sample {k} of {n} for {stall_s:g} s")
         wall = node.t_last - node.t_first if node.t_first is not None else 0.0
         log(f"[{PROG}] live: {n} samples in {wall:.2f} s wall ({n / max(wall, 1e-9):.0f} samples/s)")
         return np.asarray(node.d, float), np.asarray(node.U, float)

@@ -11,6 +11,7 @@ import bisect
 import os
 import struct
 import sys
+import threading
 import time
 
 import rclpy
@@ -496,36 +497,55 @@ def first_of(*futures) -> Future:
 
 
 class Waker:
-    """Brings an executor's spin back: every ``period_s`` (a steady-clock timer on ``node``) and as soon as
-    any of ``futures`` completes.
+    """Brings an executor's spin back: every ``period_s`` and as soon as any of ``futures`` completes.
 
-    Under a continuous stream of callbacks the EventsExecutor (rclpy 7.1) does not honour the timeout
-    of spin_until_future_complete (a wall-clock run at 1 kHz went on past its duration; SIGINT was not
-    seen until the run ended): only the completion of the future being spun on ends it, so ``wait()``
-    spins on a future that the timer and the watched futures complete.
+    Under a continuous stream of callbacks the EventsExecutor (rclpy 7.1) does not honour the timeout of
+    spin_until_future_complete, and a timer of its own is queued behind the backlog of late 1 kHz timer
+    callbacks (a 10-minute wall-clock run went on minutes past its duration; SIGINT was not seen until
+    the run ended).  What it does honour at once is the completion of the future being spun on, so
+    ``wait()`` spins on a future that a thread of this object (not the executor) and the watched
+    futures complete.
     """
 
-    def __init__(self, node: Node, period_s: float, *futures):
+    def __init__(self, period_s: float, *futures):
+        self._lock = threading.Lock()
         self.future = Future()
-        self.node = node
-        self.timer = node.create_timer(period_s, self.poke, clock=Clock(clock_type=ClockType.STEADY_TIME))
         for f in futures:
             self.watch(f)
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(period_s,), name="waker", daemon=True)
+        self._thread.start()
+
+    def _run(self, period_s):
+        while not self._done.wait(period_s):
+            self.poke()
 
     def watch(self, future):
         future.add_done_callback(lambda _: self.poke())
 
     def poke(self):
-        if not self.future.done():
-            self.future.set_result(True)
+        with self._lock:
+            f = self.future
+        if not f.done():
+            f.set_result(True)
 
     def wait(self, ex, timeout_s: float):
-        if self.future.done():
-            self.future = Future()
-        ex.spin_until_future_complete(self.future, timeout_sec=timeout_s)
+        with self._lock:
+            if self.future.done():
+                self.future = Future()
+            f = self.future
+        ex.spin_until_future_complete(f, timeout_sec=timeout_s)
 
     def destroy(self):
-        self.node.destroy_timer(self.timer)
+        self._done.set()
+        self._thread.join()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.destroy()
+        return False
 
 
 def spin(nodes, stop=None):
