@@ -44,6 +44,7 @@ UNIQUE_ROLES = LOOP_ROLES          # several recorders may record one graph
 BEAT_S = 0.5                       # a status at least this often
 EXPIRE_S = 3.0                     # a peer silent for this long is gone
 SETTLE_S = 0.3                     # everyone ready for this long before sample 0
+CHECK_RUNNING_S = 2.0              # once running, how often a node looks for a second writer
 
 WRITER = {
     "/piezo/reference": "trajectory",
@@ -195,7 +196,7 @@ def second_writers(my_sub_topics, view) -> list[str]:
     """Loop topics this node reads that have more than one writer in the graph."""
     out = []
     for t in my_sub_topics:
-        if t not in LOOP_TOPICS:
+        if t not in LOOP_TOPICS or view.count_publishers(t) <= 1:    # the cheap count first
             continue
         pubs = view.publishers(t)
         if len(pubs) > 1:

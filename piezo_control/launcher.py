@@ -254,7 +254,7 @@ def _spin_wall(sc: Scenario, nodes: dict, ex, pending: list, stop, watch, procs,
     from .nodes.base import Waker, period_report
     plant = nodes["plant"]
     failures = _failures(nodes)
-    with Waker(0.02, stop, *failures) as waker:        # the duration and the schedule to 20 ms
+    with Waker(0.1, stop, *failures) as waker:        # the duration and the schedule to 0.1 s
         while not stop.done() and not any(f.done() for f in failures):
             started = plant.running
             elapsed = time.perf_counter() - plant.t_start if started else 0.0

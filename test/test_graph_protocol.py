@@ -26,6 +26,9 @@ class View:
     def matched_writers(self, t):
         return self.w.get(t, 0)
 
+    def count_publishers(self, t):
+        return len(self.p.get(t, []))
+
 
 def peer(nonce, role, state="ready", peers=(), reads=(), writes=(), node=None, sent=None):
     return Peer(nonce=nonce, roles=(role,), node=node or f"/{role}", endpoints=node or f"/{role}", pid=1,

@@ -102,6 +102,9 @@ class _GraphView:
     def matched_writers(self, topic):
         return self.link.subs[topic][0].get_publisher_count()
 
+    def count_publishers(self, topic):
+        return self.link.node.count_publishers(topic)
+
 
 def _compatible(pub_qos, sub_qos) -> bool:
     """DDS request-offered matching on the two policies our endpoints set (rclpy's qos_check_compatible
@@ -206,13 +209,14 @@ class GraphLink:
                       sent=self.sent(), k=self.progress(), reads=tuple(self.subs), writes=tuple(self.pubs))
 
     def publish(self, force=False):
-        text = self.graph.status_text(self.nonce, self.roles, self.name, self.endpoints, self.state,
-                                      peers=[p.nonce for p in self.alive()], waiting_for=self.waiting_for,
-                                      sent=self.sent(), k=self.progress(), error=self.error,
-                                      reads=list(self.subs), writes=list(self.pubs))
         now = time.monotonic()
-        key = (self.state, self.waiting_for, tuple(sorted(p.nonce for p in self.alive())))
+        alive = self.alive()
+        key = (self.state, self.waiting_for, tuple(sorted(p.nonce for p in alive)))
         if force or key != self._last_sent or now - self._last_beat >= self.graph.BEAT_S:
+            text = self.graph.status_text(self.nonce, self.roles, self.name, self.endpoints, self.state,
+                                          peers=[p.nonce for p in alive], waiting_for=self.waiting_for,
+                                          sent=self.sent(), k=self.progress(), error=self.error,
+                                          reads=list(self.subs), writes=list(self.pubs))
             self.status_pub.publish(String(data=text))
             self._last_sent, self._last_beat = key, now
 
@@ -243,7 +247,10 @@ class GraphLink:
                 self.state, self.waiting_for = "waiting", "; ".join(problems)
             else:
                 self.state, self.waiting_for = "ready", ""
-        if self.strict and now - self._last_check >= self.graph.BEAT_S:
+        # the graph queries cost ~ms: twice a second while starting, every CHECK_RUNNING_S once running
+        # (a second graph's nodes are caught at once from their statuses, see _on_status)
+        every = self.graph.BEAT_S if self.state in ("waiting", "ready") else self.graph.CHECK_RUNNING_S
+        if self.strict and now - self._last_check >= every:
             self._last_check = now
             bad = self.graph.conflicts(self.alive() + [self.me()])
             bad += self.graph.second_writers(list(self.subs), self.view)
