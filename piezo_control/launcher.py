@@ -425,6 +425,18 @@ def parse_args(argv):
     return ap.parse_args(argv)
 
 
+def check_domain(text: str | None) -> None:
+    """ROS_DOMAIN_ID must be what Fast DDS maps to ports: an integer 0..232 (unset: 0)."""
+    if text is None or text.strip() == "":
+        return
+    try:
+        d = int(text)
+    except ValueError:
+        d = -1
+    if not 0 <= d <= 232:
+        raise ValueError(f"ROS_DOMAIN_ID={text}: must be an integer from 0 to 232 (Fast DDS's port mapping)")
+
+
 def main(argv=None) -> int:
     from .outputs import check_output_dir, output_dir
     a = parse_args(sys.argv[1:] if argv is None else argv)
@@ -434,6 +446,7 @@ def main(argv=None) -> int:
         # fail fast on model files, cores and the output directory before starting any process
         from piezo_sim.engine import GraphCores
         GraphCores(sc)
+        check_domain(os.environ.get("ROS_DOMAIN_ID"))
         out = check_output_dir(a.out)
         bag = out / "bag"
         if record and os.path.lexists(bag) and not a.overwrite:

@@ -271,6 +271,17 @@ def test_bench_graph_launch_failure(tmp_path, ros_env):
     assert _listing(tmp_path) == before
 
 
+def test_launch_refuses_a_domain_dds_cannot_map(tmp_path, ros_env):
+    """piezo-launch with ROS_DOMAIN_ID=999: one line naming it, exit 1, no params.yaml left behind."""
+    _inputs(tmp_path)
+    before = _listing(tmp_path)
+    p = subprocess.run([str(BIN / "piezo-launch"), "--duration", "0.01", "--out", "o"], cwd=tmp_path,
+                       env=dict(ros_env, ROS_DOMAIN_ID="999"), capture_output=True, text=True, timeout=120)
+    lines = [x for x in p.stderr.splitlines() if x.strip()]
+    assert p.returncode == 1 and len(lines) == 1 and lines[0].startswith("piezo-launch: error: ROS_DOMAIN_ID=999")
+    assert _listing(tmp_path) == before
+
+
 # --- the all-or-nothing writer itself -------------------------------------------------------------------
 
 def test_output_files_writes_all_or_nothing(tmp_path):
