@@ -155,19 +155,23 @@ def soak(minutes: float, processes: bool, every_s: float = 5.0, log=print) -> di
         args = [str(resolve_config_path("wall.yaml")), "--duration", str(minutes * 60.0), "--out", tmp]
         if processes:
             args.append("--processes")
-        p = subprocess.Popen([str(BIN / "piezo-launch"), *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                             text=True, start_new_session=True)
-        samples = []          # (t, {proc: rss})
-        t0 = time.monotonic()
-        try:
-            while p.poll() is None:
-                samples.append((time.monotonic() - t0, _tree_rss(p.pid)))
-                time.sleep(every_s)
-            out = p.stdout.read()
-        finally:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGINT)
-                p.wait(60)
+        # the run's log goes to a file: a pipe read only at the end fills up (64 kB) with the timers'
+        # "periods missed" warnings and then blocks the launcher in its own logging call
+        log_path = Path(tmp) / "launch.log"
+        with open(log_path, "w") as logf:
+            p = subprocess.Popen([str(BIN / "piezo-launch"), *args], stdout=logf, stderr=subprocess.STDOUT,
+                                 text=True, start_new_session=True)
+            samples = []          # (t, {proc: rss})
+            t0 = time.monotonic()
+            try:
+                while p.poll() is None:
+                    samples.append((time.monotonic() - t0, _tree_rss(p.pid)))
+                    time.sleep(every_s)
+            finally:
+                if p.poll() is None:
+                    os.killpg(p.pid, signal.SIGINT)
+                    p.wait(60)
+        out = log_path.read_text()
         code = p.returncode
         try:
             rep = yaml.safe_load(bag_info(Path(tmp) / "bag")["custom_data"][CUSTOM_DATA_KEY])
