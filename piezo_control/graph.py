@@ -25,8 +25,11 @@ recorders are all present and ready and every one of them reports the same set o
 can be ready against a graph that lacks a member), for ``SETTLE_S`` without interruption.  Matching is
 checked from both ends because DDS discovers the two directions separately.
 
-Two graphs on one domain: a second live node with a loop role, or a second writer on a loop topic, is
-a conflict; every node that sees one stops with an error naming it.
+Two graphs on one domain: a second live node with a loop role is a conflict.  A node that has not
+started stops with an error naming it (a newcomer refuses to join a running graph); a running node
+stops only when the other holder is running too (two loops that could feed each other).  A second
+writer on a loop topic that persists for SECOND_WRITER_CHECKS checks stops a running node (a foreign
+publisher; a refused newcomer's writers are gone by then).
 """
 from __future__ import annotations
 
@@ -45,6 +48,7 @@ BEAT_S = 0.5                       # a status at least this often
 EXPIRE_S = 3.0                     # a peer silent for this long is gone
 SETTLE_S = 0.3                     # everyone ready for this long before sample 0
 CHECK_RUNNING_S = 2.0              # once running, how often a node looks for a second writer
+SECOND_WRITER_CHECKS = 3           # ... and how many checks in a row it must be there to count
 
 WRITER = {
     "/piezo/reference": "trajectory",
@@ -135,11 +139,19 @@ class PeerTable:
         return out
 
 
-def conflicts(peers: list[Peer]) -> list[str]:
-    """Loop roles held by more than one live node (``peers`` includes the caller): two graphs on the domain."""
+RUNNING = ("running", "done")
+
+
+def conflicts(peers: list[Peer], running_only: bool = False) -> list[str]:
+    """Loop roles held by more than one live node (``peers`` includes the caller): two graphs on the domain.
+
+    ``running_only``: count only nodes whose loop has started.  A running graph is not stopped by a
+    newcomer that has not started (the newcomer sees the conflict itself and refuses to start, and its
+    nodes never answer another graph's samples); two running graphs stop each other."""
     out = []
     for role in UNIQUE_ROLES:
-        holders = sorted({p.nonce: p for p in peers if role in p.roles}.values(), key=lambda p: p.nonce)
+        holders = sorted({p.nonce: p for p in peers if role in p.roles
+                          and (not running_only or p.state in RUNNING)}.values(), key=lambda p: p.nonce)
         if len(holders) > 1:
             out.append(f"{len(holders)} {role} nodes on this ROS domain ("
                        + ", ".join(f"{p.node} pid {p.pid}" for p in holders)

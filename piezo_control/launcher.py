@@ -301,7 +301,7 @@ def run_processes(sc: Scenario, params_file: Path, record: bool, log=print, star
     from rclpy.signals import SignalHandlerOptions
     from std_msgs.msg import Float64, String
 
-    from .nodes.base import STATUS_QOS, install_stop_handlers
+    from .nodes.base import STATUS_READER_QOS, install_stop_handlers
     from .nodes.recorder_node import SINK_QOS
     from .paramclient import ParamClient
 
@@ -313,7 +313,7 @@ def run_processes(sc: Scenario, params_file: Path, record: bool, log=print, star
     monitor = rclpy.create_node(LAUNCHER)
     peers = graph.PeerTable()
     monitor.create_subscription(String, graph.STATUS_TOPIC,
-                                lambda m: _note(peers, m.data), STATUS_QOS)
+                                lambda m: _note(peers, m.data), STATUS_READER_QOS)
     # progress (the sample of the latest reading, from its sequence number) for the schedule, taken in
     # batches from a deep queue (one callback per message could not keep up with the loop)
     sink = rclpy.create_node("_piezo_launch_sink", enable_rosout=False, start_parameter_services=False)

@@ -212,9 +212,11 @@ def test_sigkill_of_a_node_mid_run_is_named_and_the_bag_is_readable(ros_env, tmp
     assert len(read_bag_rosbags(out / "bag")["/piezo/displacement"]) == len(d)
 
 
-def test_two_graphs_on_one_domain_stop_with_a_clear_error(ros_env, tmp_path):
-    """A second graph started on the same ROS_DOMAIN_ID while the first runs: no silent cross-feed; the
-    nodes name the conflict and both launchers exit non-zero."""
+def test_a_second_graph_on_the_domain_is_refused_and_the_first_runs_on(ros_env, tmp_path):
+    """A second graph started on the same ROS_DOMAIN_ID while the first runs: no silent cross-feed.  The
+    newcomer's nodes see the running graph and stop with one clear line (its launcher exits non-zero);
+    the running graph is not disturbed: stopped later, its bag is complete and holds no sample of the
+    newcomer (no interleaved sequence numbers)."""
     a = subprocess.Popen([str(BIN / "piezo-launch"), "--processes", "piezo_launch.duration_s:=30",
                           "--out", str(tmp_path / "a")], env=ros_env, cwd=REPO, stdout=subprocess.PIPE,
                          stderr=subprocess.STDOUT, text=True)
@@ -225,6 +227,8 @@ def test_two_graphs_on_one_domain_stop_with_a_clear_error(ros_env, tmp_path):
                               str(tmp_path / "b")], env=ros_env, cwd=REPO, stdout=subprocess.PIPE,
                              stderr=subprocess.STDOUT, text=True)
         out_b, _ = b.communicate(timeout=180)
+        assert a.poll() is None, "the running graph stopped"
+        a.send_signal(signal.SIGINT)
         out_a, _ = a.communicate(timeout=180)
     finally:
         stop_process(a)
@@ -232,10 +236,10 @@ def test_two_graphs_on_one_domain_stop_with_a_clear_error(ros_env, tmp_path):
             stop_process(b)
     out_a = "".join(lines) + out_a
     assert b.returncode != 0 and "shares ROS_DOMAIN_ID" in out_b, out_b[-3000:]
-    assert a.returncode != 0 and "shares ROS_DOMAIN_ID" in out_a, out_a[-3000:]
     assert "Traceback" not in out_a + out_b
-    # the second graph never got to feed the first: nothing of it in the first graph's bag
+    assert a.returncode == 130, out_a[-3000:]
     rep = report(tmp_path / "a" / "bag")
+    assert rep["complete"], rep["problems"]
     assert not any("interleave" in x for x in rep["problems"]), rep["problems"]
 
 

@@ -90,6 +90,11 @@ def test_conflicts_name_a_second_graph():
     c = conflicts(ps)
     assert len(c) == 1 and "2 trajectory nodes" in c[0] and "another graph shares ROS_DOMAIN_ID" in c[0]
     assert conflicts(graph_of() + [peer("r2", "recorder")]) == []          # two recorders are fine
+    # a running graph is not stopped by a newcomer that has not started; two running ones conflict
+    running = graph_of(state="running")
+    assert conflicts(running + [peer("p2", "plant", "waiting")], running_only=True) == []
+    assert len(conflicts(running + [peer("p2", "plant", "waiting")])) == 1
+    assert len(conflicts(running + [peer("p2", "plant", "running")], running_only=True)) == 1
 
 
 def test_endpoint_problems_writer_side_waits_for_every_discovered_reader():

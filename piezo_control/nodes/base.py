@@ -41,6 +41,10 @@ PUB_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE, histor
 # /piezo/status: each node's latest status is durable (late joiners see who is there), nothing more.
 STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# ... read deep: a keyless topic's reader history is shared by every writer, so a depth-1 reader kept only
+# the last of the statuses that arrived together (the loop's final counts at shutdown overwrote each other)
+STATUS_READER_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ACK_TIMEOUT_S = 5.0      # at shutdown, how long the writers wait for their readers' acknowledgements
 HELD_MAX = 100000        # loop messages held before the node's plant starts (another graph's are dropped)
 
@@ -150,8 +154,10 @@ class GraphLink:
         self._last_beat = -1e9
         self._last_check = -1e9
         self.strict = True          # stop on a conflict (the recorder only reports it)
+        self._extra_writers = 0
+        self._warned_newcomer = False
         self.status_pub = node.create_publisher(String, graph.STATUS_TOPIC, STATUS_QOS)
-        self.status_sub = node.create_subscription(String, graph.STATUS_TOPIC, self._on_status, STATUS_QOS)
+        self.status_sub = node.create_subscription(String, graph.STATUS_TOPIC, self._on_status, STATUS_READER_QOS)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.timer = node.create_timer(0.1, self.tick, clock=self._steady)
 
@@ -172,12 +178,25 @@ class GraphLink:
             return
         self.peers.update(p)
         if self.strict and any(r in self.graph.UNIQUE_ROLES for r in p.roles):
-            bad = self.graph.conflicts(self.alive() + [self.me()])
-            if bad:          # at once: a second graph must not get to exchange a single sample with us
-                self.fail(bad[0])
+            if self._conflict():
                 return
         if "plant" in p.roles and p.state in ("running", "done") and self.nonce in p.peers:
             self._running(p.nonce)
+
+    def _conflict(self) -> bool:
+        """Fail on a second holder of our loop role (see graph.conflicts: once running, only a running
+        one counts; a newcomer is told by its own nodes).  True if this node failed."""
+        bad = self.graph.conflicts(self.alive() + [self.me()], running_only=self.bound)
+        if bad:
+            self.fail(bad[0])
+            return True
+        if self.bound and not self._warned_newcomer:
+            newcomer = self.graph.conflicts(self.alive() + [self.me()])
+            if newcomer:
+                self._warned_newcomer = True
+                self.node.get_logger().warning(newcomer[0] + " — the newcomer has not started and will not join "
+                                               "this running graph")
+        return False
 
     def _running(self, plant_nonce):
         if self.bound:
@@ -252,10 +271,12 @@ class GraphLink:
         every = self.graph.BEAT_S if self.state in ("waiting", "ready") else self.graph.CHECK_RUNNING_S
         if self.strict and now - self._last_check >= every:
             self._last_check = now
-            bad = self.graph.conflicts(self.alive() + [self.me()])
-            bad += self.graph.second_writers(list(self.subs), self.view)
-            if bad:
-                self.fail(bad[0])
+            if self._conflict():
+                return
+            extra = self.graph.second_writers(list(self.subs), self.view)
+            self._extra_writers = self._extra_writers + 1 if extra else 0
+            if extra and (not self.bound or self._extra_writers >= self.graph.SECOND_WRITER_CHECKS):
+                self.fail(extra[0])
                 return
         self.publish()
 
@@ -275,7 +296,7 @@ class GraphLink:
         self.waiting_for = ("not acknowledged: " + ", ".join(unacked)) if unacked else ""
         try:
             self.publish(force=True)
-            self.status_pub.wait_for_all_acked(Duration(seconds=1))
+            self.status_pub.wait_for_all_acked(Duration(seconds=2))
         except Exception:
             pass
         return unacked

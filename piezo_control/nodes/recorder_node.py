@@ -184,8 +184,10 @@ class RecorderNode(PiezoNode):
         self.note_conflicts(log=True)
 
     def _duplicates(self) -> list[str]:
-        """Two live nodes with one loop role, or two writers on a loop topic: two graphs share the domain."""
-        return graph.conflicts(self.link.alive()) + graph.second_writers(list(self.subs), self.link.view)
+        """Two running nodes with one loop role: two graphs share the domain (a second writer that only
+        exists, e.g. a refused newcomer's, mixes nothing in; one that publishes shows as interleaved
+        sequence numbers)."""
+        return graph.conflicts(self.link.alive(), running_only=True)
 
     def poll_lost(self):
         """Message-lost status of every reader.  The sink is never spun, so its event handlers are polled
@@ -265,10 +267,16 @@ class RecorderNode(PiezoNode):
         return {t: [(p.sent[t], final) for p, final in lst] for t, lst in self.link.peers.final_sent().items()}
 
     def _outstanding(self) -> bool:
-        """Some writer announced a final count that is not in yet."""
-        for t, lst in self._announced().items():
+        """Some writer announced a final count that is not in yet, or a live writer has not announced its
+        final count yet (its 'stopped' status is on its way: the launcher stops the loop first)."""
+        alive = {p.nonce for p in self.link.alive()}
+        for t, lst in self.link.peers.final_sent().items():
             c = self.counts.get(t)
-            if c is not None and all(f for _, f in lst) and c.recorded + c.lost < sum(n for n, _ in lst):
+            if c is None:
+                continue
+            if any(not final and p.nonce in alive for p, final in lst):
+                return True
+            if all(f for _, f in lst) and c.recorded + c.lost < sum(p.sent[t] for p, _ in lst):
                 return True
         return False
 
