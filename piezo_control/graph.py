@@ -47,6 +47,8 @@ UNIQUE_ROLES = LOOP_ROLES          # several recorders may record one graph
 BEAT_S = 0.5                       # a status at least this often
 EXPIRE_S = 3.0                     # a peer silent for this long is gone
 SETTLE_S = 0.3                     # everyone ready for this long before sample 0
+DISCOVERY_S = 2.0                  # the plant starts no earlier than this after it came up: time to hear of
+                                   # another graph already on the domain (whose nodes would make it refuse)
 CHECK_RUNNING_S = 2.0              # once running, how often a node looks for a second writer
 SECOND_WRITER_CHECKS = 3           # ... and how many checks in a row it must be there to count
 

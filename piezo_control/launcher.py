@@ -346,9 +346,12 @@ def run_processes(sc: Scenario, params_file: Path, record: bool, log=print, star
                     procs[n] = start_node(n, params_file, env)
             rclpy.spin_once(monitor, timeout_sec=0.01)
             take_progress()
-            plant = [p for p in peers.by_nonce.values() if "plant" in p.roles]
+            # only our own nodes' statuses count (another graph's on the domain are theirs to report)
+            ours = {q.pid for q in procs.values()}
+            mine = [p for p in peers.by_nonce.values() if p.pid in ours]
+            plant = [p for p in mine if "plant" in p.roles]
             plant_state = plant[-1].state if plant else "absent"
-            failed = [p for p in peers.by_nonce.values() if p.state == "error"]
+            failed = [p for p in mine if p.state == "error"]
             if failed:
                 log(f"[piezo-launch] error: {failed[0].node}: {failed[0].error}")
                 code = 2

@@ -148,6 +148,7 @@ class GraphLink:
         self.failure = Future()
         self.plant_running = Future()
         self.bound = False
+        self.members = None         # the plant's: who it started with
         self.on_bound = []          # called once, when the plant this node belongs to starts
         self.view = _GraphView(self)
         self._last_sent = None
@@ -211,6 +212,14 @@ class GraphLink:
     def alive(self):
         return self.peers.alive(time.monotonic())
 
+    def peer_nonces(self) -> tuple:
+        """The peers this node reports: every live one it has heard while the graph forms; once this
+        plant has started, the members it started with (frozen: a node that appears later is never
+        taken for a member and never answers this graph's samples)."""
+        if self.members is not None:
+            return self.members
+        return tuple(sorted(p.nonce for p in self.alive()))
+
     def poll(self):
         """Take the statuses waiting in the reader without an executor (the node is shutting down)."""
         while True:
@@ -224,22 +233,24 @@ class GraphLink:
         g = self.graph
         return g.Peer(nonce=self.nonce, roles=self.roles, node=self.name, endpoints=self.endpoints,
                       pid=os.getpid(), state=self.state, seen_s=time.monotonic(),
-                      peers=tuple(p.nonce for p in self.alive()), waiting_for=self.waiting_for,
+                      peers=self.peer_nonces(), waiting_for=self.waiting_for,
                       sent=self.sent(), k=self.progress(), reads=tuple(self.subs), writes=tuple(self.pubs))
 
     def publish(self, force=False):
         now = time.monotonic()
-        alive = self.alive()
-        key = (self.state, self.waiting_for, tuple(sorted(p.nonce for p in alive)))
+        peers = self.peer_nonces()
+        key = (self.state, self.waiting_for, peers)
         if force or key != self._last_sent or now - self._last_beat >= self.graph.BEAT_S:
             text = self.graph.status_text(self.nonce, self.roles, self.name, self.endpoints, self.state,
-                                          peers=[p.nonce for p in alive], waiting_for=self.waiting_for,
+                                          peers=list(peers), waiting_for=self.waiting_for,
                                           sent=self.sent(), k=self.progress(), error=self.error,
                                           reads=list(self.subs), writes=list(self.pubs))
             self.status_pub.publish(String(data=text))
             self._last_sent, self._last_beat = key, now
 
     def set_state(self, state, waiting_for=""):
+        if state == "running" and "plant" in self.roles and self.members is None:
+            self.members = tuple(sorted({p.nonce for p in self.alive()} | {self.nonce}))
         self.state, self.waiting_for = state, waiting_for
         if state == "running" and "plant" in self.roles:
             self._running(self.nonce)

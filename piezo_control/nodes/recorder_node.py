@@ -43,6 +43,7 @@ from .base import PiezoNode, f64_value, run_node
 # than the loop itself), and whatever is pending at least every FLUSH_S seconds.
 FLUSH_SAMPLES = 25000
 FLUSH_S = 1.0
+SRC_TS_KEEP = 100000      # displacement source timestamps kept for placing parameter events (bounded memory)
 FINISH_WAIT_S = 5.0       # at the end: how long to wait for announced messages still in flight
 # Volatile readers (our writers are volatile: nothing of a run is published before the recorder is
 # matched, see piezo_control.graph); a writer that offers best-effort only gets a best-effort reader.
@@ -133,7 +134,8 @@ class RecorderNode(PiezoNode):
         self.best_effort = {}
         self.counts: dict[str, TopicCount] = {}
         self.pending = {}         # topic -> (values, stamps) taken but not yet written
-        self.d_src_ts = []              # source timestamps of /piezo/displacement, for event stamps
+        self.d_src_ts = []              # source timestamps of the latest /piezo/displacement samples (clock sim),
+        self.d_src_base = 0             # ... the first of which is this sample: parameter events' stamps
         self.conflicts_seen: list[str] = []
         for t in FIXED_TOPICS:
             self._add(t)
@@ -235,8 +237,11 @@ class RecorderNode(PiezoNode):
                 stamps.extend([int(round((s - 1) * dt_ns)) for s in seqs])
             else:
                 stamps.extend([int(round(k * dt_ns)) for k in range(k0, k0 + len(msgs))])
-            if topic == "/piezo/displacement":
+            if topic == "/piezo/displacement" and sim:
                 self.d_src_ts.extend(m[1]["source_timestamp"] for m in msgs)
+                if len(self.d_src_ts) > 2 * SRC_TS_KEEP:     # a parameter event is taken within a drain or two
+                    del self.d_src_ts[:SRC_TS_KEEP]
+                    self.d_src_base += SRC_TS_KEEP
         now = time.monotonic()
         if now - self._last_flush >= FLUSH_S:
             for t in self.pending:
@@ -249,7 +254,7 @@ class RecorderNode(PiezoNode):
                 self._flush(t)
         for data, info in self._take_all(self.ev_sub):
             if sim:
-                k = bisect.bisect_right(self.d_src_ts, info["source_timestamp"])
+                k = self.d_src_base + bisect.bisect_right(self.d_src_ts, info["source_timestamp"])
                 t = int(round(max(k - 1, 0) * dt_ns))
             else:
                 t = int(info["received_timestamp"])

@@ -70,6 +70,10 @@ class PlantNode(PiezoNode):
         if self.running or self.link.failure.done():
             return
         wait = graph.barrier(self.link.me(), self.link.alive(), self.recorders)
+        if not wait:
+            wait = "; ".join(graph.second_writers(graph.LOOP_TOPICS, self.link.view))
+        if not wait and time.monotonic() - self._t_created < graph.DISCOVERY_S:
+            wait = f"discovery: the first {graph.DISCOVERY_S:g} s"
         if not wait and self.pub_d.get_subscription_count() < self.p["listeners"]:
             wait = f"{self.pub_d.get_subscription_count()} of {self.p['listeners']} extra /piezo/displacement readers"
         if wait:
