@@ -54,13 +54,8 @@ def wall_periods(processes: bool, duration: float) -> dict:
         p = subprocess.run(cmd, capture_output=True, text=True)
         if p.returncode != 0:
             raise RuntimeError(f"piezo-launch (wall) failed (exit code {p.returncode}): {_last_line(p.stderr)}")
-        out = {}
-        pat = (r"\[(trajectory|feedforward|feedback|plant)\].*?after the first [0-9.]+ s: (\d+) periods, (\d+) missed, "
-               r"period error p50 ([0-9.]+) %, p99 ([0-9.]+) %, max ([0-9.]+) %")
-        for m in re.finditer(pat, p.stdout + p.stderr):
-            out[m.group(1)] = {"periods": int(m.group(2)), "missed": int(m.group(3)), "p50": float(m.group(4)),
-                               "p99": float(m.group(5)), "max": float(m.group(6))}
-        return out
+        from .stress import parse_period_reports
+        return parse_period_reports(p.stdout + p.stderr)
 
 
 def _last_line(text: str) -> str:

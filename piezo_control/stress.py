@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -128,6 +129,16 @@ def stress(runs: int, layouts, duration: float, jitter: float, load: int, timeou
     return result
 
 
+_PERIODS = re.compile(r"(trajectory|feedforward|feedback|plant)\]?:? .*?after the first [0-9.]+ s: (\d+) periods, "
+                      r"(\d+) missed, period error p50 ([0-9.]+) %, p99 ([0-9.]+) %, max ([0-9.]+) %")
+
+
+def parse_period_reports(text: str) -> dict:
+    """Each wall timer's report (nodes.base.period_report), as the nodes or the launcher print it."""
+    return {m.group(1): {"periods": int(m.group(2)), "missed": int(m.group(3)), "p50": float(m.group(4)),
+                         "p99": float(m.group(5)), "max": float(m.group(6))} for m in _PERIODS.finditer(text)}
+
+
 def _tree_rss(pid: int) -> dict:
     import psutil
     out = {}
@@ -185,13 +196,7 @@ def soak(minutes: float, processes: bool, every_s: float = 5.0, log=print) -> di
         if len(after) >= 2:
             growth[name] = {"rss_mb_start": after[0] / 2**20, "rss_mb_end": after[-1] / 2**20,
                             "growth_percent": 100.0 * (after[-1] - after[0]) / after[0]}
-    import re
-    periods = {}
-    pat = (r"(trajectory|feedforward|feedback|plant)\]?:? .*?after the first [0-9.]+ s: (\d+) periods, (\d+) missed, "
-           r"period error p50 ([0-9.]+) %, p99 ([0-9.]+) %, max ([0-9.]+) %")
-    for m in re.finditer(pat, out):
-        periods[m.group(1)] = {"periods": int(m.group(2)), "missed": int(m.group(3)), "p50": float(m.group(4)),
-                               "p99": float(m.group(5)), "max": float(m.group(6))}
+    periods = parse_period_reports(out)
     lost = sum(int(t.get("lost", 0)) for t in rep.get("topics", {}).values())
     recorded = {t: int(v.get("recorded", 0)) for t, v in rep.get("topics", {}).items()}
     sent = {t: v.get("sent") for t, v in rep.get("topics", {}).items()}

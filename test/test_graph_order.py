@@ -55,6 +55,12 @@ def ros2_run(env, node, pfile, **kw):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
 
 
+def launch_bg(env, *args):
+    """piezo-launch in the background, its log readable line by line."""
+    return subprocess.Popen([str(BIN / "piezo-launch"), *args], env=env, cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+
+
 def wait_started(p, timeout_s=180):
     """Read a launcher's output until the plant says the loop started; returns the lines read."""
     lines = []
@@ -145,9 +151,7 @@ while time.time() - t0 < 60:
     time.sleep(0.01)
 """
     out = tmp_path / "run"
-    launch = subprocess.Popen([str(BIN / "piezo-launch"), "--processes", "piezo_launch.duration_s:=20",
-                               "--out", str(out)], env=ros_env, cwd=REPO, stdout=subprocess.PIPE,
-                              stderr=subprocess.STDOUT, text=True)
+    launch = launch_bg(ros_env, "--processes", "piezo_launch.duration_s:=20", "--out", str(out))
     try:
         wait_started(launch)
         time.sleep(2.0)          # the loop has published thousands of samples (fewer than the old 10 000 history)
@@ -165,8 +169,7 @@ def test_sigint_stops_a_long_composed_run_at_once_and_the_bag_is_complete(ros_en
     later), the launcher exits 130, and the bag holds the same number of samples on every topic, all the
     writers sent, with the completeness report saying so."""
     out = tmp_path / "run"
-    p = subprocess.Popen([str(BIN / "piezo-launch"), "piezo_launch.duration_s:=60", "--out", str(out)],
-                         env=ros_env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    p = launch_bg(ros_env, "piezo_launch.duration_s:=60", "--out", str(out))
     lines = []
     try:
         lines = wait_started(p)
@@ -193,9 +196,7 @@ def test_sigkill_of_a_node_mid_run_is_named_and_the_bag_is_readable(ros_env, tmp
     """SIGKILL of the feedback process mid-run: piezo-launch exits non-zero naming it; the bag that remains
     opens with both readers and holds what was recorded up to the kill."""
     out = tmp_path / "run"
-    p = subprocess.Popen([str(BIN / "piezo-launch"), "--processes", "piezo_launch.duration_s:=30",
-                          "--out", str(out)], env=ros_env, cwd=REPO, stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True)
+    p = launch_bg(ros_env, "--processes", "piezo_launch.duration_s:=30", "--out", str(out))
     try:
         lines = wait_started(p)
         time.sleep(2.0)
@@ -217,15 +218,11 @@ def test_a_second_graph_on_the_domain_is_refused_and_the_first_runs_on(ros_env, 
     newcomer's nodes see the running graph and stop with one clear line (its launcher exits non-zero);
     the running graph is not disturbed: stopped later, its bag is complete and holds no sample of the
     newcomer (no interleaved sequence numbers)."""
-    a = subprocess.Popen([str(BIN / "piezo-launch"), "--processes", "piezo_launch.duration_s:=30",
-                          "--out", str(tmp_path / "a")], env=ros_env, cwd=REPO, stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True)
+    a = launch_bg(ros_env, "--processes", "piezo_launch.duration_s:=30", "--out", str(tmp_path / "a"))
     b = None
     try:
         lines = wait_started(a)
-        b = subprocess.Popen([str(BIN / "piezo-launch"), "piezo_launch.duration_s:=30", "--out",
-                              str(tmp_path / "b")], env=ros_env, cwd=REPO, stdout=subprocess.PIPE,
-                             stderr=subprocess.STDOUT, text=True)
+        b = launch_bg(ros_env, "piezo_launch.duration_s:=30", "--out", str(tmp_path / "b"))
         out_b, _ = b.communicate(timeout=180)
         a_ran_on = a.poll() is None
         if a_ran_on:
@@ -250,9 +247,7 @@ def test_recorder_killed_mid_run_leaves_a_recoverable_bag(ros_env, tmp_path):
     """SIGKILL of the recorder mid-run: the launcher says so (non-zero exit); the .partial bag is not
     readable as is (one line, no traceback) and piezo-recover gets back every chunk it had written."""
     out = tmp_path / "run"
-    p = subprocess.Popen([str(BIN / "piezo-launch"), "--processes", "piezo_launch.duration_s:=30",
-                          "--out", str(out)], env=ros_env, cwd=REPO, stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True)
+    p = launch_bg(ros_env, "--processes", "piezo_launch.duration_s:=30", "--out", str(out))
     try:
         lines = wait_started(p)
         time.sleep(4.0)      # a few 1 s chunks
