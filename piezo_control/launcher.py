@@ -72,8 +72,12 @@ def child_env() -> dict:
     return env
 
 
-def _die_with_parent():
-    """In the child: SIGTERM when the launcher dies (even by SIGKILL), so no node is left running."""
+def _child_setup():
+    """In the child, before exec: SIGINT blocked, so a stop that lands while the interpreter is still
+    starting (``site`` imports run before any of our code, with Python's KeyboardInterrupt handler) stays
+    pending instead of printing a traceback; the bootstrap unblocks it once SIGINT has its default action.
+    And SIGTERM when the launcher dies (even by SIGKILL), so no node is left running."""
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         import ctypes
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
@@ -81,16 +85,24 @@ def _die_with_parent():
         pass
 
 
+def spawn_module(module: str, ros_args: list[str], env: dict, **popen_kw) -> subprocess.Popen:
+    """``python -m module --ros-args ...`` as a child that a stop at any moment of its start ends quietly.
+
+    SIGINT is blocked from the fork (_child_setup) and keeps its default action (end quietly) until the
+    node installs its own handler: a stop that lands while the child still starts or imports numpy and
+    rclpy must not print a KeyboardInterrupt traceback."""
+    boot = ("import runpy, signal; signal.signal(signal.SIGINT, signal.SIG_DFL); "
+            "signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT}); "
+            f"runpy.run_module({module!r}, run_name='__main__', alter_sys=True)")
+    return subprocess.Popen([sys.executable, "-c", boot, "--ros-args", *ros_args], env=env,
+                            preexec_fn=_child_setup, **popen_kw)
+
+
 def start_node(name: str, params_file: Path, env: dict) -> subprocess.Popen:
     """One node as its own process.  Its own session: a Ctrl-C in the terminal reaches the launcher only,
     which stops the nodes in order (the loop, then the recorder, so that it gets everything)."""
-    # SIGINT keeps its default action (end quietly) until the node installs its own handler: a stop that
-    # lands while the child still imports numpy and rclpy must not print a KeyboardInterrupt traceback
-    boot = ("import runpy, signal; signal.signal(signal.SIGINT, signal.SIG_DFL); "
-            f"runpy.run_module({MODULES[name]!r}, run_name='__main__', alter_sys=True)")
-    return subprocess.Popen([sys.executable, "-c", boot, "--ros-args", "-r", f"__node:={name}",
-                             "--params-file", str(params_file)], env=env, start_new_session=True,
-                            preexec_fn=_die_with_parent)
+    return spawn_module(MODULES[name], ["-r", f"__node:={name}", "--params-file", str(params_file)], env,
+                        start_new_session=True)
 
 
 RECORDER_INCOMPLETE = 3   # the recorder's exit code for a bag it knows is incomplete

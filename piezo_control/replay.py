@@ -47,7 +47,7 @@ import numpy as np
 
 from .bag import FLOAT64, BagError, BagWriter, bag_info, read_bag
 from .cli_util import ArgumentParser, finite, nonnegative, nonnegative_int, positive
-from .launcher import stop_process
+from .launcher import child_env, spawn_module, stop_process
 from .outputs import check_output_dir, output_dir
 from .modelfile import ModelFileError
 
@@ -371,12 +371,10 @@ def drive_live(u_grid, p: dict, log=print, start_timeout_s: float = 60.0, stall_
     from .nodes.replay_node import LiveDriveNode
 
     n = len(u_grid)
-    cmd = [sys.executable, "-m", "piezo_sim.nodes.plant_node", "--ros-args", "-r", "__node:=replay_plant",
-           "-p", "clock:=sim", "-p", f"sample_rate_hz:={float(p['sample_rate_hz'])!r}",
-           "-p", f"model:={p['model']}", "-p", f"seed:={int(p['seed'])}",
-           "-p", f"temperature_c:={float(p['temperature_c'])!r}", "-p", f"max_samples:={n}"]
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE", None)
+    ros_args = ["-r", "__node:=replay_plant",
+                "-p", "clock:=sim", "-p", f"sample_rate_hz:={float(p['sample_rate_hz'])!r}",
+                "-p", f"model:={p['model']}", "-p", f"seed:={int(p['seed'])}",
+                "-p", f"temperature_c:={float(p['temperature_c'])!r}", "-p", f"max_samples:={n}"]
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop = install_stop_handlers()
     node = proc = None
@@ -386,7 +384,8 @@ def drive_live(u_grid, p: dict, log=print, start_timeout_s: float = 60.0, stall_
         node = LiveDriveNode(u_grid)
         ex = EventsExecutor()
         ex.add_node(node)
-        proc = subprocess.Popen(cmd, env=env, stdout=logf, stderr=subprocess.STDOUT)
+        proc = spawn_module("piezo_sim.nodes.plant_node", ros_args, child_env(), stdout=logf,
+                            stderr=subprocess.STDOUT)
         log(f"[{PROG}] live: plant process {proc.pid} in lock-step, {n} samples at {p['sample_rate_hz']:g} Hz")
         t0 = last_t = time.monotonic()
         last_k = 0

@@ -271,3 +271,27 @@ def test_recorder_killed_mid_run_leaves_a_recoverable_bag(ros_env, tmp_path):
     # the recovered part is the run from its first sample on, without holes
     np.testing.assert_array_equal(np.diff(d.t_ns), 40_000)
     assert d.t_ns[0] == 0
+
+
+
+
+def test_a_stop_while_a_child_is_still_starting_is_quiet(ros_env, tmp_path, capfd):
+    """The launcher may stop a child at any moment of its start (a refused second graph stops its recorder
+    at once): a SIGINT that lands while the interpreter still runs ``site`` (10-30 ms after exec here, with
+    Python's KeyboardInterrupt handler and none of our code) or imports rclpy ends the child quietly, with
+    no traceback, and leaves no half-written bag.  The delays sweep that window."""
+    from piezo_control.launcher import start_node
+    bagdir = tmp_path / "bag"
+    pfile = params_file(tmp_path, 100, bagdir)
+    for delay_s in [0.003 * i for i in range(16)] + [0.3, 1.0]:
+        p = start_node("recorder", pfile, dict(ros_env))
+        try:
+            time.sleep(delay_s)
+            p.send_signal(signal.SIGINT)
+            p.wait(timeout=60)
+        finally:
+            stop_process(p)
+        out, err = capfd.readouterr()
+        assert "Traceback" not in out + err, (delay_s, out + err)
+        assert p.returncode in (0, -signal.SIGINT, 130), (delay_s, p.returncode, out + err)
+    assert not list(tmp_path.rglob("*.partial")), list(tmp_path.rglob("*"))
