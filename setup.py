@@ -6,19 +6,19 @@ package_name = 'piezo_control'
 
 # Kept as a module-level literal so tests can read it with ast.
 CONSOLE_SCRIPTS = [
-    'trajectory = piezo_control.nodes.trajectory_node:main',
-    'feedforward = piezo_control.nodes.feedforward_node:main',
-    'feedback = piezo_control.nodes.feedback_node:main',
-    'plant = piezo_sim.nodes.plant_node:main',
-    'recorder = piezo_control.nodes.recorder_node:main',
-    'piezo-launch = piezo_control.launcher:main',
-    'piezo-sim = piezo_sim.cli:main',
-    'piezo-bench = piezo_control.bench:main',
-    'piezo-identify = piezo_control.identification.cli:main',
-    'piezo-analyze = piezo_control.analysis.cli:main',
-    'piezo-replay = piezo_control.replay:main',
-    'piezo-diagnose = piezo_sim.diagnose.cli:main',
-    'piezo-recover = piezo_control.recover:main',
+    'trajectory = piezo_control.ros.nodes.trajectory_node:main',
+    'feedforward = piezo_control.ros.nodes.feedforward_node:main',
+    'feedback = piezo_control.ros.nodes.feedback_node:main',
+    'plant = piezo_control.ros.nodes.plant_node:main',
+    'recorder = piezo_control.ros.nodes.recorder_node:main',
+    'piezo-launch = piezo_control.ros.launcher:main',
+    'piezo-sim = piezo_control.tools.sim_cli:main',
+    'piezo-bench = piezo_control.ros.bench:main',
+    'piezo-identify = piezo_control.tools.identification.cli:main',
+    'piezo-analyze = piezo_control.tools.analysis.cli:main',
+    'piezo-replay = piezo_control.ros.replay:main',
+    'piezo-diagnose = piezo_control.tools.diagnose.cli:main',
+    'piezo-recover = piezo_control.tools.recover:main',
 ]
 
 setup(

@@ -21,7 +21,7 @@ inverse:
 limits:
   amplifier_input_v: [0.0, 10.0]
   pea_v: [0.0, 150.0]
-provenance: 'Controller''s nominal model, derived by piezo_sim/presets.py (python -m piezo_sim.presets). amplifier: seed 000
+provenance: 'Controller''s nominal model, derived by piezo_control/tools/presets.py (python -m piezo_control.tools.presets). amplifier: seed 000
   Eq. 8 as printed; pea_dynamics: Eq. 9 as printed; mpi: Eqs. 3-6 with parameters chosen for 17.4 um at 150 V (PZS001) and
   a 12.8 % wide major loop, because Table 1''s printed weights diverge above ~90 V; inverse: direct inverse (d -> W, Table
   2 form) identified by least squares (thresholds at the images of the forward thresholds) from a simulated 1 Hz 0-150 V sine

@@ -25,7 +25,7 @@ blocks:
 limits:
   amplifier_input_v: [0.0, 10.0]
   pea_v: [0.0, 150.0]
-provenance: 'Simulated seed-000 rig (PZS001 stack, BPA100 amplifier, strain-gauge sensor on a 25 kHz DAQ), derived by piezo_sim/presets.py.
+provenance: 'Simulated seed-000 rig (PZS001 stack, BPA100 amplifier, strain-gauge sensor on a 25 kHz DAQ), derived by piezo_control/tools/presets.py.
   Differs from the nominal model as a real stage does: amplifier gain 15.0 V/V (nominal Eq. 8: 14.93) with Eq. 8''s poles;
   hysteresis weights perturbed 4 % rms (seed 7) and c1 +2 %; creep 0.6 %/0.6 %/1.0 % at 20 ms/0.5 s/10 s (about 2.2 % of a
   step in 10 s); temperature dependence +0.2 %/K gain and +1 %/K hysteretic weight (assumed; seed 000 Table 5 only reports

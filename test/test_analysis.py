@@ -1,4 +1,4 @@
-"""piezo-analyze and piezo_control.metrics: hand-computed metrics on synthetic bags, the hysteresis
+"""piezo-analyze and piezo_control.core.metrics: hand-computed metrics on synthetic bags, the hysteresis
 width (seed 000 Table 4) on ellipses with a known width, per-mode segments, foreign bags, errors."""
 
 import json
@@ -10,10 +10,10 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as RosbagsWriter
 from rosbags.typesys import Stores, get_typestore
 
-from piezo_control import metrics
-from piezo_control.analysis import cli, core
-from piezo_control.analysis import figures as figs
-from piezo_control.bag import FLOAT64, STRING, BagWriter
+from piezo_control.core import metrics
+from piezo_control.tools.analysis import cli, core
+from piezo_control.tools.analysis import figures as figs
+from piezo_control.tools.bag import FLOAT64, STRING, BagWriter
 
 FS = 10_000          # Hz
 F = 50               # Hz: 200 samples per period, the sine's peaks fall on samples

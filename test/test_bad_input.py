@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from piezo_control.outputs import OutputError, output_files
+from piezo_control.tools.outputs import OutputError, output_files
 
 BIN = Path(sys.executable).parent
 STAGE = str(Path(__file__).resolve().parents[1] / "config" / "stage_seed000.yaml")
@@ -55,8 +55,9 @@ def _inputs(d: Path):
 
 @pytest.fixture(scope="module")
 def good_bag(tmp_path_factory):
-    from piezo_control.scenario import load_scenario
-    from piezo_sim.engine import run_scenario, write_recording
+    from piezo_control.core.scenario import load_scenario
+    from piezo_control.core.engine import run_scenario
+    from piezo_control.tools.bag import write_recording
     bag = tmp_path_factory.mktemp("bad-input-bag") / "bag"
     write_recording(run_scenario(load_scenario([], ["piezo_launch.duration_s:=0.01"])), bag)
     return str(bag)

@@ -1,4 +1,4 @@
-"""Tests for piezo_control.bag: rosbag2 MCAP bags written and read without rosbag2."""
+"""Tests for piezo_control.tools.bag: rosbag2 MCAP bags written and read without rosbag2."""
 
 import os
 import signal
@@ -16,8 +16,8 @@ from rosbags.rosbag2 import Reader, StoragePlugin
 from rosbags.rosbag2 import Writer as RosbagsWriter
 from rosbags.typesys import Stores, get_typestore
 
-from piezo_control import bag
-from piezo_control.bag import (
+from piezo_control.tools import bag
+from piezo_control.tools.bag import (
     FLOAT64, PARAMETER_EVENT, BagError, BagWriter, bag_info, decode_float64, encode_float64,
     parameter_event_cdr, read_bag, read_bag_rosbags, read_parameter_events,
 )
@@ -416,8 +416,8 @@ from pathlib import Path  # noqa: E402
 from mcap.records import Chunk  # noqa: E402
 from mcap.stream_reader import StreamReader, breakup_chunk  # noqa: E402
 
-from piezo_control import recover as recover_cli  # noqa: E402
-from piezo_control.bag import default_recovery_dir, qos_yaml, recover_bag  # noqa: E402
+from piezo_control.tools import recover as recover_cli  # noqa: E402
+from piezo_control.tools.bag import default_recovery_dir, qos_yaml, recover_bag  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -432,7 +432,7 @@ def _mcap_messages(path):
 def _chunk_messages(raw):
     """Per chunk, the (topic, log_time, publish_time, sequence, data) of its messages, for every
     chunk mcap's StreamReader reads whole and CRC-valid from the start of a (possibly cut) file;
-    stops at the first record it cannot read.  Independent of piezo_control.bag's own scan."""
+    stops at the first record it cannot read.  Independent of piezo_control.tools.bag's own scan."""
     import io
     channels, out = {}, []
     try:
@@ -516,7 +516,7 @@ def test_flush_puts_the_open_chunk_on_disk_and_custom_data_lands_in_metadata(tmp
 _KILLED_WRITER = r'''
 import sys, time
 import numpy as np
-from piezo_control.bag import BagWriter, FLOAT64, qos_yaml
+from piezo_control.tools.bag import BagWriter, FLOAT64, qos_yaml
 T0, BLOCK = int(sys.argv[2]), 150
 w = BagWriter(sys.argv[1], chunk_size=4096)  # small chunks: a kill lands among many chunk writes
 w.add_topic('/u', FLOAT64, qos_yaml(depth=1000))
@@ -730,7 +730,7 @@ def test_read_bag_on_a_killed_writers_output_is_one_line(tmp_path, chunked_bag, 
         bad[chunks[3].chunk_start_offset + chunks[3].chunk_length - 2] ^= 0xFF
         (tmp_path / 'bad.mcap').write_bytes(bytes(bad))
         read_bag(tmp_path / 'bad.mcap')
-    from piezo_control.analysis import cli as analyze_cli
+    from piezo_control.tools.analysis import cli as analyze_cli
     assert analyze_cli.main([str(partial), '--out', str(tmp_path / 'an')]) == 1
     err = capsys.readouterr().err
     assert err.count('\n') == 1 and err.startswith('piezo-analyze: error: ') and 'piezo-recover' in err

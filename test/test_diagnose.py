@@ -5,13 +5,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from piezo_control.modelfile import load_model
-from piezo_sim.diagnose.chain import Chain, noiseless
-from piezo_sim.diagnose.cli import main as diagnose_main
-from piezo_sim.diagnose.engine import Options, diagnose
-from piezo_sim.diagnose.realdata import inject_block, inject_delay, load as load_real
-from piezo_sim.diagnose.synth import record, two_part
-from piezo_sim.plant import Plant
+from piezo_control.core.modelfile import load_model
+from piezo_control.tools.diagnose.chain import Chain, noiseless
+from piezo_control.tools.diagnose.cli import main as diagnose_main
+from piezo_control.tools.diagnose.engine import Options, diagnose
+from piezo_control.tools.diagnose.realdata import inject_block, inject_delay, load as load_real
+from piezo_control.tools.diagnose.synth import record, two_part
+from piezo_control.core.plant import Plant
 
 FS = 10000.0
 # the copy of ../shared/data/real/yan9a_picma_P885_stack kept in the repo (MIT, SOURCE.txt beside it)
@@ -101,7 +101,7 @@ def _csv(path, rec):
 
 def test_cli_outputs_and_augmented_model_loads(tmp_path, nominal, u):
     model_path = tmp_path / "nominal10k.yaml"
-    from piezo_control.modelfile import dump_model
+    from piezo_control.core.modelfile import dump_model
     dump_model(nominal, model_path)
     rec = record(nominal, [{"type": "time_delay", "delay_s": 2.0 / FS}], u, FS, 0.004, seed=6)
     _csv(tmp_path / "rec.csv", rec)
@@ -129,8 +129,8 @@ def test_cli_outputs_and_augmented_model_loads(tmp_path, nominal, u):
     e = e - e[: n // 2].mean()
     assert abs(np.sqrt(np.mean(e[n // 2:] ** 2)) - rep["final"]["heldout_rmse_um"]) < 1e-6
     # the plant node's own factory and piezo-sim predict take it as it is
-    from piezo_sim.cli import main as sim_main
-    from piezo_sim.plant_factory import make_plant
+    from piezo_control.tools.sim_cli import main as sim_main
+    from piezo_control.core.plant_factory import make_plant
     assert any(b.type_name == "time_delay" for b in make_plant({"model": str(out / "augmented.yaml"),
                                                                  "sample_rate_hz": FS, "seed": 1}).blocks)
     preds = []
@@ -143,8 +143,8 @@ def test_cli_outputs_and_augmented_model_loads(tmp_path, nominal, u):
 
 def test_bag_recording_diagnosed_like_csv(tmp_path, nominal, u):
     """DATA as a bag (the recorder's topics, stamps at the sample times): the same report as the CSV."""
-    from piezo_control.bag import BagWriter
-    from piezo_control.modelfile import dump_model
+    from piezo_control.tools.bag import BagWriter
+    from piezo_control.core.modelfile import dump_model
     model_path = tmp_path / "nominal10k.yaml"
     dump_model(nominal, model_path)
     rec = record(nominal, [{"type": "creep", "gains": [0.01, 0.01], "time_constants_s": [0.02, 0.25]}], u, FS, 0.004, seed=8)
@@ -167,8 +167,8 @@ def test_bag_recording_diagnosed_like_csv(tmp_path, nominal, u):
 
 def test_heldout_file(tmp_path, nominal, capsys):
     """--heldout FILE: DATA fitted whole, the other file (other excitation, re-zeroed sensor) held out whole."""
-    from piezo_control.modelfile import dump_model
-    from piezo_sim.diagnose.synth import excitation
+    from piezo_control.core.modelfile import dump_model
+    from piezo_control.tools.diagnose.synth import excitation
     model_path = tmp_path / "nominal10k.yaml"
     dump_model(nominal, model_path)
     creep = [{"type": "creep", "gains": [0.01, 0.01], "time_constants_s": [0.02, 0.25]}]
@@ -208,7 +208,7 @@ def _bad(tmp_path, capsys, argv, word):
 
 
 def test_bad_inputs(tmp_path, capsys, nominal):
-    from piezo_control.modelfile import dump_model
+    from piezo_control.core.modelfile import dump_model
     mp = tmp_path / "m.yaml"
     dump_model(nominal, mp)
     n = 2000
@@ -263,7 +263,7 @@ def test_real_record_diagnosed(yan9a):
     assert rep["final"]["heldout_rmse_um"] < rep["mismatch"]["nominal_rmse_heldout_um"]
     Plant(aug)                                   # the augmented model runs
     # the report names the common lag of the group: about 10 ms (two samples beyond the one-sample convention)
-    from piezo_sim.diagnose.report import lag_of, markdown
+    from piezo_control.tools.diagnose.report import lag_of, markdown
     if f["ambiguous_with"]:
         assert 0.007 < lag_of(f) < 0.014, lag_of(f)
         assert "a lag of about" in markdown(rep, "test", "model")

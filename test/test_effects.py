@@ -1,13 +1,13 @@
-"""The diagnosis catalog's plant blocks (piezo_sim/blocks/effects.py): step == run, rejection, physics."""
+"""The diagnosis catalog's plant blocks (piezo_control/core/blocks/effects.py): step == run, rejection, physics."""
 import math
 
 import numpy as np
 import pytest
 from scipy import signal
 
-from piezo_sim.blocks import BLOCK_TYPES, build_block
-from piezo_sim.blocks.effects import EFFECT_NAMES, play_operators_fast, slew_limit
-from piezo_control.models.prandtl_ishlinskii import PlayOperatorBank, run_play_operators
+from piezo_control.core.blocks import BLOCK_TYPES, build_block
+from piezo_control.core.blocks.effects import EFFECT_NAMES, play_operators_fast, slew_limit
+from piezo_control.core.models.prandtl_ishlinskii import PlayOperatorBank, run_play_operators
 
 FS = 25000.0
 

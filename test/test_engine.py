@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from piezo_control.modelfile import ModelFileError
-from piezo_control.scenario import load_scenario
-from piezo_sim.engine import run_scenario
+from piezo_control.core.modelfile import ModelFileError
+from piezo_control.core.scenario import load_scenario
+from piezo_control.core.engine import run_scenario
 
 MODES = ["FB", "FF", "FF+PID", "FF+PID+UKF"]
 
@@ -64,7 +64,7 @@ def test_schedule_switches_at_exact_samples():
 def test_bad_parameters_are_rejected_with_a_reason(override, words):
     with pytest.raises(ModelFileError) as ei:
         sc = load_scenario([], [override])
-        from piezo_sim.engine import GraphCores
+        from piezo_control.core.engine import GraphCores
         GraphCores(sc)
     msg = str(ei.value)
     assert "\n" not in msg

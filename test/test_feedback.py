@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from piezo_control.feedback import (MODES, PID, FeedbackController, PIDGains, UKFIntegralGain,
+from piezo_control.core.feedback import (MODES, PID, FeedbackController, PIDGains, UKFIntegralGain,
                                     UKFSettings, VoltageLimits)
 
 FS = 25000.0

@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from piezo_control.feedforward import LeadCompensator, PhaseHysteresisCompensator, lead_time_shift
-from piezo_control.models.linear import SecondOrder
-from piezo_control.models.prandtl_ishlinskii import MPIParams, ModifiedPI
+from piezo_control.core.feedforward import LeadCompensator, PhaseHysteresisCompensator, lead_time_shift
+from piezo_control.core.models.linear import SecondOrder
+from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI
 
 FS = 25000.0
 EQ8 = (2.0078e14, 1.2899e8, 1.3445e13)

@@ -2,6 +2,7 @@
 
 Every process a test starts is stopped by the test (SIGINT first)."""
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -10,9 +11,9 @@ import numpy as np
 import pytest
 
 from conftest import stop_process
-from piezo_control.bag import read_bag, read_bag_rosbags, read_parameter_events
-from piezo_control.scenario import load_scenario
-from piezo_sim.engine import run_scenario
+from piezo_control.tools.bag import read_bag, read_bag_rosbags, read_parameter_events
+from piezo_control.core.scenario import load_scenario
+from piezo_control.core.engine import run_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -76,13 +77,13 @@ def test_runtime_parameter_changes_through_services(ros_env, tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     code = """
 import sys, time, rclpy
-from piezo_control.paramclient import ParamClient
+from piezo_control.ros.paramclient import ParamClient
 rclpy.init()
 n = rclpy.create_node('param_tester')
 fb, tr = ParamClient(n, 'feedback'), ParamClient(n, 'trajectory')
 assert fb.wait(30) and tr.wait(30), 'services not found'
 from std_msgs.msg import Float64
-from piezo_control.nodes.base import LOOP_QOS
+from piezo_control.ros.nodes.base import LOOP_QOS
 seen = []
 n.create_subscription(Float64, '/piezo/displacement', lambda m: seen.append(1), LOOP_QOS, raw=True)
 t0 = time.time()
@@ -130,7 +131,7 @@ import sys, time, rclpy
 from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
-from piezo_control.nodes.base import PUB_QOS
+from piezo_control.ros.nodes.base import PUB_QOS
 rclpy.init(); n = rclpy.create_node('pub')
 depth, count = int(sys.argv[1]), int(sys.argv[2])
 qos = PUB_QOS if depth == 0 else QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
@@ -159,8 +160,8 @@ def _record(env, bagdir, depth, count):
 
 def _report(bagdir):
     import yaml
-    from piezo_control.bag import bag_info
-    from piezo_control.nodes.recorder_node import CUSTOM_DATA_KEY
+    from piezo_control.tools.bag import bag_info
+    from piezo_control.ros.nodes.recorder_node import CUSTOM_DATA_KEY
     return yaml.safe_load(bag_info(bagdir)["custom_data"][CUSTOM_DATA_KEY])
 
 
@@ -242,10 +243,18 @@ def test_wall_clock_graph_runs_on_timers_and_reports_periods(ros_env, tmp_path, 
         assert f"[{node}]" in log and "wall timer 1000 Hz" in log, node
     bag = read_bag(tmp_path / "bag")
     d = bag["/piezo/displacement"]
-    # about 1 kHz over the recorded span (the recorder also hears start-up and shut-down); a loaded
-    # CI machine may skip periods, but not most of them
+    # Every period of the plant's 1 kHz timer either ran (one displacement sample each, every one of them
+    # in the bag) or is counted as missed: a machine whose cores are taken by others may skip most
+    # periods (measured: 263 Hz with both cores busy), but never silently.  The timer runs at least the
+    # 3 s of the run (longer in the process layout, while the other nodes stop first).  The stamps are
+    # receive times: under load the recorder's span is longer than the plant's (deliveries queue up).
+    m = re.search(r"plant.*?wall timer 1000 Hz: (\d+) periods \((\d+) missed\)", log)
+    assert m, log[-3000:]
+    ticks, missed = int(m.group(1)), int(m.group(2))
+    assert abs(len(d) - ticks) <= 2, (len(d), ticks)
+    assert ticks >= 300 and ticks + missed >= 2700, (ticks, missed)
     span_s = (d.t_ns[-1] - d.t_ns[0]) * 1e-9
-    assert span_s >= 2.5 and 400 <= len(d) / span_s <= 1100, (len(d), span_s)
+    assert span_s >= 2.5 and len(d) / span_s <= 1100, (len(d), span_s)
     assert np.all(np.diff(d.t_ns) >= 0) and t_start <= d.t_ns[0] and d.t_ns[-1] <= t_end
     assert np.all(np.isfinite(d.values)) and np.max(np.abs(d.values)) < 20.0
     u = bag["/piezo/u"].values
@@ -258,7 +267,7 @@ def test_wall_clock_graph_runs_on_timers_and_reports_periods(ros_env, tmp_path, 
 def test_feedback_holds_on_stale_measurement_in_wall_mode(ros_context):
     """clock: wall — no reading for stale_periods timer periods: the command is held and counted."""
     from rclpy.parameter import Parameter
-    from piezo_control.nodes.feedback_node import FeedbackNode
+    from piezo_control.ros.nodes.feedback_node import FeedbackNode
     node = FeedbackNode(context=ros_context, parameter_overrides=[
         Parameter("clock", value="wall"), Parameter("mode", value="FB"), Parameter("kp", value=0.3),
         Parameter("ki", value=300.0), Parameter("stale_periods", value=5)])
@@ -291,7 +300,7 @@ def test_recorder_records_a_best_effort_foreign_publisher(ros_context, tmp_path)
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64
-    from piezo_control.nodes.recorder_node import RecorderNode
+    from piezo_control.ros.nodes.recorder_node import RecorderNode
     rec = RecorderNode(context=ros_context, parameter_overrides=[
         Parameter("clock", value="wall"), Parameter("bag_dir", value=str(tmp_path / "bag"))])
     driver = rclpy.create_node("driver", context=ros_context)

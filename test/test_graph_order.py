@@ -16,10 +16,10 @@ import pytest
 import yaml
 
 from conftest import stop_process
-from piezo_control.bag import BagError, bag_info, read_bag, read_bag_rosbags
-from piezo_control.nodes.recorder_node import CUSTOM_DATA_KEY
-from piezo_control.scenario import load_scenario
-from piezo_sim.engine import run_scenario
+from piezo_control.tools.bag import BagError, bag_info, read_bag, read_bag_rosbags
+from piezo_control.ros.nodes.recorder_node import CUSTOM_DATA_KEY
+from piezo_control.core.scenario import load_scenario
+from piezo_control.core.engine import run_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -200,7 +200,7 @@ def test_sigkill_of_a_node_mid_run_is_named_and_the_bag_is_readable(ros_env, tmp
     try:
         lines = wait_started(p)
         time.sleep(2.0)
-        kill_child(p, "piezo_control.nodes.feedback_node")
+        kill_child(p, "piezo_control.ros.nodes.feedback_node")
         rest, _ = p.communicate(timeout=120)
     finally:
         stop_process(p)
@@ -251,7 +251,7 @@ def test_recorder_killed_mid_run_leaves_a_recoverable_bag(ros_env, tmp_path):
     try:
         lines = wait_started(p)
         time.sleep(4.0)      # a few 1 s chunks
-        kill_child(p, "piezo_control.nodes.recorder_node")
+        kill_child(p, "piezo_control.ros.nodes.recorder_node")
         rest, _ = p.communicate(timeout=120)
     finally:
         stop_process(p)
@@ -280,7 +280,7 @@ def test_a_stop_while_a_child_is_still_starting_is_quiet(ros_env, tmp_path, capf
     at once): a SIGINT that lands while the interpreter still runs ``site`` (10-30 ms after exec here, with
     Python's KeyboardInterrupt handler and none of our code) or imports rclpy ends the child quietly, with
     no traceback, and leaves no half-written bag.  The delays sweep that window."""
-    from piezo_control.launcher import start_node
+    from piezo_control.ros.launcher import start_node
     bagdir = tmp_path / "bag"
     pfile = params_file(tmp_path, 100, bagdir)
     for delay_s in [0.003 * i for i in range(16)] + [0.3, 1.0]:

@@ -1,10 +1,10 @@
-"""The start/stop protocol's decisions (piezo_control.graph), without DDS: a fake graph view answers what
+"""The start/stop protocol's decisions (piezo_control.ros.graph), without DDS: a fake graph view answers what
 rclpy would, so each race of the start-up can be set up exactly."""
 import pytest
 
-from piezo_control import graph
-from piezo_control.graph import Endpoint, Peer, barrier, conflicts, endpoint_problems, parse_status, status_text
-from piezo_control.nodes.recorder_node import TopicCount, completeness
+from piezo_control.ros import graph
+from piezo_control.ros.graph import Endpoint, Peer, barrier, conflicts, endpoint_problems, parse_status, status_text
+from piezo_control.ros.nodes.recorder_node import TopicCount, completeness
 
 
 class View:
@@ -171,7 +171,7 @@ def test_period_counter_quantiles_from_its_histogram(monkeypatch):
     """The wall timers' period report: p50/p99 from a fixed-size histogram agree with numpy's percentiles
     of the same periods to the bin width (0.05 %), the late ticks are counted as missed periods."""
     import numpy as np
-    import piezo_control.nodes.base as base
+    import piezo_control.ros.nodes.base as base
     clock = [0.0]
     monkeypatch.setattr(base.time, "perf_counter", lambda: clock[0])
     m = base.MissedPeriodCounter(0.001)

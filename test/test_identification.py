@@ -17,18 +17,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from piezo_control.identification import cli as ident_cli
-from piezo_control.identification.data import Columns, DataError, Record, load_record
-from piezo_control.identification.linear_fit import b1_of
-from piezo_control.identification.mpi_fit import fit_mpi_rows, operator_matrix
-from piezo_control.identification.pipeline import Options, identify
-from piezo_control.identification.segments import split_record
-from piezo_control.identification.synth import identification_records, simulate_record, slow_sine, write_csv
-from piezo_control.modelfile import check_model, compensator_parts, find_block, load_model
-from piezo_control.models.linear import SecondOrder
-from piezo_control.models.prandtl_ishlinskii import MPIParams, ModifiedPI
-from piezo_sim import cli as sim_cli
-from piezo_sim.plant import Plant
+from piezo_control.tools.identification import cli as ident_cli
+from piezo_control.tools.identification.data import Columns, DataError, Record, load_record
+from piezo_control.tools.identification.linear_fit import b1_of
+from piezo_control.tools.identification.mpi_fit import fit_mpi_rows, operator_matrix
+from piezo_control.tools.identification.pipeline import Options, identify
+from piezo_control.tools.identification.segments import split_record
+from piezo_control.tools.identification.synth import identification_records, simulate_record, slow_sine, write_csv
+from piezo_control.core.modelfile import check_model, compensator_parts, find_block, load_model
+from piezo_control.core.models.linear import SecondOrder
+from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI
+from piezo_control.tools import sim_cli as sim_cli
+from piezo_control.core.plant import Plant
 
 FS = 25000.0
 # a copy of ../shared/data/real/yan9a_picma_P885_stack (MIT; SOURCE.txt kept beside it) so CI has it
@@ -137,8 +137,8 @@ def test_seed000_stage_round_trip_through_the_cli(stage):
 
 
 def ff_rmse(model_path, f=20.0):
-    from piezo_control.scenario import load_scenario
-    from piezo_sim.engine import run_scenario
+    from piezo_control.core.scenario import load_scenario
+    from piezo_control.core.engine import run_scenario
     sc = load_scenario([], ["feedback.mode:=FF", f"feedforward.model:={model_path}", f"trajectory.frequency:={f}",
                             f"feedforward.trajectory_frequency:={f}", "piezo_launch.duration_s:=0.2"])
     rec = run_scenario(sc)
@@ -169,7 +169,7 @@ def test_from_u_and_d_alone(stage):
 
 def test_one_file_and_bag(strict, tmp_path):
     """Slow sine then sweep in one record, read back from a bag: the same model as from the record."""
-    from piezo_control.bag import BagWriter
+    from piezo_control.tools.bag import BagWriter
     model, _, two_file, _ = strict
     rec = identification_records(model, slow_cycles=2.0, one_file=True)[0]
     sp = split_record(rec["u"], FS)

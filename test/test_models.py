@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from piezo_control.identification.mpi_fit import fit_mpi, inverse_thresholds
-from piezo_control.models.linear import DiscreteCascade, SecondOrder
-from piezo_control.models.prandtl_ishlinskii import (MPIParams, ModifiedPI, PlayOperatorBank,
+from piezo_control.tools.identification.mpi_fit import fit_mpi, inverse_thresholds
+from piezo_control.core.models.linear import DiscreteCascade, SecondOrder
+from piezo_control.core.models.prandtl_ishlinskii import (MPIParams, ModifiedPI, PlayOperatorBank,
                                                      run_play_operators)
 
 
@@ -180,7 +180,7 @@ def test_table1_as_printed_diverges_at_150V():
 
     On a rising ramp from 0 every operator sits on h_i = max(W - r_i, 0) (virgin curve), so at 150 V
     x = sum w_i (150 - r_i) ≈ -10.14 (w_10 = -0.2041 dominates) and c_9 x^9 ≈ -1.5e8 µm (total ≈ -1.6e8).
-    That is why piezo_sim/presets.py keeps the structure but chooses its own parameters.
+    That is why piezo_control/tools/presets.py keeps the structure but chooses its own parameters.
     """
     W = 150.0
     x = sum(w * max(W - r, 0.0) for w, r in zip(TABLE1_W, TABLE1_R))

@@ -20,19 +20,19 @@ PACKAGE = 'piezo_control'
 
 NODE_EXECUTABLES = ['trajectory', 'feedforward', 'feedback', 'plant', 'recorder']
 CONSOLE_SCRIPTS = {
-    'trajectory': 'piezo_control.nodes.trajectory_node:main',
-    'feedforward': 'piezo_control.nodes.feedforward_node:main',
-    'feedback': 'piezo_control.nodes.feedback_node:main',
-    'plant': 'piezo_sim.nodes.plant_node:main',
-    'recorder': 'piezo_control.nodes.recorder_node:main',
-    'piezo-launch': 'piezo_control.launcher:main',
-    'piezo-sim': 'piezo_sim.cli:main',
-    'piezo-bench': 'piezo_control.bench:main',
-    'piezo-identify': 'piezo_control.identification.cli:main',
-    'piezo-analyze': 'piezo_control.analysis.cli:main',
-    'piezo-replay': 'piezo_control.replay:main',
-    'piezo-diagnose': 'piezo_sim.diagnose.cli:main',
-    'piezo-recover': 'piezo_control.recover:main',
+    'trajectory': 'piezo_control.ros.nodes.trajectory_node:main',
+    'feedforward': 'piezo_control.ros.nodes.feedforward_node:main',
+    'feedback': 'piezo_control.ros.nodes.feedback_node:main',
+    'plant': 'piezo_control.ros.nodes.plant_node:main',
+    'recorder': 'piezo_control.ros.nodes.recorder_node:main',
+    'piezo-launch': 'piezo_control.ros.launcher:main',
+    'piezo-sim': 'piezo_control.tools.sim_cli:main',
+    'piezo-bench': 'piezo_control.ros.bench:main',
+    'piezo-identify': 'piezo_control.tools.identification.cli:main',
+    'piezo-analyze': 'piezo_control.tools.analysis.cli:main',
+    'piezo-replay': 'piezo_control.ros.replay:main',
+    'piezo-diagnose': 'piezo_control.tools.diagnose.cli:main',
+    'piezo-recover': 'piezo_control.tools.recover:main',
 }
 EXEC_DEPENDS = {
     'rclpy', 'std_msgs', 'rosgraph_msgs', 'rcl_interfaces',
@@ -129,7 +129,7 @@ def test_colcon_build_installs_ros_layout(colcon_install):
     marker = colcon_install / 'share' / 'ament_index' / 'resource_index' / 'packages' / PACKAGE
     assert marker.is_file()
     site = colcon_install / 'lib' / f'python{sys.version_info[0]}.{sys.version_info[1]}' / 'site-packages'
-    for pkg in ('piezo_control', 'piezo_sim'):
+    for pkg in ('piezo_control', 'piezo_control/core', 'piezo_control/tools', 'piezo_control/ros'):
         assert (site / pkg / '__init__.py').is_file(), f'{pkg} not installed'
     assert not (site / 'test').exists()
 

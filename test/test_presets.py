@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from piezo_control.identification import mpi_fit
-from piezo_control.modelfile import find_block, load_model
-from piezo_control.models.linear import SecondOrder
-from piezo_control.models.prandtl_ishlinskii import MPIParams, ModifiedPI
-from piezo_sim import presets
-from piezo_sim.blocks import MPIHysteresis, build_block
-from piezo_sim.plant import Plant
+from piezo_control.tools.identification import mpi_fit
+from piezo_control.core.modelfile import find_block, load_model
+from piezo_control.core.models.linear import SecondOrder
+from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI
+from piezo_control.tools import presets
+from piezo_control.core.blocks import MPIHysteresis, build_block
+from piezo_control.core.plant import Plant
 
 K2 = 5.7042e14 / 5.8060e14
 FS = 25000.0

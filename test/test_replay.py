@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 
 from conftest import stop_process
-from piezo_control import replay
-from piezo_control.bag import BagWriter, read_bag
-from piezo_control.scenario import load_scenario
-from piezo_sim.engine import run_scenario, write_recording
-from piezo_sim.plant_factory import make_plant
+from piezo_control.ros import replay
+from piezo_control.tools.bag import BagWriter, read_bag
+from piezo_control.core.scenario import load_scenario
+from piezo_control.core.engine import run_scenario
+from piezo_control.tools.bag import write_recording
+from piezo_control.core.plant_factory import make_plant
 
 BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
@@ -53,7 +54,7 @@ def one_line_error(capsys, argv, *words):
 # --- the stream and the plant grid (no ROS) -------------------------------------------------------
 
 def test_stream_merges_topics_by_stamp_with_clock_first():
-    from piezo_control.bag import Series
+    from piezo_control.tools.bag import Series
     series = {"/a": Series(np.array([0, 20, 40], np.int64), np.array([1.0, 2.0, 3.0])),
               "/b": Series(np.array([10, 20, 30], np.int64), np.array([-1.0, -2.0, -3.0]))}
     st = replay.build_stream(series, clock_hz=1e9 / 20)          # /clock every 20 ns of bag time
@@ -229,7 +230,7 @@ class Listener:
         from rosgraph_msgs.msg import Clock
         from std_msgs.msg import Float64
 
-        from piezo_control.nodes.recorder_node import SINK_QOS
+        from piezo_control.ros.nodes.recorder_node import SINK_QOS
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=int(env["ROS_DOMAIN_ID"]),
                    signal_handler_options=SignalHandlerOptions.NO)

@@ -6,14 +6,14 @@ import math
 import numpy as np
 import pytest
 
-from piezo_control import paper_seed000 as paper
-from piezo_control import table3
-from piezo_control.bench import main as bench_main
-from piezo_control.modelfile import load_model
-from piezo_control.scenario import load_scenario
-from piezo_sim.batch_engine import BatchUnsupported, run_batch
-from piezo_sim.engine import TOPICS, run_scenario
-from piezo_sim.plant import Plant
+from piezo_control.core import paper_seed000 as paper
+from piezo_control.tools import table3
+from piezo_control.ros.bench import main as bench_main
+from piezo_control.core.modelfile import load_model
+from piezo_control.core.scenario import load_scenario
+from piezo_control.core.batch_engine import BatchUnsupported, run_batch
+from piezo_control.core.engine import TOPICS, run_scenario
+from piezo_control.core.plant import Plant
 
 
 def sc(*overrides, duration=0.02):
@@ -85,7 +85,7 @@ def test_paper_tables_have_every_cell():
 def test_hysteresis_width_of_a_phase_lag_ellipse_on_the_grid_rates():
     """metrics.hysteresis_width at the grid's sample counts per period (Table 4): y = y_d delayed by phi
     on a sine of amplitude A is an ellipse of width 2√2 A sin(phi/2)."""
-    from piezo_control.metrics import hysteresis_width
+    from piezo_control.core.metrics import hysteresis_width
     A, fs = 4.5, 25000.0
     rng = np.random.default_rng(0)
     for f in (100.0, 1000.0, 1200.0):        # 1000 Hz: 25 samples a period, the branches share no sample

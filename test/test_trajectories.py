@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from piezo_control.trajectories import TrajectoryGenerator, TrajectorySpec, trajectory_from_params
+from piezo_control.core.trajectories import TrajectoryGenerator, TrajectorySpec, trajectory_from_params
 
 FS = 25000.0
 A, OFF = 4.5, 1.5

@@ -1,0 +1,194 @@
+"""The plant-model file: one YAML format for the simulated stage, the controller's nominal model,
+what ``piezo-identify`` writes and what ``piezo-diagnose`` augments.
+
+```yaml
+format: piezo-model/1
+name: seed000-stage
+sample_rate_hz: 25000
+blocks:                      # u [V] -> d [µm], in signal order
+  - {type: amplifier, num: [2.0078e14], den: [1, 1.2899e8, 1.3445e13]}    # seed 000 Eq. 8
+  - {type: pea_dynamics, num: [5.7042e14], den: [1, 2.9345e8, 5.8060e14]} # Eq. 9
+  - {type: mpi, thresholds: [...], weights: [...], poly: {1: ..., 3: ...}}  # Eqs. 3-6
+  - {type: sensor, noise_std_um: 0.004, lowpass_hz: 10000, order: 2}
+inverse: {thresholds: [...], weights: [...], poly: {...}}                   # Table 2 form, d -> W
+limits: {amplifier_input_v: [0, 10], pea_v: [0, 150]}
+seed: 1
+provenance: "how these numbers were obtained"
+```
+Second-order blocks take either ``num``/``den`` (the paper's polynomial form) or
+``gain``/``natural_freq_hz`` (or ``natural_freq_rad_s``)/``damping``.
+
+Loading never half-succeeds: any problem raises ``ModelFileError`` with one line naming the file and
+the field.  Block-specific checks live with the blocks (piezo_control.core.blocks); this module checks the
+frame and the parts the controller needs.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import os
+from pathlib import Path
+
+import yaml
+
+# libyaml's loader where installed (same YAML 1.1 rules as yaml.SafeLoader, ~10x faster)
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+from piezo_control.core.models.linear import SecondOrder
+from piezo_control.core.models.prandtl_ishlinskii import MPIParams
+
+FORMAT = "piezo-model/1"
+
+
+class ModelFileError(ValueError):
+    """A model or config file that cannot be used; the message is one line for the user."""
+
+
+def package_share() -> Path:
+    """share/piezo_control on a ROS install, else the source tree (editable install / checkout)."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory("piezo_control"))
+    except Exception:
+        return Path(__file__).resolve().parents[2]
+
+
+def resolve_config_path(name: str | os.PathLike) -> Path:
+    """A path as given, or a bare name found in the package's config/ directory."""
+    p = Path(name)
+    if p.exists():
+        return p
+    for cand in (package_share() / "config" / p.name, package_share() / "config" / f"{p.name}.yaml"):
+        if cand.exists():
+            return cand
+    raise ModelFileError(f"{name}: no such file (looked here and in {package_share() / 'config'})")
+
+
+def load_yaml(path: str | os.PathLike) -> dict:
+    p = resolve_config_path(path)
+    try:
+        with open(p) as f:
+            data = yaml.load(f, Loader=_YAML_LOADER)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark else ""
+        raise ModelFileError(f"{p}:{where} is not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    except OSError as exc:
+        raise ModelFileError(f"{p}: cannot read ({exc.strerror})") from None
+    if not isinstance(data, dict):
+        raise ModelFileError(f"{p}: expected a mapping at the top level")
+    return data
+
+
+_MODEL_CACHE: dict = {}
+
+
+def load_model(path: str | os.PathLike) -> dict:
+    """Load and check a model file; returns a fresh dict (the caller may change it) with ``_path`` set.
+
+    Files are parsed and checked once per (path, mtime, size): building one graph reads the same model
+    three times (feed-forward, feedback, plant) and a results grid builds dozens of graphs.
+    """
+    p = resolve_config_path(path)
+    try:
+        st = p.stat()
+        key = (str(p.resolve()), st.st_mtime_ns, st.st_size)
+    except OSError as exc:
+        raise ModelFileError(f"{p}: cannot read ({exc.strerror})") from None
+    if key not in _MODEL_CACHE:
+        m = load_yaml(p)
+        check_model(m, str(p))
+        m["_path"] = str(p)
+        _MODEL_CACHE[key] = m
+    m = copy.deepcopy(_MODEL_CACHE[key])
+    m["_path"] = str(p)
+    return m
+
+
+def check_model(m: dict, where: str = "model") -> None:
+    fmt = m.get("format", FORMAT)
+    if fmt != FORMAT:
+        raise ModelFileError(f"{where}: unknown format '{fmt}' (expected {FORMAT})")
+    fs = m.get("sample_rate_hz", 25000)
+    if not isinstance(fs, (int, float)) or not math.isfinite(fs) or fs <= 0:
+        raise ModelFileError(f"{where}: sample_rate_hz must be a positive number")
+    blocks = m.get("blocks")
+    if not isinstance(blocks, list) or not blocks:
+        raise ModelFileError(f"{where}: 'blocks' must be a non-empty list")
+    from piezo_control.core.blocks import BLOCK_TYPES, build_block   # the registry of every plant block
+    for i, b in enumerate(blocks):
+        if not isinstance(b, dict) or "type" not in b:
+            raise ModelFileError(f"{where}: block {i} has no 'type'")
+        if b["type"] not in BLOCK_TYPES:
+            raise ModelFileError(f"{where}: block {i}: unknown type '{b['type']}' (known: {', '.join(sorted(BLOCK_TYPES))})")
+        try:
+            build_block(b, float(fs), seed=0)
+        except (ValueError, TypeError, KeyError) as exc:
+            raise ModelFileError(f"{where}: block {i} ({b['type']}): {exc}") from None
+    if "inverse" in m:
+        try:
+            _mpi(m["inverse"])
+        except (ValueError, TypeError, KeyError) as exc:
+            raise ModelFileError(f"{where}: inverse: {exc}") from None
+    lim = m.get("limits", {})
+    if not isinstance(lim, dict):
+        raise ModelFileError(f"{where}: limits must be a mapping")
+    for key in ("amplifier_input_v", "pea_v"):
+        if key in lim:
+            v = lim[key]
+            if not (isinstance(v, (list, tuple)) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v) and v[0] < v[1]):
+                raise ModelFileError(f"{where}: limits.{key} must be [min, max] with min < max")
+
+
+def _mpi(d: dict) -> MPIParams:
+    if not isinstance(d, dict):
+        raise ValueError("expected a mapping with thresholds, weights, poly")
+    return MPIParams(list(d["thresholds"]), list(d["weights"]), dict(d.get("poly", {1: 1.0}))).validate()
+
+
+def find_block(m: dict, type_: str) -> dict | None:
+    for b in m.get("blocks", []):
+        if b.get("type") == type_:
+            return b
+    return None
+
+
+def compensator_parts(m: dict):
+    """(G_VA, G_PEA, inverse MPI) for the feed-forward compensator; G_PEA = 1 if absent."""
+    where = m.get("_path", "model")
+    amp = find_block(m, "amplifier")
+    if amp is None:
+        raise ModelFileError(f"{where}: the compensator needs an 'amplifier' block (G_VA, Eq. 8)")
+    pea = find_block(m, "pea_dynamics")
+    if "inverse" not in m:
+        raise ModelFileError(f"{where}: no 'inverse' section (direct-inverse MPI, seed 000 Table 2); "
+                             "identify one with piezo-identify")
+    try:
+        g_va = SecondOrder.from_dict(amp)
+        g_pea = SecondOrder.from_dict(pea) if pea else SecondOrder(1.0, 1e12, 1.0)
+        inv = _mpi(m["inverse"])
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ModelFileError(f"{where}: {exc}") from None
+    return g_va, g_pea, inv
+
+
+def limits_of(m: dict) -> dict:
+    lim = dict(m.get("limits", {}))
+    lim.setdefault("amplifier_input_v", [0.0, 10.0])
+    lim.setdefault("pea_v", [0.0, 150.0])
+    return lim
+
+
+def dump_model(m: dict, path: str | os.PathLike) -> None:
+    """Write atomically (temp file + rename): a failed write leaves no half-written model."""
+    p = Path(path)
+    out = {k: v for k, v in m.items() if not k.startswith("_")}
+    tmp = p.with_name(p.name + ".tmp")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        with open(tmp, "w") as f:
+            yaml.safe_dump(out, f, sort_keys=False, default_flow_style=None, width=120)
+        os.replace(tmp, p)
+    finally:
+        if tmp.exists():
+            tmp.unlink()

@@ -1,0 +1,164 @@
+"""Every node parameter in one table: name, default, type, range, description, read-only flag.
+
+The ROS nodes build their ParameterDescriptors and their set-parameters validation from these specs;
+the offline engine and the launcher validate config files with the same specs, so a value the node
+would reject is rejected before anything starts, with the same reason.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from piezo_control.core.feedback import MODES
+from piezo_control.core.trajectories import SHAPES
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str
+    default: object
+    description: str
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple = ()
+    read_only: bool = False
+    integer: bool = False
+    lo_open: bool = False
+    extra: str = field(default="", compare=False)
+
+    @property
+    def kind(self) -> type:
+        return type(self.default)
+
+    def check(self, value):
+        """Return the value coerced to the spec's type, or raise ValueError with the reason."""
+        k = self.kind
+        if k is bool:
+            if not isinstance(value, bool):
+                raise ValueError(f"{self.name} must be true or false")
+            return value
+        if k is str:
+            if not isinstance(value, str):
+                raise ValueError(f"{self.name} must be a string")
+            if self.choices and value not in self.choices:
+                raise ValueError(f"{self.name}: unknown value '{value}' (one of {', '.join(self.choices)})")
+            return value
+        if k in (int, float):
+            if isinstance(value, str):
+                # YAML 1.1 reads 1e-5 (no dot) as a string: accept numeric text for numeric parameters
+                try:
+                    value = float(value)
+                except ValueError:
+                    raise ValueError(f"{self.name} must be a number (got '{value}')") from None
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"{self.name} must be a number")
+            if k is int and int(value) != value:
+                raise ValueError(f"{self.name} must be an integer")
+            v = float(value)
+            if not math.isfinite(v):
+                raise ValueError(f"{self.name} must be finite (got {value})")
+            if self.lo is not None and (v <= self.lo if self.lo_open else v < self.lo):
+                raise ValueError(f"{self.name} = {value} is below the allowed range "
+                                 f"({'>' if self.lo_open else '>='} {self.lo:g}){self.extra}")
+            if self.hi is not None and v > self.hi:
+                raise ValueError(f"{self.name} = {value} is above the allowed range (<= {self.hi:g}){self.extra}")
+            return int(v) if k is int else v
+        if k is list:
+            if not isinstance(value, (list, tuple)) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
+                raise ValueError(f"{self.name} must be a list of numbers")
+            return [float(x) for x in value]
+        raise TypeError(k)
+
+
+# Every signal of the graph (std_msgs/Float64, under /piezo/), in the order the engine and bags list them.
+SIGNALS = ("reference", "reference_lead", "u_ff", "u", "u_fb", "error", "integral_gain", "mode",
+           "displacement", "amplified_voltage")
+TOPICS = tuple(f"/piezo/{name}" for name in SIGNALS)
+
+
+def _common():
+    return [
+        ParamSpec("sample_rate_hz", 25000.0, "Fixed sample rate of the loop (Hz); seed 000's rig runs at 25 kHz",
+                  lo=100.0, hi=1.0e6, read_only=True),
+        ParamSpec("clock", "sim", "sim: lock-step by sample number (deterministic); wall: fixed-rate wall timers",
+                  choices=("sim", "wall"), read_only=True),
+        ParamSpec("wall_rate_hz", 1000.0, "Timer rate in clock: wall (Hz)", lo=1.0, hi=25000.0, read_only=True),
+    ]
+
+
+TRAJECTORY = _common() + [
+    ParamSpec("shape", "sine", "Trajectory shape", choices=SHAPES),
+    ParamSpec("amplitude", 4.5, "Half the stroke (µm); the trajectory spans [offset, offset + 2 amplitude]", lo=0.0, hi=20.0),
+    ParamSpec("offset", 1.5, "Lowest point of the trajectory (µm)", lo=-20.0, hi=40.0),
+    ParamSpec("frequency", 100.0, "Frequency (Hz): fundamental (sine, triangle, multisine), chirp end, staircase level rate",
+              lo=0.0, hi=12500.0, lo_open=True, extra=" (must be below the Nyquist frequency)"),
+    ParamSpec("steps", 5, "Staircase levels", lo=1, hi=1000, integer=True),
+    ParamSpec("step_time_s", 1e-3, "Time of the step (s)", lo=0.0, hi=1e6),
+    ParamSpec("chirp_start_hz", 1.0, "Chirp start frequency (Hz)", lo=0.0, hi=12500.0, lo_open=True),
+    ParamSpec("chirp_duration_s", 1.0, "Chirp sweep duration (s)", lo=0.0, hi=1e6, lo_open=True),
+    ParamSpec("harmonics", 5, "Multisine harmonics", lo=1, hi=1000, integer=True),
+]
+
+FEEDFORWARD = _common() + [
+    ParamSpec("model", "model_seed000_nominal.yaml", "Compensator model file (G_VA, G_PEA, direct-inverse MPI)",
+              read_only=True),
+    ParamSpec("lead", True, "Lead compensation (Eqs. 10-13, 15) on or off"),
+    ParamSpec("lead_include_zoh", True, "Add T/2 to the Eq. 11 shift for the DAC's zero-order hold"),
+    ParamSpec("trajectory_shape", "sine", "Shape being tracked (sets the lead method); follows /trajectory",
+              choices=SHAPES),
+    ParamSpec("trajectory_frequency", 100.0, "Frequency being tracked (Hz), omega of Eq. 10; follows /trajectory",
+              lo=0.0, hi=12500.0, lo_open=True),
+    ParamSpec("trajectory_node", "trajectory", "Node whose shape/frequency parameter events the lead follows"),
+]
+
+FEEDBACK = _common() + [
+    ParamSpec("mode", "FF+PID+UKF", "Controller mode", choices=MODES),
+    ParamSpec("kp", 0.8, "Proportional gain (V/µm), seed 000 §4", lo=0.0, hi=100.0),
+    ParamSpec("ki", 500.0, "Integral gain (V/(µm s)), seed 000 §4; the UKF's initial state", lo=0.0, hi=1e6),
+    ParamSpec("kd", 0.0, "Derivative gain (V s/µm), zero in seed 000", lo=0.0, hi=1.0),
+    ParamSpec("ukf_sigma", 1e-3, "UKF sigma (Eq. 17)", lo=1e-4, hi=1.0),
+    ParamSpec("ukf_vartheta", 2.0, "UKF vartheta (Eq. 17)", lo=0.0, hi=10.0),
+    ParamSpec("ukf_kappa", 2.0, "UKF kappa (kappa + n = 3)", lo=0.0, hi=10.0),
+    ParamSpec("ukf_q", 1.0e-2, "UKF process noise variance of Ki per sample", lo=0.0, hi=1e12),
+    ParamSpec("ukf_r", 1.0e-4, "UKF measurement noise variance R (V^2)", lo=0.0, hi=1e6, lo_open=True),
+    ParamSpec("ukf_p0", 100.0, "UKF initial variance of Ki", lo=0.0, hi=1e12, lo_open=True),
+    ParamSpec("ki_min", 100.0, "Lower bound of the tuned integral gain", lo=0.0, hi=1e6),
+    ParamSpec("ki_max", 2000.0, "Upper bound of the tuned integral gain", lo=0.0, hi=1e6),
+    ParamSpec("model", "model_seed000_nominal.yaml", "Model file whose limits and amplifier gain bound u", read_only=True),
+    ParamSpec("amplifier_input_limits_v", [0.0, 10.0], "Amplifier input range (V), enforced on /piezo/u (from the model file)",
+              read_only=True),
+    ParamSpec("pea_voltage_limits_v", [0.0, 150.0], "PEA voltage range (V), enforced on /piezo/u via the amplifier gain",
+              read_only=True),
+    ParamSpec("stale_periods", 10, "clock: wall — hold the command after this many periods without a measurement",
+              lo=1, hi=100000, integer=True),
+]
+
+PLANT = _common() + [
+    ParamSpec("model", "stage_seed000.yaml", "Simulated stage model file (preset name or path)", read_only=True),
+    ParamSpec("seed", -1, "Noise seed (-1: the model file's seed)", lo=-1, hi=2**31 - 1, integer=True, read_only=True),
+    ParamSpec("temperature_c", 25.0, "Stage temperature (°C); 25 °C is the identification temperature",
+              lo=-25.0, hi=85.0, read_only=True, extra=" (PZS001 operating range -25..85 °C)"),
+    ParamSpec("max_samples", 0, "Stop after this many samples (0: run until stopped)", lo=0, hi=2**62, integer=True),
+    ParamSpec("watchdog_s", 2.0, "Steady-clock watchdog: report a stalled lock-step graph after this many seconds",
+              lo=0.1, hi=3600.0),
+    ParamSpec("recorders", 0, "Lock-step start: number of recorders that must be listening before sample 0",
+              lo=0, hi=10, integer=True, read_only=True),
+    ParamSpec("listeners", 0, "Lock-step start: extra subscribers of /piezo/displacement to wait for (e.g. a monitor)",
+              lo=0, hi=10, integer=True, read_only=True),
+]
+
+RECORDER = _common() + [
+    ParamSpec("bag_dir", "runs/bag", "Output bag directory (rosbag2 layout, MCAP)", read_only=True),
+    ParamSpec("overwrite", False, "Replace an existing bag directory", read_only=True),
+]
+
+NODE_PARAMS = {"trajectory": TRAJECTORY, "feedforward": FEEDFORWARD, "feedback": FEEDBACK,
+               "plant": PLANT, "recorder": RECORDER}
+
+
+def spec_map(node: str) -> dict[str, ParamSpec]:
+    return {p.name: p for p in NODE_PARAMS[node]}
+
+
+def defaults(node: str) -> dict:
+    return {p.name: p.default for p in NODE_PARAMS[node]}

@@ -1,0 +1,118 @@
+"""feedback: (/piezo/reference, /piezo/u_ff, /piezo/displacement) -> /piezo/u (V) and diagnostics.
+
+Publishes /piezo/u (the amplifier command, always inside the voltage limits), /piezo/u_fb (V),
+/piezo/error (µm), /piezo/integral_gain (V/(µm s)) and /piezo/mode (0 FF, 1 FB, 2 FF+PID, 3 FF+PID+UKF,
+one per sample, so a bag shows exactly at which sample a switch took effect).
+
+clock: sim — sample k is computed when the k-th message of all three inputs has arrived.
+clock: wall — a fixed-rate timer with the latest values; no new measurement for ``stale_periods``
+periods holds the command and reports it.
+"""
+from __future__ import annotations
+
+from collections import deque
+
+from piezo_control.core.cores import feedback_limits, gains_of, make_feedback
+from piezo_control.core.feedback import MODE_CODES
+from piezo_control.ros.nodes.base import PiezoNode, f64_value, run_node
+
+RUNTIME = ("mode", "kp", "ki", "kd")
+
+
+class FeedbackNode(PiezoNode):
+    NODE = "feedback"
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.core = make_feedback(self.core_params)
+        lim = self.core.limits
+        self.get_logger().info(f"command limits u in [{self.core.u_min:g}, {self.core.u_max:g}] V "
+                               f"(amplifier input {list(lim.amplifier_input_v)} V, PEA {list(lim.pea_v)} V "
+                               f"/ amplifier gain {lim.amplifier_gain:.4g})")
+        self.pub_u = self.pub("/piezo/u")
+        self.pub_ufb = self.pub("/piezo/u_fb")
+        self.pub_e = self.pub("/piezo/error")
+        self.pub_ki = self.pub("/piezo/integral_gain")
+        self.pub_mode = self.pub("/piezo/mode")
+        self._nonfinite_seen = 0
+        if self.clock_mode == "sim":
+            self.q_ref, self.q_uff, self.q_d = deque(), deque(), deque()
+            self.sub("/piezo/reference", lambda raw: self._push(self.q_ref, raw))
+            self.sub("/piezo/u_ff", lambda raw: self._push(self.q_uff, raw))
+            self.sub("/piezo/displacement", lambda raw: self._push(self.q_d, raw))
+        else:
+            self.latest = {"r": None, "uff": 0.0, "d": None}
+            self.age = 0
+            self.stale_count = 0
+            self.sub("/piezo/reference", lambda raw: self.latest.__setitem__("r", f64_value(raw)))
+            self.sub("/piezo/u_ff", lambda raw: self.latest.__setitem__("uff", f64_value(raw)))
+            self.sub("/piezo/displacement", self._on_d_latest)
+            self.start_wall_timer(self.on_timer)
+        self._started = True
+
+    def default_for(self, spec, declared):
+        # the voltage limits are read-only parameters whose defaults come from the model file
+        if spec.name in ("amplifier_input_limits_v", "pea_voltage_limits_v"):
+            _, lim = feedback_limits({"model": declared["model"]})
+            return [float(v) for v in lim["amplifier_input_v" if spec.name.startswith("amp") else "pea_v"]]
+        return spec.default
+
+    def apply_params(self, changes):
+        bad = sorted(set(changes) - set(RUNTIME))
+        if bad:
+            raise ValueError(f"{', '.join(bad)} cannot change at run time")
+        p = dict(self.p, **changes)
+        if {"kp", "ki", "kd"} & set(changes):
+            gains_of(p).validate()
+        if "mode" in changes:
+            self.core.set_mode(p["mode"])      # takes effect at the next sample
+        if {"kp", "ki", "kd"} & set(changes):
+            self.core.set_gains(gains_of(p))
+
+    # --- sim: lock-step ---------------------------------------------------------------------
+    def _push(self, q, raw):
+        q.append(f64_value(raw))
+        if self.q_ref and self.q_uff and self.q_d:
+            self._compute(self.q_ref.popleft(), self.q_uff.popleft(), self.q_d.popleft())
+
+    def _compute(self, r, uff, d):
+        u, u_fb, e, ki = self.core.step(r, uff, d)
+        if self.core.nonfinite_count != self._nonfinite_seen:
+            self._nonfinite_seen = self.core.nonfinite_count
+            self.warn_throttled("nan", f"non-finite input held the last command ({self._nonfinite_seen} so far)")
+        self.pub_u.send(u)
+        self.pub_ufb.send(u_fb)
+        self.pub_e.send(e)
+        self.pub_ki.send(ki)
+        self.pub_mode.send(MODE_CODES[self.core.mode])
+
+    # --- wall: latest value ---------------------------------------------------------------------
+    def _on_d_latest(self, raw):
+        self.latest["d"] = f64_value(raw)
+        self.age = 0
+
+    def on_timer(self):
+        self.age += 1
+        r, uff, d = self.latest["r"], self.latest["uff"], self.latest["d"]
+        if r is None or d is None:
+            return
+        if self.age > self.p["stale_periods"]:
+            self.stale_count += 1
+            self.warn_throttled("stale", f"no measurement for {self.age} periods: holding u = {self.core.u:.4g} V")
+            self.pub_u.send(self.core.u)
+            return
+        self._compute(r, uff, d)
+
+    def shutdown(self):
+        super().shutdown()
+        c = self.core
+        if c.nonfinite_count or c.saturated_count:
+            self.get_logger().info(f"{c.nonfinite_count} non-finite inputs held, {c.saturated_count} commands clamped")
+
+
+def main(args=None):
+    return run_node(FeedbackNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

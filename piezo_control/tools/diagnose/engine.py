@@ -1,0 +1,882 @@
+"""The diagnosis: where the simulation and a recording differ, which physics is missing, and its fit.
+
+Procedure (each step's statistics in piezo_control.tools.diagnose.stats):
+
+1. Replay the recorded input through the nominal model (``Chain``, the plant's own blocks, no noise),
+   residual r = d - d_sim (output offset a nuisance parameter).  Noise floor from the residual's
+   spectrum above 0.3 fs.
+2. Global test, "anything missing?": Ljung–Box whiteness of r and the cross-correlation of r with the
+   input, both prewhitened by the input's AR model (valid for coloured inputs); Bonferroni over the two.
+   Not rejected at ``alpha``: verdict "consistent", nothing else is fitted.
+3. Localisation: time windows, frequency bands and operating ranges (nominal displacement level x
+   direction) where r exceeds the noise (chi-square bounds, Bonferroni over windows/bins).
+4. The record is split: the first part is fitted, the rest is held out (with the benchmark's records,
+   a different excitation).  M0 = the nominal with its own parameters refitted (gain, hysteresis width,
+   cubic coefficient; scipy least_squares).
+5. Greedy forward selection over the catalog: each candidate effect is fitted as a nested extension of
+   the current model (its parameters and the nominal's, bounded least_squares from initial guesses read
+   off the residual).  Accepted when (a) the nested F-test, Holm–Bonferroni-corrected over the round's
+   candidates, rejects at alpha, (b) BIC falls, (c) the held-out error falls significantly: the
+   held-out likelihood ratio N_eff ln(RSS0/RSS1) (no parameter is fitted there) exceeds the chi2_k
+   (1 - alpha) quantile, and (d) the parameters are physically plausible (not on a bound, within the
+   catalog's ranges).  The best accepted candidate (lowest held-out error) is added; accepted
+   candidates that the best does not beat on held-out data (likelihood ratio below chi2_1(1 - alpha))
+   are reported as ambiguous with it.  Up to ``max_effects`` rounds.
+6. Parameter error: the final model with the nominal parameters free against the same with them fixed
+   (effects refitted): significant and held-out-better -> ``parameter_error`` with the refitted values.
+7. Unexplained: the structured residual that remains on held-out data, its whiteness.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import signal
+from scipy.optimize import least_squares
+
+from piezo_control.core.blocks import build_block
+from piezo_control.core.blocks.effects import EFFECT_NAMES, EFFECT_STAGE
+
+from piezo_control.tools.diagnose import stats as S
+from piezo_control.tools.diagnose.chain import Chain
+
+
+class DiagnoseError(ValueError):
+    """A recording or model the diagnosis cannot use; the message is one line."""
+
+
+@dataclass
+class Options:
+    alpha: float = 0.01
+    max_effects: int = 3
+    heldout_fraction: float = 0.5
+    skip_s: float | None = None          # None: automatic (only when the record does not start at rest)
+    effects: tuple = EFFECT_NAMES
+    z_heldout: float = 2.0
+    z_ambiguous: float = 2.0
+    slow_fit_samples: int = 40000        # fit window of the per-sample-loop candidates
+    max_nfev: int = 40
+    min_samples: int = 400
+
+
+@dataclass
+class Param:
+    name: str
+    unit: str
+    x0: float
+    lo: float
+    hi: float
+    log: bool = False
+    scale: float = 1.0
+
+    def to_z(self, v):
+        return math.log10(v) if self.log else v / self.scale
+
+    def from_z(self, z):
+        return 10.0**z if self.log else z * self.scale
+
+    def zbounds(self):
+        return (self.to_z(self.lo), self.to_z(self.hi))
+
+
+@dataclass
+class Variant:
+    effect: str
+    params: list
+    build: callable          # values -> block spec
+    plausible: callable = None
+    label: str = ""
+    slow: bool = False
+    fixed: dict = field(default_factory=dict)
+
+    @property
+    def k(self):
+        return len(self.params)
+
+
+@dataclass
+class Fit:
+    theta: tuple
+    effects: list              # block specs
+    k: int                     # free parameters besides the offset
+    e_fit: np.ndarray
+    e_ho: np.ndarray
+    d_sim: np.ndarray
+    offset: float
+    variant: Variant | None = None
+    values: list | None = None
+
+    @property
+    def rss_fit(self):
+        return float(np.sum(self.e_fit**2))
+
+    @property
+    def rss_ho(self):
+        return float(np.sum(self.e_ho**2))
+
+    @property
+    def rmse_ho(self):
+        return float(np.sqrt(np.mean(self.e_ho**2)))
+
+
+THETA_BOUNDS = ((0.7, 1.3), (0.5, 1.5), (-1.0, 3.0))
+
+
+class State:
+    """A model (nominal factors theta, effect blocks) with its simulation y and the Jacobian J of the
+    nominal factors and the offset; residuals are profiled over J on the fitted rows."""
+
+    def __init__(self, dg, theta, effects, y, J):
+        self.dg, self.theta, self.effects, self.y, self.J = dg, theta, effects, y, J
+        self._proj = {}
+        f = dg.fit_idx
+        self.Q, self.R = np.linalg.qr(J[f])
+
+    def projector(self, sl):
+        key = (sl.start, sl.stop)
+        if key not in self._proj:
+            Q, _ = np.linalg.qr(self.J[sl])
+            self._proj[key] = Q
+        Q = self._proj[key]
+        return lambda e: e - Q @ (Q.T @ e)
+
+    def coef(self, e_full):
+        f = self.dg.fit_idx
+        return np.linalg.solve(self.R, self.Q.T @ e_full[f]) if self.R.shape[0] == self.R.shape[1] else \
+            np.linalg.lstsq(self.J[f], e_full[f], rcond=None)[0]
+
+    def fit_of(self, y, effects, variant=None, values=None) -> "Fit":
+        dg = self.dg
+        e = dg.d - y
+        c = self.coef(e)
+        e_lin = e - self.J @ c
+        th = tuple(float(t + dc) for t, dc in zip(self.theta, c[1:])) if self.J.shape[1] > 1 else self.theta
+        k = (self.J.shape[1] - 1) + (variant.k if variant is not None else 0)
+        return Fit(th, list(effects), k, e_lin[dg.fit_idx], dg.ho_rows(e_lin), y + (self.J[:, 1:] @ c[1:] if self.J.shape[1] > 1 else 0),
+                   float(c[0]), variant, values)
+
+    def base_fit(self) -> "Fit":
+        return self.fit_of(self.y, self.effects)
+
+
+class Diagnosis:
+    def __init__(self, record, model: dict, opts: Options | None = None, heldout=None):
+        self.opts = opts or Options()
+        self.rec = record
+        self.heldout_rec = heldout
+        self.model = model
+        self.fs = float(record.fs)
+        try:
+            self.chain = Chain(model, self.fs)
+        except Exception as exc:      # a block that cannot run at this rate
+            raise DiagnoseError(f"the model cannot run at the record's sample rate {self.fs:g} Hz ({exc})") from None
+        self.u = np.asarray(record.u, dtype=float)
+        self.d = np.asarray(record.d, dtype=float)
+        n = len(self.u)
+        if n < self.opts.min_samples:
+            raise DiagnoseError(f"{record.source}: {n} samples; the diagnosis needs at least {self.opts.min_samples} "
+                                f"(a fitted and a held-out part)")
+        self._check_moves(self.u, f"{record.source}: the input")
+        self.k0 = self._skip()
+        if n - self.k0 < self.opts.min_samples:
+            raise DiagnoseError(f"{record.source}: only {n - self.k0} samples after the warm-up; need {self.opts.min_samples}")
+        self.junction = 0
+        # the input pieces each simulated from the model's initial state: the record, and a held-out file
+        # (the same array objects every call: the chain caches the lead filter's output per array)
+        self._u_pieces = (self.u,)
+        if heldout is None:
+            m = self.k0 + int(round((1 - self.opts.heldout_fraction) * (n - self.k0)))
+            valid = np.ones(n - m, dtype=bool)
+        else:
+            m, n, valid = self._append_heldout(heldout)
+        self.fit_idx = slice(self.k0, m)
+        self.ho_idx = slice(m, n)
+        self.ho_valid = valid
+        self.n = n
+        self.timing = {}
+
+    def _append_heldout(self, rec):
+        """A second recording as the held-out data: the whole first record is fitted; the second follows
+        it after a junction (a 50 ms ramp from the last input to its first), and its rows count only after
+        its own warm-up.  Its sensor offset is its own (a re-zeroed sensor), removed from every model's
+        held-out residual alike."""
+        fs = self.fs
+        if abs(float(rec.fs) - fs) > 0.01 * fs:
+            raise DiagnoseError(f"{rec.source}: sampled at {rec.fs:g} Hz, the recording at {fs:g} Hz: the held-out "
+                                "file must have the same rate")
+        u2 = np.asarray(rec.u, dtype=float)
+        d2 = np.asarray(rec.d, dtype=float)
+        self._check_moves(u2, f"{rec.source}: the held-out input")
+        m = len(self.u)
+        nj = max(20, int(round(0.05 * fs)))
+        uj = np.linspace(self.u[-1], u2[0], nj + 2)[1:-1]
+        dj = np.linspace(self.d[-1], d2[0], nj + 2)[1:-1]          # never compared (masked)
+        k2 = self._skip_of(u2)
+        valid = np.concatenate([np.zeros(nj + k2, dtype=bool), np.ones(len(u2) - k2, dtype=bool)])
+        if int(valid.sum()) < self.opts.min_samples // 2:
+            raise DiagnoseError(f"{rec.source}: only {int(valid.sum())} held-out samples after its warm-up; "
+                                f"need {self.opts.min_samples // 2}")
+        self._u_pieces = (self.u, u2)
+        self.u = np.concatenate([self.u, uj, u2])
+        self.d = np.concatenate([self.d, dj, d2])
+        self.junction = nj
+        self.k0_heldout = k2
+        return m, len(self.u), valid
+
+    def _check_moves(self, u, what):
+        p = self.chain.plant
+        if np.ptp(np.clip(u, p.u_min, p.u_max)) <= 1e-9 * max(1.0, float(np.max(np.abs(u)))):
+            raise DiagnoseError(f"{what} never moves within the model's input range "
+                                f"({p.u_min:g}..{p.u_max:g} V): nothing to compare")
+
+    def _aligned(self, d_model) -> np.ndarray:
+        """A model output for the figures: on a held-out file, shifted by that file's own offset."""
+        if self.heldout_rec is None:
+            return d_model
+        out = d_model.copy()
+        e = (self.d - d_model)[self.ho_idx][self.ho_valid]
+        out[self.ho_idx] += e.mean()
+        return out
+
+    def ho_rows(self, e_full) -> np.ndarray:
+        """The held-out residual: the held-out rows that count, less their own offset for a held-out file."""
+        e = e_full[self.ho_idx][self.ho_valid]
+        return e - e.mean() if self.heldout_rec is not None and e.size else e
+
+    def heldout_padded(self, e_ho) -> np.ndarray:
+        """A held-out residual back on every held-out row (zeros where the rows do not count)."""
+        out = np.zeros(self.ho_idx.stop - self.ho_idx.start)
+        out[self.ho_valid] = e_ho
+        return out
+
+    def _skip(self) -> int:
+        o = self.opts
+        if o.skip_s is not None:
+            if not (math.isfinite(o.skip_s) and o.skip_s >= 0):
+                raise DiagnoseError(f"--skip must be a time in seconds >= 0 (got {o.skip_s})")
+            if o.skip_s * self.fs >= len(self.u):
+                raise DiagnoseError(f"{self.rec.source}: --skip {o.skip_s:g} s is past the end of the "
+                                    f"{len(self.u) / self.fs:.4g} s record")
+            return int(round(o.skip_s * self.fs))
+        return self._skip_of(self.u)
+
+    def _skip_of(self, u) -> int:
+        span = float(np.ptp(u))
+        if abs(u[0] - 0.0) <= 0.05 * span or abs(u[0] - self.chain.plant.u_min) <= 0.05 * span:
+            return 0       # starts at rest: the model's initial state is right
+        # unknown initial hysteresis state: skip until the input has come near both ends of its range
+        # (at most 10 % of the record)
+        hi = np.nonzero(u >= u.max() - 0.1 * span)[0]
+        lo = np.nonzero(u <= u.min() + 0.1 * span)[0]
+        return int(min(max(hi[0], lo[0]), 0.1 * len(u)))
+
+    # --- fitting ------------------------------------------------------------------------------------
+    # The nominal factors (gain, width, cubic) and the output offset are free in every model compared.
+    # They enter almost linearly, so around the current model they are profiled out by a projection:
+    # J = [1, dy/dgain, dy/dwidth, dy/dcubic] (finite differences of the current model, full length),
+    # and every residual is taken orthogonal to J on the fitted rows (variable projection; the held-out
+    # rows get the same coefficients).  A candidate's least_squares then runs over its own parameters only.
+
+    def _H_for(self, effects):
+        veff = [e for e in effects if EFFECT_STAGE.get(e["type"]) == "voltage"]
+        key = repr(veff)
+        if key not in self._Hcache:
+            if len(self._Hcache) > 4:
+                self._Hcache.clear()
+            self._Hcache[key] = tuple(self.chain.base_operators(u, veff) for u in self._u_pieces)
+        return self._Hcache[key]
+
+    def _sim(self, theta, effects, n=None, voltage_changes=False, chain=None):
+        """The model's output for the input; a held-out file is simulated from rest, as its own run (the
+        junction rows, never compared, are interpolated)."""
+        chain = chain or self.chain
+        Hs = None if (voltage_changes or chain is not self.chain) else self._H_for(effects)
+        pieces = self._u_pieces
+        if len(pieces) == 1:
+            return chain.simulate(self.u, theta, effects, n=n, H=Hs[0] if Hs else None)
+        u1, u2 = pieces
+        if n is not None and n <= len(u1):
+            return chain.simulate(u1, theta, effects, n=n, H=Hs[0] if Hs else None)
+        y1 = chain.simulate(u1, theta, effects, H=Hs[0] if Hs else None)
+        y2 = chain.simulate(u2, theta, effects, H=Hs[1] if Hs else None)
+        yj = np.linspace(y1[-1], y2[0], self.junction + 2)[1:-1]
+        y = np.concatenate([y1, yj, y2])
+        return y if n is None else y[:n]
+
+    def state(self, theta, effects, free_theta=True):
+        y = self._sim(theta, effects)
+        cols = [np.ones(self.n)]
+        if free_theta and self.chain.mpi is not None:
+            for i, h in enumerate((1e-3, 1e-3, 1e-2)):
+                th = list(theta)
+                th[i] += h
+                cols.append((self._sim(tuple(th), effects) - y) / h)
+        J = np.column_stack(cols)
+        return State(self, tuple(theta), list(effects), y, J)
+
+    def _lsq(self, fun, z0, bounds, max_nfev=None):
+        lo, hi = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
+        z0 = np.clip(np.asarray(z0, dtype=float), lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo))
+        try:
+            res = least_squares(fun, z0, bounds=(lo, hi), method="trf", x_scale=1.0, diff_step=1e-3,
+                                max_nfev=max_nfev or self.opts.max_nfev)
+            return res.x
+        except Exception:
+            return z0
+
+    def fit_m0(self) -> "State":
+        """The nominal with its own parameters refitted: Gauss-Newton on the projection (3 steps)."""
+        return self.refine_theta((1.0, 1.0, 1.0), [])
+
+    def refine_theta(self, theta, effects, steps=3) -> "State":
+        """Gauss-Newton on the nominal factors with the effects fixed; returns the state at the best theta."""
+        st = self.state(theta, effects)
+        best = st
+        best_rss = float(np.sum(best.base_fit().e_fit ** 2))
+        for _ in range(steps):
+            c = st.coef(self.d - st.y)
+            th = tuple(float(np.clip(t + dc, lo, hi)) for t, dc, (lo, hi) in zip(st.theta, c[1:], THETA_BOUNDS))
+            if max(abs(a - b) for a, b in zip(th, st.theta)) < 1e-7:
+                break
+            st = self.state(th, effects)
+            rss = float(np.sum((self.d - st.y)[self.fit_idx] - np.mean((self.d - st.y)[self.fit_idx])) ** 2) if False else \
+                float(np.sum(((self.d - st.y)[self.fit_idx] - np.mean((self.d - st.y)[self.fit_idx])) ** 2))
+            if rss < best_rss * (1 + 1e-9):
+                best, best_rss = st, rss
+            else:
+                break
+        return best
+
+    def fit_variant(self, st: "State", variant: "Variant", vals0) -> Fit:
+        o = self.opts
+        a, b = self.fit_idx.start, self.fit_idx.stop
+        parts = variant.fixed.get("_parts", [variant])
+        voltage = any(EFFECT_STAGE.get(v.effect) == "voltage" for v in parts)
+        if any(v.slow for v in parts) or voltage:
+            b = min(b, a + o.slow_fit_samples)
+        proj = st.projector(slice(a, b))
+        pv = variant.params
+        z0 = [p.to_z(v) for p, v in zip(pv, vals0)]
+        bounds = [p.zbounds() for p in pv]
+        dd = self.d[a:b]
+        x_cache = None
+        if not voltage:
+            x_cache = st.theta
+
+        def fun(z):
+            vals = [p.from_z(zz) for p, zz in zip(pv, z)]
+            try:
+                ds = self._sim(st.theta, st.effects + _as_list(variant.build(vals)), n=b, voltage_changes=voltage)
+            except (ValueError, FloatingPointError):
+                return np.full(b - a, 1e3)
+            e = dd - ds[a:b]
+            if not np.all(np.isfinite(e)):
+                return np.full(b - a, 1e3)
+            return proj(e)
+
+        z = self._lsq(fun, z0, bounds)
+        vals = [p.from_z(zz) for p, zz in zip(pv, z)]
+        eff = st.effects + _as_list(variant.build(vals))
+        y = self._sim(st.theta, eff, voltage_changes=voltage)
+        return st.fit_of(y, eff, variant, vals)
+
+    # --- candidates ---------------------------------------------------------------------------------
+    def _features(self, base: Fit):
+        fs = self.fs
+        x = base.d_sim * self.chain.sign
+        sl = self.fit_idx
+        r = np.concatenate([base.e_fit, base.e_ho])
+        rf = base.e_fit
+        xd = np.gradient(x) * fs
+        xf = x[sl]
+        xdf = xd[sl]
+        tau0 = -float(np.dot(rf, xdf - xdf.mean()) * self.chain.sign) / max(float(np.dot(xdf - xdf.mean(), xdf - xdf.mean())), 1e-300)
+        tau0 = float(np.clip(tau0, 0.002 / fs, 0.02))
+        return {"x": x, "xf": xf, "tau0": tau0, "rf": rf, "r": r,
+                "span": float(np.ptp(xf)) or 1.0, "xmin": float(np.min(xf)), "xmax": float(np.max(xf)),
+                "Tf": (sl.stop - sl.start) / fs, "T": self.n / fs}
+
+    def variants(self, base: Fit, exclude=()) -> list:
+        fs = self.fs
+        F = self._features(base)
+        tau0, Tf, T = F["tau0"], F["Tf"], F["T"]
+        span = F["span"]
+        out = []
+        names = [e for e in self.opts.effects if e not in exclude]
+        fmax = 0.44 * fs
+        flag = 900.0 * fs         # lag-type filters may sit above Nyquist (their lag is what is seen)
+        fmin = max(0.5, 2.0 / Tf)
+
+        def ok_bounds(p, v, frac=0.01):
+            lo, hi = p.zbounds()
+            z = p.to_z(v)
+            return (z - lo) > frac * (hi - lo) and (hi - z) > frac * (hi - lo)
+
+        if "time_delay" in names:
+            p = Param("delay_s", "s", tau0, 1e-4 / fs, min(0.05, 0.2 * Tf), log=True)
+            out.append(Variant("time_delay", [p], lambda v: {"type": "time_delay", "delay_s": float(v[0])},
+                               lambda v, p=p: (ok_bounds(p, v[0]) and v[0] <= max(0.02, 10.0 / fs),
+                                               "delay at a bound or above max(20 ms, 10 samples)")))
+        if "sensor_lowpass" in names:
+            for order in (1, 2):
+                f0 = (1.0 if order == 1 else math.sqrt(2)) / (2 * math.pi * tau0)
+                p = Param("cutoff_hz", "Hz", float(np.clip(f0, fmin * 1.1, flag * 0.9)), fmin, flag, log=True)
+                out.append(Variant("sensor_lowpass", [p],
+                                   lambda v, order=order: {"type": "sensor_lowpass", "cutoff_hz": float(v[0]), "order": order},
+                                   lambda v, p=p: (ok_bounds(p, v[0]), "cutoff at a bound"), label=f"order {order}",
+                                   fixed={"order": order}))
+        if "amplifier_dynamics" in names:
+            f0 = 1.4 / (2 * math.pi * tau0)
+            p1 = Param("natural_freq_hz", "Hz", float(np.clip(f0, fmin * 1.1, flag * 0.9)), fmin, flag, log=True)
+            p2 = Param("damping", "-", 0.7, 0.2, 3.0)
+            out.append(Variant("amplifier_dynamics", [p1, p2],
+                               lambda v: {"type": "amplifier_dynamics", "natural_freq_hz": float(v[0]), "damping": float(v[1])},
+                               lambda v, p1=p1, p2=p2: (ok_bounds(p1, v[0]) and ok_bounds(p2, v[1]), "bandwidth or damping at a bound")))
+        # creep is the slow part of the response: below ~10 ms a first-order bank is a lag (it would stand in
+        # for a delay or a filter), which the stage's dynamics and the lag effects describe
+        tau_lo = max(0.01, 5.0 / fs, Tf / 2000)
+        if "creep" in names and Tf / 6 > 3 * tau_lo:
+            p_tau1 = Param("time_constant_1_s", "s", float(np.clip(Tf / 50, 2 * tau_lo, Tf / 12)), tau_lo, Tf / 6, log=True)
+            # a time constant beyond half the fitted span is not identifiable as creep (drift-like)
+            p_tau2 = Param("time_constant_2_s", "s", Tf / 5, Tf / 40, Tf / 2, log=True)
+            ps = [Param("gain_1", "-", 0.003, 0.0, 0.2, scale=0.01), p_tau1,
+                  Param("gain_2", "-", 0.003, 0.0, 0.2, scale=0.01), p_tau2]
+
+            def build_creep(v):
+                return {"type": "creep", "gains": [max(0.0, float(v[0])), max(0.0, float(v[2]))],
+                        "time_constants_s": [float(v[1]), float(v[3])]}
+
+            def creep_plausible(v, p=p_tau1, p2=p_tau2):
+                if not (0 < v[0] + v[2] <= 0.15 and max(v[0], v[2]) > 1e-5):
+                    return False, "creep gains zero or above 15 %"
+                if v[0] > 1e-5 and not ok_bounds(p, v[1]):
+                    return False, f"creep time constant at a bound ({p.lo * 1e3:.0f}-{p.hi * 1e3:.0f} ms): a lag, not creep"
+                if v[2] > 1e-5 and not ok_bounds(p2, v[3]):
+                    return False, (f"slow creep time constant at a bound ({p2.lo * 1e3:.0f}-{p2.hi * 1e3:.0f} ms): "
+                                   "longer than half the fitted span, a drift as much as creep")
+                return True, ""
+
+            out.append(Variant("creep", ps, build_creep, creep_plausible))
+        if "thermal_drift" in names:
+            ps = [Param("slope_um_per_s", "µm/s", 0.0, -1.0, 1.0, scale=1e-3),
+                  Param("warmup_um", "µm", 0.0, -20.0, 20.0, scale=1e-2),
+                  Param("warmup_time_constant_s", "s", T / 3, max(Tf / 20, 1e-3), 100 * T, log=True)]
+            out.append(Variant("thermal_drift", ps,
+                               lambda v: {"type": "thermal_drift", "slope_um_per_s": float(v[0]), "warmup_um": float(v[1]),
+                                          "warmup_time_constant_s": float(v[2])},
+                               lambda v: (abs(v[0]) < 0.99 and abs(v[1]) < 19.9, "drift at a bound")))
+        if "rate_dependent_hysteresis" in names:
+            pw = Param("weight", "-", 0.5, 0.01, 1.0)
+            # at a small rate coefficient the operator is a lag of w*beta (h = x - beta v while it slides): the
+            # bound reaches as low as the delay's, so that the lag family is compared on equal terms
+            pb = Param("rate_coeff_s", "s", min(2 * tau0, 0.02), 1e-4 / fs, 0.05, log=True)
+            out.append(Variant("rate_dependent_hysteresis", [pw, pb],
+                               lambda v: {"type": "rate_dependent_hysteresis", "weight": float(v[0]), "rate_coeff_s": float(v[1]),
+                                          "threshold_um": 0.0},
+                               lambda v, pb=pb: (ok_bounds(pb, v[1]) and v[0] > 0.011, "rate coefficient at a bound"),
+                               slow=True))
+        if "asymmetric_saturation" in names:
+            knee = 0.03 * span
+            xmin, xmax = F["xmin"], F["xmax"]
+            pu = Param("upper_um", "µm", xmax + 2 * knee, xmin + 0.5 * span, xmax + 0.3 * span)
+            pl = Param("lower_um", "µm", xmin - 2 * knee, xmin - 0.3 * span, xmin + 0.45 * span)
+            pk = Param("knee_um", "µm", knee, 0.005 * span, 0.2 * span, log=True)
+            out.append(Variant("asymmetric_saturation", [pu, pl, pk],
+                               lambda v: {"type": "asymmetric_saturation", "upper_um": float(v[0]),
+                                          "lower_um": float(v[1]), "knee_um": float(min(v[2], 0.5 * (v[0] - v[1])))},
+                               # a limit acts on the operating range while it is within a few knees of it
+                               # (at 8 knees the softplus bends the edge by 3e-4 knee): farther, it does nothing
+                               lambda v, xmin=xmin, xmax=xmax, pu=pu, pl=pl, pk=pk: (
+                                   ((v[0] < xmax + 8.0 * v[2] and ok_bounds(pu, v[0]))
+                                    or (v[1] > xmin - 8.0 * v[2] and ok_bounds(pl, v[1])))
+                                   and ok_bounds(pk, v[2]) and v[0] - v[1] > 0.5 * (xmax - xmin),
+                                   "limits outside the operating range, or at a bound"),
+                               fixed={"_xrange": (xmin, xmax)}))
+        if "electrostriction" in names:
+            p = Param("coeff_per_um", "1/µm", 0.0, -0.05, 0.05, scale=1e-4)
+            out.append(Variant("electrostriction", [p], lambda v: {"type": "electrostriction", "coeff_per_um": float(v[0])},
+                               lambda v: (abs(v[0]) < 0.049 and abs(v[0]) * max(abs(F["xmax"]), abs(F["xmin"])) < 0.1,
+                                          "more than 10 % of the stroke: implausibly large")))
+        if "resonance" in names:
+            for fr in self._resonance_guesses(F):
+                pf = Param("freq_hz", "Hz", fr, max(fmin, 5.0), fmax, log=True)
+                pz = Param("damping", "-", 0.03, 1e-3, 0.3, log=True)
+                pg = Param("gain", "-", 0.1, 1e-4, 1.0, log=True)
+                out.append(Variant("resonance", [pf, pz, pg],
+                                   lambda v: {"type": "resonance", "freq_hz": float(v[0]), "damping": float(v[1]), "gain": float(v[2])},
+                                   lambda v, pf=pf, pz=pz: (ok_bounds(pf, v[0]) and ok_bounds(pz, v[1]), "mode at a bound"),
+                                   label=f"start {fr:.0f} Hz"))
+        if "slew_rate_limit" in names:
+            V = self._voltage(base)
+            vmax = float(np.max(np.abs(np.diff(V)))) * fs
+            if vmax > 0:
+                p = Param("max_rate_v_per_s", "V/s", 0.7 * vmax, 0.02 * vmax, 1.05 * vmax, log=True)
+                out.append(Variant("slew_rate_limit", [p], lambda v: {"type": "slew_rate_limit", "max_rate_v_per_s": float(v[0])},
+                                   lambda v, vmax=vmax: (v[0] < 0.98 * vmax and v[0] > 0.021 * vmax, "limit never reached or at a bound"),
+                                   fixed={"input_max_rate_v_per_s": vmax}))
+        return out
+
+    def _voltage(self, base):
+        W = self.chain.voltage(self.u)
+        veff = [e for e in base.effects if EFFECT_STAGE.get(e["type"]) == "voltage"]
+        return self.chain._run_specs(self.chain.pre + veff, W, self.fs)
+
+    def _resonance_guesses(self, F):
+        """Starting frequencies: a log grid scanned with the mode's gain fitted linearly (r ~ g (M(x) - x))."""
+        from piezo_control.core.blocks.effects import _tustin_second_order
+        fs = self.fs
+        r = F["rf"]
+        x = F["x"]
+        sl = self.fit_idx
+        lo = max(5.0, 4.0 / F["Tf"])
+        freqs = np.geomspace(lo, 0.43 * fs, 36)
+        scores = []
+        for fr in freqs:
+            sos = _tustin_second_order(fr, 0.03, fs)
+            m = signal.sosfilt(sos, x)[sl] - x[sl]
+            m = m - m.mean()
+            den = float(np.dot(m, m))
+            scores.append(float(np.dot(m, r)) ** 2 / den if den > 0 else 0.0)
+        order = np.argsort(scores)[::-1]
+        out = []
+        for i in order:
+            if all(abs(math.log(freqs[i] / g)) > 0.25 for g in out):
+                out.append(float(freqs[i]))
+            if len(out) >= 2:
+                break
+        return out or [fs / 10]
+
+    def _initial_values(self, var: Variant, st: "State"):
+        """A few cheap evaluations to start from the best of a small grid (1-D, for the main parameter)."""
+        p0 = [p.x0 for p in var.params]
+        grid = []
+        if var.effect in ("slew_rate_limit",):
+            vmax = var.fixed["input_max_rate_v_per_s"]
+            grid = [[q * vmax] for q in (0.15, 0.3, 0.5, 0.7, 0.9)]
+        elif var.effect == "asymmetric_saturation":
+            xmin, xmax = var.fixed["_xrange"]
+            sp = xmax - xmin
+            k0 = var.params[2].x0
+            grid = [[xmax - a * sp, xmin + b * sp, k0] for a in (-0.06, 0.05, 0.15) for b in (-0.06, 0.05, 0.15)]
+        elif var.effect in ("time_delay", "sensor_lowpass", "amplifier_dynamics"):
+            grid = [[var.params[0].x0 * q] + p0[1:] for q in (0.5, 1.0, 2.0)]
+        elif var.effect == "rate_dependent_hysteresis":
+            tau = var.params[1].x0 / 2                    # the lag read off the residual
+            grid = [[w, tau / w] for w in (0.2, 0.6, 1.0)]
+        if not grid:
+            return p0
+        best, bv = None, math.inf
+        a, b = self.fit_idx.start, self.fit_idx.stop
+        voltage = EFFECT_STAGE[var.effect] == "voltage"
+        if var.slow or voltage:
+            b = min(b, a + self.opts.slow_fit_samples)
+        proj = st.projector(slice(a, b))
+        for vals in grid:
+            vals = [float(np.clip(v, p.lo * (1 + 1e-6) if p.lo > 0 else p.lo + 1e-9, p.hi * (1 - 1e-6))) for v, p in zip(vals, var.params)]
+            try:
+                ds = self._sim(st.theta, st.effects + [var.build(vals)], n=b, voltage_changes=voltage)
+            except ValueError:
+                continue
+            e = proj(self.d[a:b] - ds[a:b])
+            v = float(np.mean(e**2))
+            if v < bv:
+                best, bv = vals, v
+        return best or p0
+
+    # --- the whole procedure ------------------------------------------------------------------------
+    def run(self) -> dict:
+        t_start = time.perf_counter()
+        o = self.opts
+        self._Hcache = {}
+        fs = self.fs
+        nominal_st = self.state((1.0, 1.0, 1.0), [], free_theta=False)
+        nominal = nominal_st.base_fit()
+        ev = slice(self.k0, self.n)
+        r_nom = np.concatenate([nominal.e_fit, self.heldout_padded(nominal.e_ho)])
+        sigma = S.noise_floor(r_nom, fs)
+        q, p_lb = S.ljung_box(r_nom, 20)
+        s_cc, p_cc = S.cross_correlation_test(self.u[ev], r_nom, 20, 10)
+        p_global = min(1.0, 2 * min(p_lb, p_cc))
+        t = np.arange(self.n) / fs
+        windows = S.flagged_windows(r_nom, t[ev], sigma, o.alpha)
+        bands, spec = S.flagged_bands(r_nom, fs, sigma, o.alpha)
+        ranges = S.flagged_ranges(r_nom, nominal.d_sim[ev] * self.chain.sign, sigma, o.alpha)
+        self.timing["nominal_and_tests_s"] = time.perf_counter() - t_start
+        rmse_nom = float(np.sqrt(np.mean(r_nom**2)))
+        mismatch = {
+            "noise_floor_um": sigma, "nominal_rmse_um": rmse_nom,
+            "nominal_rmse_fit_um": float(np.sqrt(np.mean(nominal.e_fit**2))), "nominal_rmse_heldout_um": nominal.rmse_ho,
+            "global_test": {"ljung_box_q": q, "ljung_box_lags": 20, "ljung_box_p": p_lb, "cross_correlation_s": s_cc,
+                            "cross_correlation_lags": 21, "cross_correlation_p": p_cc, "p_value": p_global,
+                            "alpha": o.alpha, "rejected": bool(p_global < o.alpha)},
+            "time_windows": windows, "frequency_bands": bands, "operating_ranges": ranges,
+        }
+        self.arrays = {"t": t, "ev": ev, "fit": self.fit_idx, "ho": self.ho_idx, "d": self.d,
+                       "d_nom": self._aligned(nominal.d_sim + nominal.offset),
+                       "r_nom": np.concatenate([np.zeros(self.k0), r_nom]), "spec": spec, "sigma": sigma}
+        report = {"verdict": "mismatch" if p_global < o.alpha else "consistent", "mismatch": mismatch,
+                  "findings": [], "ambiguous": [], "parameter_error": {"detected": False}, "unexplained": None,
+                  "segments": {"fit_s": [self.fit_idx.start / fs, self.fit_idx.stop / fs],
+                               "heldout_s": [self.ho_idx.start / fs, self.ho_idx.stop / fs], "skipped_s": self.k0 / fs,
+                               **({"heldout_file": str(self.heldout_rec.source),
+                                   "heldout_file_s": [0.0, (self.ho_idx.stop - self.ho_idx.start - self.junction) / fs],
+                                   "heldout_file_skipped_s": self.k0_heldout / fs,
+                                   "junction_s": self.junction / fs} if self.heldout_rec is not None else {})},
+                  "candidates": []}
+        final = nominal
+        if p_global >= o.alpha:
+            report["unexplained"] = self._unexplained(nominal, nominal, sigma)
+            self.final = final
+            self.augmented = self.chain.augmented(self.model, None, [], "")
+            self.timing["total_s"] = time.perf_counter() - t_start
+            report["timing_s"] = self.timing
+            return report
+
+        # M0: the nominal's own parameters refitted
+        t0 = time.perf_counter()
+        st = self.fit_m0()
+        m0 = st.base_fit()
+        self.timing["refit_s"] = time.perf_counter() - t0
+        current = m0
+        accepted = []           # (Fit, stats dict)
+        rounds = []
+        for rnd in range(o.max_effects):
+            t0 = time.perf_counter()
+            cands = []
+            for var in self.variants(current, exclude=[a[1]["effect"] for a in accepted]):
+                v0 = self._initial_values(var, st)
+                fit = self.fit_variant(st, var, v0)
+                cands.append(fit)
+            # best variant per effect (by fit RSS)
+            best_per = {}
+            for f in cands:
+                e = f.variant.effect
+                if e not in best_per or f.rss_fit < best_per[e].rss_fit:
+                    best_per[e] = f
+            evals = []
+            for e, f in best_per.items():
+                evals.append(self._evidence(current, f, sigma))
+            if not evals:
+                break
+            adj = S.holm([x["p_value"] for x in evals])
+            for x, pa in zip(evals, adj):
+                x["p_holm"] = pa
+                x["accepted"] = bool(pa < o.alpha and x["delta_bic"] < 0 and x["heldout_lr"] >= x["heldout_lr_threshold"]
+                                     and x["heldout_rmse_after"] < x["heldout_rmse_before"] and x["plausible"])
+            rounds.append({"round": rnd + 1, "candidates": [_public(x) for x in evals], "time_s": time.perf_counter() - t0})
+            ok = [x for x in evals if x["accepted"]]
+            if not ok:
+                break
+            # polish the accepted ones: re-linearise the nominal factors at the candidate's own fit
+            for i, x in enumerate(ok):
+                f = x["_fit"]
+                for _ in range(3):
+                    f2 = self.fit_variant(self.state(f.theta, f.effects[:-1]), f.variant, f.values)
+                    if not f2.rss_fit < f.rss_fit:
+                        break
+                    gain = (f.rss_fit - f2.rss_fit) / f.rss_fit
+                    f = f2
+                    if gain < 0.01:
+                        break
+                if f is not x["_fit"]:
+                    x2 = self._evidence(current, f, sigma)
+                    x2["p_holm"], x2["accepted"] = x["p_holm"], x["accepted"]
+                    ok[i] = x2
+            ok.sort(key=lambda x: x["_fit"].rss_ho)
+            best = ok[0]
+            amb = []
+            for x in ok[1:]:
+                z = S.heldout_lr(x["_fit"].e_ho, best["_fit"].e_ho)
+                # not told apart: the held-out data do not prefer the best significantly, or the fitted data
+                # prefer the other one strongly (BIC lower by > 10) -- the two sources of evidence disagree
+                if z < S.chi2_threshold(o.alpha, 1) or x["delta_bic"] < best["delta_bic"] - 10.0:
+                    amb.append((x["effect"], z))
+            best["ambiguous_with"] = [a for a, _ in amb]
+            best["ambiguity_z"] = {a: z for a, z in amb}
+            best["round"] = rnd + 1
+            accepted.append((best["_fit"], best))
+            st = self.refine_theta(best["_fit"].theta, best["_fit"].effects)
+            current = st.base_fit()
+        if len(accepted) >= 2:
+            # a last joint refit of every accepted effect (the greedy rounds kept the earlier ones fixed)
+            t0 = time.perf_counter()
+            vs = [f.variant for f, _ in accepted]
+            vals = []
+            for f, _ in accepted:
+                vals += list(f.values)
+            joint = _joint(vs)
+            jf = self.fit_variant(self.state(current.theta, []), joint, vals)
+            if jf.rss_fit < current.rss_fit:
+                st = self.refine_theta(jf.theta, jf.effects)
+                current = st.base_fit()
+                k = 0
+                for (f, x), v in zip(accepted, vs):
+                    f.values = jf.values[k:k + v.k]
+                    k += v.k
+                    x["parameters"] = _params(f)
+            self.timing["joint_refit_s"] = time.perf_counter() - t0
+        self.timing["selection_s"] = sum(r["time_s"] for r in rounds)
+        report["candidates"] = rounds
+        # parameter error: the final model's nominal factors free vs fixed at 1
+        t0 = time.perf_counter()
+        pe = self._parameter_error(current, accepted, nominal, sigma)
+        self.timing["parameter_error_s"] = time.perf_counter() - t0
+        report["parameter_error"] = pe
+        final = current
+        theta_out = final.theta if pe["detected"] else None
+        if not pe["detected"] and accepted:
+            final = pe.pop("_fixed_fit", final) or final
+            theta_out = None
+        pe.pop("_fixed_fit", None)
+        findings = []
+        for fit, x in accepted:
+            findings.append(self._finding(fit, x, final))
+        # evidence ranking: by the likelihood-ratio evidence (delta BIC, most negative first)
+        findings.sort(key=lambda f: f["evidence"]["delta_bic"])
+        report["findings"] = findings
+        report["ambiguous"] = [[f["effect"]] + f["ambiguous_with"] for f in findings if f["ambiguous_with"]]
+        self.final = final
+        eff_out = final.effects
+        names = ", ".join(f["effect"] for f in findings) or "no effect"
+        note = (f"Augmented by piezo-diagnose from {self.rec.source}: {names}"
+                + (" and refitted nominal parameters" if pe["detected"] else "") + ".")
+        self.augmented = self.chain.augmented(self.model, theta_out, eff_out, note)
+        # the augmented model exactly as written, simulated (what the plant node will do)
+        exact = self._sim(None, [], chain=Chain(self.augmented, fs))
+        e = self.d - exact
+        off = float(np.mean(e[self.fit_idx]))
+        e = e - off
+        ex = Fit(final.theta, eff_out, final.k, e[self.fit_idx], self.ho_rows(e), exact, off)
+        report["final"] = {"fit_rmse_um": float(np.sqrt(np.mean(ex.e_fit**2))), "heldout_rmse_um": ex.rmse_ho,
+                           "heldout_rmse_nominal_um": nominal.rmse_ho, "output_offset_um": off,
+                           "effects": [e_["type"] for e_ in eff_out], "nominal_parameters_refitted": bool(theta_out)}
+        report["unexplained"] = self._unexplained(ex, nominal, sigma)
+        self.arrays["d_final"] = self._aligned(exact + off)
+        self.timing["total_s"] = time.perf_counter() - t_start
+        report["timing_s"] = self.timing
+        return report
+
+    def _evidence(self, base: Fit, f: Fit, sigma) -> dict:
+        k_extra = f.variant.k
+        e_big = f.e_fit
+        n_eff = S.effective_n(e_big)
+        k_total = 3 + 1 + sum(1 for _ in base.effects) + k_extra
+        F, p = S.nested_f_test(base.rss_fit, f.rss_fit, k_extra, n_eff, k_total)
+        daic, dbic = S.info_criteria(base.rss_fit, f.rss_fit, k_extra, n_eff)
+        z = S.paired_improvement(base.e_ho, f.e_ho)
+        g = S.heldout_lr(base.e_ho, f.e_ho)
+        ok, why = f.variant.plausible(f.values) if f.variant.plausible else (True, "")
+        return {"effect": f.variant.effect, "variant": f.variant.label, "f_statistic": F, "p_value": p,
+                "delta_aic": daic, "delta_bic": dbic, "n_eff": n_eff, "k": k_extra, "heldout_z": z, "heldout_lr": g,
+                "heldout_lr_threshold": S.chi2_threshold(self.opts.alpha, k_extra),
+                "fit_rmse_before": float(np.sqrt(np.mean(base.e_fit**2))), "fit_rmse_after": float(np.sqrt(np.mean(f.e_fit**2))),
+                "heldout_rmse_before": base.rmse_ho, "heldout_rmse_after": f.rmse_ho,
+                "plausible": bool(ok), "implausible_because": "" if ok else why,
+                "parameters": _params(f), "_fit": f}
+
+    def _parameter_error(self, current: Fit, accepted, nominal: Fit, sigma) -> dict:
+        o = self.opts
+        if accepted:
+            # the accepted effects refitted (jointly) with the nominal factors fixed at 1
+            vs = [f.variant for f, _ in accepted]
+            vals = [v for f, _ in accepted for v in f.values]
+            fst = self.state((1.0, 1.0, 1.0), [], free_theta=False)
+            fixed = self.fit_variant(fst, vs[0] if len(vs) == 1 else _joint(vs), vals)
+        else:
+            fixed = nominal
+        big = current
+        n_eff = S.effective_n(big.e_fit)
+        F, p = S.nested_f_test(fixed.rss_fit, big.rss_fit, 3, n_eff, 4 + big.k)
+        daic, dbic = S.info_criteria(fixed.rss_fit, big.rss_fit, 3, n_eff)
+        z = S.paired_improvement(fixed.e_ho, big.e_ho)
+        g = S.heldout_lr(fixed.e_ho, big.e_ho)
+        th = big.theta
+        plausible = 0.71 <= th[0] <= 1.29 and 0.51 <= th[1] <= 1.49 and -0.95 <= th[2] <= 2.95     # not on a bound
+        # material: the refit must remove at least 10 % of the structured held-out error
+        ms_f, ms_b = fixed.rmse_ho**2, big.rmse_ho**2
+        material = (ms_f - ms_b) >= 0.1 * max(ms_f - sigma**2, 0.0)
+        det = bool(p < o.alpha and dbic < 0 and g >= S.chi2_threshold(o.alpha, 3) and big.rmse_ho < fixed.rmse_ho and plausible and material)
+        out = {"detected": det, "f_statistic": F, "p_value": p, "delta_aic": daic, "delta_bic": dbic, "heldout_z": z, "heldout_lr": g,
+               "heldout_rmse_before": fixed.rmse_ho, "heldout_rmse_after": big.rmse_ho,
+               "parameters": {"gain_factor": {"value": th[0], "unit": "-"},
+                              "hysteresis_width_factor": {"value": th[1], "unit": "-"},
+                              "cubic_factor": {"value": th[2], "unit": "-"}},
+               "_fixed_fit": fixed if accepted else None}
+        return out
+
+    def _finding(self, fit: Fit, x: dict, final: Fit) -> dict:
+        from piezo_control.tools.diagnose.describe import describe
+        f = {"effect": x["effect"], "parameters": x["parameters"],
+             "evidence": {k: x[k] for k in ("f_statistic", "p_value", "p_holm", "delta_aic", "delta_bic", "n_eff", "k",
+                                             "heldout_lr", "heldout_lr_threshold", "heldout_z")},
+             "heldout_rmse_before": x["heldout_rmse_before"], "heldout_rmse_after": x["heldout_rmse_after"],
+             "fit_rmse_before": x["fit_rmse_before"], "fit_rmse_after": x["fit_rmse_after"],
+             "ambiguous_with": x.get("ambiguous_with", []), "round": x.get("round", 1), "variant": x["variant"]}
+        # the effect's parameters as they are in the final model (the last refit)
+        spec = next((e for e in final.effects if e["type"] == x["effect"]), None)
+        if spec is not None:
+            f["block"] = dict(spec)
+        f["summary"] = describe(x["effect"], f.get("block", {}), self)
+        return f
+
+    def _unexplained(self, final: Fit, nominal: Fit, sigma) -> dict:
+        e = final.e_ho
+        ms = float(np.mean(e**2))
+        ms0 = float(np.mean(nominal.e_ho**2))
+        struct = max(0.0, ms - sigma**2)
+        struct0 = max(0.0, ms0 - sigma**2)
+        q, p = S.ljung_box(e, 20) if len(e) > 40 else (0.0, 1.0)
+        # each finding was tested against the model before it (with the nominal parameters refitted); the
+        # augmented model as a whole must also beat the untouched nominal on held-out data, or the fitted
+        # and the held-out data disagree (other operating conditions) and the report says so
+        worse = bool(final is not nominal and ms > ms0)
+        return {"heldout_rmse_um": math.sqrt(ms), "heldout_rmse_nominal_um": math.sqrt(ms0), "noise_floor_um": sigma,
+                "structured_rms_um": math.sqrt(struct),
+                "structured_fraction_of_nominal": (struct / struct0) if struct0 > 0 else 0.0,
+                "ljung_box_p": p, "white": bool(p >= self.opts.alpha),
+                "augmented_worse_than_nominal_on_heldout": worse}
+
+
+def _params(f: Fit) -> dict:
+    out = {}
+    for p, v in zip(f.variant.params, f.values):
+        out[p.name] = {"value": float(v), "unit": p.unit}
+    for k, v in f.variant.fixed.items():
+        if k.startswith("_") or k == "input_max_rate_v_per_s":
+            continue
+        out[k] = {"value": v, "unit": {"order": "-", "time_constants_s": "s", "knee_um": "µm"}.get(k, ""), "fixed": True}
+    return out
+
+
+def _as_list(spec):
+    return list(spec) if isinstance(spec, list) else [spec]
+
+
+def _joint(variants) -> "Variant":
+    """One variant made of several (their parameters concatenated), for a joint refit."""
+    params = [p for v in variants for p in v.params]
+
+    def build(vals):
+        out, k = [], 0
+        for v in variants:
+            out.append(v.build(vals[k:k + v.k]))
+            k += v.k
+        return out
+
+    return Variant("+".join(v.effect for v in variants), params, build, None, fixed={"_parts": list(variants)},
+                   slow=any(v.slow for v in variants))
+
+
+def _public(x: dict) -> dict:
+    return {k: v for k, v in x.items() if not k.startswith("_")}
+
+
+def diagnose(record, model: dict, opts: Options | None = None, heldout=None):
+    """Run the whole diagnosis; returns (report dict, augmented model dict, Diagnosis object).
+
+    ``heldout``: a second recording held out whole (the first is then fitted whole)."""
+    dg = Diagnosis(record, model, opts, heldout)
+    rep = dg.run()
+    return rep, dg.augmented, dg

@@ -1,0 +1,106 @@
+"""piezo-identify DATA [DATA ...] --structure STRUCT --out MODEL.yaml [--time COL --input COL --output COL
+                  --sample-rate HZ]
+
+Identifies a plant model (seed 000 §2.4) from recordings and writes a ``piezo-model/1`` file that the
+``plant`` node, ``piezo-sim`` and the ``feedforward`` node load as they are.  DATA: a bag directory (or
+.mcap) from the recorder, a CSV with a header row (default columns t [s], u [V], d [µm], and U [V]
+when present), a headerless numeric table (.dat; columns by 1-based number), .npy (2-D) or .npz.
+The slow sine and the sweep may be two DATA or one after the other in one file.  STRUCT: ``mpi``,
+``amplifier+mpi`` or ``amplifier+mpi+pea`` (see piezo_control.tools.identification.pipeline).
+
+Errors (missing column, NaN, too few samples, non-uniform time, an input that does not excite the
+model, ...): one line ``piezo-identify: error: ...`` on stderr, exit code 1, and no model file
+(the outputs are checked first and written all or nothing, at the end); a bad argument is one
+such line too.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from piezo_control.tools.cli_util import ArgumentParser, finite, positive, positive_int
+from piezo_control.core.modelfile import ModelFileError, dump_model
+from piezo_control.tools.outputs import check_output_files, output_files
+from piezo_control.tools.identification.data import Columns, DataError, load_record
+from piezo_control.tools.identification.pipeline import STRUCTURES, Options, format_report, identify
+
+
+def add_column_options(ap: argparse.ArgumentParser) -> None:
+    g = ap.add_argument_group("columns and units")
+    g.add_argument("--time", metavar="COL", help="time column [s] (name or 1-based number; default 't' if present)")
+    g.add_argument("--input", metavar="COL", help="input u [V] (default 'u'; bags: /piezo/u)")
+    g.add_argument("--output", metavar="COL", help="output d [µm] (default 'd'; bags: /piezo/displacement)")
+    g.add_argument("--amplified", metavar="COL",
+                   help="amplified voltage U [V] (default 'U' / /piezo/amplified_voltage when present; 'none' to ignore)")
+    g.add_argument("--sample-rate", metavar="HZ", type=positive, help="sample rate (needed without a time column)")
+    g.add_argument("--input-unit", default="V", choices=["V", "mV"])
+    g.add_argument("--output-unit", default="um", choices=["um", "nm", "mm", "m"])
+
+
+def columns_of(a) -> Columns:
+    return Columns(time=a.time, input=a.input, output=a.output, amplified=a.amplified, sample_rate=a.sample_rate,
+                   input_unit=a.input_unit, output_unit=a.output_unit)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = ArgumentParser(prog="piezo-identify", description=__doc__.split("\n\n")[1].replace("\n", " "))
+    ap.add_argument("data", nargs="+", metavar="DATA", help="recording(s): bag dir/.mcap, .csv, .dat, .npy, .npz")
+    ap.add_argument("--structure", required=True, metavar="STRUCT", help=f"model family: {', '.join(STRUCTURES)}")
+    ap.add_argument("--out", required=True, metavar="MODEL.yaml")
+    add_column_options(ap)
+    g = ap.add_argument_group("model")
+    g.add_argument("--operators", type=positive_int, default=10, help="backlash operators (default 10, as seed 000)")
+    g.add_argument("--poly-order", type=positive_int, default=5, help="highest odd polynomial order (default 5)")
+    g.add_argument("--amplifier-gain", type=positive,
+                   help="amplifier gain k1 to assume when U is not recorded (default: PEA limit / input limit, 15)")
+    g.add_argument("--input-limits", type=finite, nargs=2, metavar=("LO", "HI"), default=[0.0, 10.0],
+                   help="amplifier input range written to the model (V, default 0 10)")
+    g.add_argument("--pea-limits", type=finite, nargs=2, metavar=("LO", "HI"),
+                   help="PEA voltage range (V, default k1 x the input range)")
+    g.add_argument("--name", help="model name (default identified-STRUCT)")
+    g = ap.add_argument_group("segments")
+    g.add_argument("--split-at", type=positive, metavar="S", help="one-file data: the sweep starts at S seconds")
+    g.add_argument("--slow-max-hz", type=positive, default=5.0, help="local frequency up to which the input is the slow sine")
+    ap.add_argument("--report-json", metavar="PATH", help="also write the report as JSON")
+    ap.add_argument("--quiet", action="store_true", help="no report, no progress bar")
+    return ap
+
+
+def run(a) -> int:
+    try:
+        check_output_files(a.out, *([a.report_json] if a.report_json else []))     # before the fit, not after it
+        cols = columns_of(a)
+        records = [load_record(p, cols) for p in a.data]
+        opts = Options(structure=a.structure, n_operators=a.operators, poly_order=a.poly_order,
+                       amplifier_gain=a.amplifier_gain, input_limits=tuple(a.input_limits),
+                       pea_limits=tuple(a.pea_limits) if a.pea_limits else None, split_at_s=a.split_at,
+                       slow_max_hz=a.slow_max_hz, name=a.name, progress=(not a.quiet) and sys.stderr.isatty())
+        model, rep = identify(records, opts)
+    except (DataError, ModelFileError, ValueError) as exc:
+        print(f"piezo-identify: error: {exc}", file=sys.stderr)
+        return 1
+    try:
+        with output_files(a.out, *([a.report_json] if a.report_json else [])) as tmps:
+            dump_model(model, tmps[0])
+            if a.report_json:
+                with open(tmps[1], "w") as f:
+                    json.dump(model["identification"], f, indent=1)
+    except (OSError, ValueError) as exc:
+        msg = f"cannot write {exc.filename}: {exc.strerror}" if isinstance(exc, OSError) and exc.filename else exc
+        print(f"piezo-identify: error: {msg}", file=sys.stderr)
+        return 1
+    if not a.quiet:
+        print(format_report(rep))
+        print(f"wrote {a.out}")
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    a = ap.parse_intermixed_args(argv)
+    return run(a)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,137 @@
+"""piezo-sim: the offline engine.
+
+    piezo-sim run CONFIG.yaml [...] [node.param:=value ...] [--duration S] --out DIR
+
+runs the same scenario as ``piezo-launch`` without ROS and writes the same topics to DIR/bag/
+(stamped k / sample_rate_hz), sample for sample what the lock-step graph records.
+
+    piezo-sim predict MODEL.yaml DATA [--out PRED.csv] [--time COL --input COL --output COL --sample-rate HZ]
+
+simulates a model file (any ``piezo-model/1``: a preset, or what ``piezo-identify`` wrote) on a
+recording's input u, open loop from rest, and prints the prediction RMSE against the recorded d;
+``--out`` writes ``t,u,d,d_pred``.  DATA and the column options are those of piezo-identify.  The
+sensor offset: ``--offset fit`` (default) adds the least-squares constant (a sensor's offset is not a
+property of the model), ``model`` the offset identified with the model
+(``identification.output_offset_um``), ``none`` nothing; a model identified with ``output_sign -1``
+is negated.  ``--skip S`` leaves the first S seconds out of the RMSE (the hysteresis state at the
+start of a real record is unknown).
+"""
+from __future__ import annotations
+
+import os
+import sys
+
+from piezo_control.tools.cli_util import ArgumentParser, nonnegative, positive
+from piezo_control.core.modelfile import ModelFileError
+from piezo_control.core.scenario import scenario_from_cli
+
+
+def cmd_run(a) -> int:
+    from piezo_control.tools.bag import BagError
+    from piezo_control.tools.outputs import check_output_dir, output_dir
+
+    from piezo_control.core.engine import run_scenario
+    from piezo_control.tools.bag import write_recording
+    try:
+        sc = scenario_from_cli(a.items, a.duration)
+        out = check_output_dir(a.out)
+        bag = out / "bag"
+        if os.path.lexists(bag) and not a.overwrite:
+            raise ModelFileError(f"{bag} exists (use --overwrite or another --out)")
+        check_output_dir(bag)
+        rec = run_scenario(sc, progress=sys.stderr.isatty())
+        with output_dir(out):
+            write_recording(rec, bag, overwrite=a.overwrite)      # an existing bag is replaced when complete
+    except (ModelFileError, BagError, ValueError, OSError) as exc:
+        return _error(exc)
+    print(f"piezo-sim: {rec.n} samples in {rec.wall_s:.2f} s ({rec.n / rec.wall_s:.0f} samples/s), bag -> {bag}")
+    return 0
+
+
+def _error(exc) -> int:
+    msg = " ".join(str(exc).split()) or type(exc).__name__
+    print(f"piezo-sim: error: {msg}", file=sys.stderr)
+    return 1
+
+
+def cmd_predict(a) -> int:
+    import numpy as np
+
+    from piezo_control.tools.identification.data import DataError, load_record
+    from piezo_control.tools.identification.cli import columns_of
+    from piezo_control.core.modelfile import load_model
+    from piezo_control.tools.outputs import check_output_file, output_files
+
+    from piezo_control.core.plant import Plant
+    try:
+        if a.out:
+            check_output_file(a.out)
+        model = load_model(a.model)
+        rec = load_record(a.data, columns_of(a))
+        plant = Plant(model, sample_rate_hz=rec.fs)
+        ident = model.get("identification") or {}
+        sign = float(ident.get("output_sign", 1))
+        if sign not in (1.0, -1.0):
+            raise ModelFileError(f"{a.model}: identification.output_sign must be 1 or -1")
+        k0 = int(round(a.skip * rec.fs))
+        if k0 >= rec.n - 1:
+            raise DataError(f"--skip {a.skip:g} s leaves no samples of the {rec.duration_s:.3g} s record")
+        span = float(np.ptp(rec.d[k0:]))
+        if span == 0.0:
+            raise DataError(f"{a.data}: the output is constant after --skip {a.skip:g} s: nothing to compare")
+        d0, _ = plant.initial_output()
+        d_model, _ = plant.run(rec.u[:-1])
+        d_pred = sign * np.concatenate([[d0], d_model])
+        if a.offset == "fit":
+            offset = float(np.mean(rec.d[k0:] - d_pred[k0:]))
+        elif a.offset == "model":
+            offset = float(ident.get("output_offset_um", 0.0))
+        else:
+            offset = 0.0
+        d_pred = d_pred + offset
+        e = rec.d[k0:] - d_pred[k0:]
+        err = float(np.sqrt(np.mean(e**2)))
+        clamped = int(np.sum((rec.u < plant.u_min) | (rec.u > plant.u_max)))
+        if a.out:
+            with output_files(a.out) as (tmp,):
+                np.savetxt(tmp, np.column_stack([rec.t, rec.u, rec.d, d_pred]), delimiter=",",
+                           header="t,u,d,d_pred", comments="", fmt="%.10g")
+    except (ModelFileError, DataError, ValueError, OSError) as exc:
+        return _error(exc)
+    how = {"fit": f"offset {offset:+.5g} µm fitted", "model": f"model's offset {offset:+.5g} µm", "none": "no offset"}[a.offset]
+    print(f"prediction RMSE: {err:.6g} µm ({100 * err / span:.3g} % of the {span:.4g} µm span; {rec.n - k0} samples"
+          f"{f' from {a.skip:g} s' if k0 else ''}; {how})")
+    if clamped:
+        print(f"note: {clamped} input samples outside the model's input range were clamped", file=sys.stderr)
+    if a.out:
+        print(f"wrote {a.out}")
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = ArgumentParser(prog="piezo-sim", description="Offline engine for the piezo control graph")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run a scenario without ROS and write a bag")
+    r.add_argument("items", nargs="+", help="CONFIG.yaml files and node.param:=value overrides")
+    r.add_argument("--out", required=True, help="output directory (bag in OUT/bag)")
+    r.add_argument("--duration", type=positive, help="simulated seconds (overrides piezo_launch.duration_s)")
+    r.add_argument("--overwrite", action="store_true")
+    from piezo_control.tools.identification.cli import add_column_options
+    p = sub.add_parser("predict", help="simulate a model file on a recording's input and compare with its output")
+    p.add_argument("model", metavar="MODEL.yaml")
+    p.add_argument("data", metavar="DATA", help="bag dir/.mcap, .csv, .dat, .npy, .npz (as piezo-identify)")
+    p.add_argument("--out", metavar="PRED.csv", help="write t,u,d,d_pred")
+    p.add_argument("--offset", choices=["fit", "model", "none"], default="fit",
+                   help="sensor offset added to the prediction (default: least-squares fit)")
+    p.add_argument("--skip", type=nonnegative, default=0.0, metavar="S", help="seconds left out of the RMSE")
+    add_column_options(p)
+    a = ap.parse_args(argv)
+    if a.cmd == "predict":
+        if a.amplified is None:
+            a.amplified = "none"
+        return cmd_predict(a)
+    return cmd_run(a)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
