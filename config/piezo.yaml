@@ -18,7 +18,8 @@ feedforward:
 feedback:
   ros__parameters:
     model: model_seed000_nominal.yaml
-    mode: FF+PID+UKF
+    controller: pid_ukf        # none | pid | pid_ukf | a registered law (or mode: FF, FB, FF+PID, FF+PID+UKF)
+    combine: sum               # u = u_ff + u_fb (feedback_only, series)
     kp: 0.8                    # V/µm, seed 000 §4
     ki: 500.0                  # V/(µm s), seed 000 §4
     kd: 0.0

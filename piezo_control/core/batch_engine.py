@@ -26,14 +26,11 @@ amplifier/pea_dynamics/mpi/creep/sensor.  Use ``run_scenario`` for those.
 """
 from __future__ import annotations
 
-import copy
-import math
 import time
 
 import numpy as np
 
-from piezo_control.core.feedback import MODE_CODES, FeedbackBatch
-from piezo_control.core.models.prandtl_ishlinskii import ModifiedPI
+from piezo_control.core.feedback import FeedbackBatch
 
 from piezo_control.core.blocks import Creep, MPIHysteresis, Sensor
 from piezo_control.core.engine import TOPICS, GraphCores, Recording
@@ -45,67 +42,24 @@ class BatchUnsupported(ValueError):
 
 
 # --- open-loop part: trajectory and feed-forward ------------------------------------------------------
-def _reference(traj, n: int) -> np.ndarray:
-    s = traj.spec
-    if s.shape not in ("sine", "triangle"):
-        return traj.run(n)                       # scalar generator (step, staircase, chirp, multisine)
-    inc = s.frequency / traj.fs                  # TrajectoryGenerator.step: phase += f / fs
-    steps = np.full(n, inc)
-    steps[0] = 0.0
-    c = np.cumsum(steps)                         # sequential sum: the same floats as the scalar loop
-    A, off = s.amplitude, s.offset
-    if s.shape == "sine":                        # Eq. 12
-        return A * np.sin(2 * math.pi * c - math.pi / 2) + A + off
-    return 4 * A * np.abs(c - np.floor(c + 0.5)) + off   # Eq. 14 (x2, see trajectories.py)
-
-
-_LEAD_ATTRS = ("enabled", "shift", "hist", "_lags", "_need", "_extrap_w")
-
-
-def _lead(lead, y: np.ndarray) -> np.ndarray:
-    """LeadCompensator.step over a whole fresh run, vectorised in time."""
-    if (not all(hasattr(lead, a) for a in _LEAD_ATTRS) or len(lead.hist)
-            or (lead._lags is not None and not hasattr(lead, "_interp_w"))):
-        return np.array([lead.step(v) for v in y])             # not a fresh lead of the known layout
-    if not lead.enabled or lead.shift == 0.0:
-        return y.copy()
-    n = y.size
-    k = np.arange(n)
-    have = np.minimum(k + 1, lead.hist.maxlen)  # samples in the history at sample k
-    out = y.copy()
-    w = lead._extrap_w
-    ex = have >= 3
-    ke = k[ex]
-    out[ex] = w[0] * y[ke] + w[1] * y[ke - 1] + w[2] * y[ke - 2]
-    if lead._lags is not None:
-        per = have >= lead._need
-        kp = k[per]
-        acc = 0.0
-        for wj, L in zip(lead._interp_w, lead._lags):
-            acc = acc + wj * y[kp - L]
-        out[per] = acc
-    return out
-
-
 def _feedforward(cores: list, r: np.ndarray):
-    """(u_ff, r_lead), each (n, B), from the scenarios' feed-forward cores and references (n, B)."""
+    """(u_ff, r_lead), each (n, B): the prefilters over the whole run (they do not depend on the loop),
+    then the inverses' batch path sample by sample."""
     n, B = r.shape
     r_lead = np.empty_like(r)
     for b, g in enumerate(cores):
-        r_lead[:, b] = _lead(g.ff.lead, r[:, b])
+        r_lead[:, b] = g.ff.prefilter.run(r[:, b])
     u_ff = np.empty_like(r)
     groups: dict = {}
     for b, g in enumerate(cores):
-        key = (repr(g.ff.inverse.params.to_dict()), g.ff.dc_gain)
-        groups.setdefault(key, []).append(b)
-    for (_, dc), rows in groups.items():
-        inv = ModifiedPI(cores[rows[0]].ff.inverse.params)   # fresh state, as the core's
-        inv.reset()
+        groups.setdefault(type(g.ff.inverse), []).append(b)
+    for cls, rows in groups.items():
+        inv = cls.batch([cores[b].ff.inverse for b in rows])
         x = r_lead[:, rows]
-        w = np.empty_like(x)
+        out = np.empty_like(x)
         for k in range(n):
-            w[k] = inv.step(x[k])                            # the core's (B,) batch path
-        u_ff[:, rows] = w / dc
+            out[k] = inv.step(x[k])
+        u_ff[:, rows] = out
     return u_ff, r_lead
 
 
@@ -253,7 +207,6 @@ def run_batch(scenarios, progress: bool = False, true_displacement: bool = False
         groups.setdefault(_group_key(sc, g), []).append(i)
     out: list = [None] * len(scenarios)
     for (n, fs, _), idx in groups.items():
-        idx = sorted(idx, key=lambda i: MODE_CODES[cores[i].fb.mode])   # FeedbackBatch wants rows by mode
         recs = _run_group([cores[i] for i in idx], n, fs, progress, true_displacement)
         for i, rec in zip(idx, recs):
             out[i] = rec
@@ -263,7 +216,7 @@ def run_batch(scenarios, progress: bool = False, true_displacement: bool = False
 def _run_group(cores: list, n: int, fs: float, progress: bool, true_d: bool = False) -> list[Recording]:
     t0 = time.perf_counter()
     B = len(cores)
-    r = np.stack([_reference(g.traj, n) for g in cores], axis=1)           # (n, B)
+    r = np.stack([g.traj.run(n) for g in cores], axis=1)                    # (n, B)
     if not np.all(np.isfinite(r)):
         raise BatchUnsupported("non-finite reference")
     u_ff, r_lead = _feedforward(cores, r)

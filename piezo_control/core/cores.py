@@ -1,10 +1,18 @@
-"""Build the numerical core of each node from its parameters (the same for the ROS node and the engine)."""
+"""Build the numerical core of each node from its parameters (the same for the ROS node and the engine),
+and apply run-time parameter changes to it from the spec table (params.py ``runtime``/``setter``).
+
+``apply_runtime(node, core, p, changes)`` is the one place a change reaches a core: the ROS nodes call
+it with ``dry_run=True`` in their on-set callback (validation, nothing changes) and again in the
+post-set callback; the offline engine's ``GraphCores.set_param`` calls it too.
+"""
 from __future__ import annotations
 
-from piezo_control.core.feedback import FeedbackController, PIDGains, UKFSettings, VoltageLimits
-from piezo_control.core.feedforward import PhaseHysteresisCompensator
-from piezo_control.core.modelfile import ModelFileError, find_block, limits_of, load_model
-from piezo_control.core.models.linear import SecondOrder
+from piezo_control.core.feedback import (FeedbackController, LEGACY_MODES, PIDGains, UKFSettings, VoltageLimits,
+                                         law_of, mode_name)
+from piezo_control.core.feedforward import Feedforward
+from piezo_control.core.laws import INVERSES
+from piezo_control.core.modelfile import ModelFileError, load_spec
+from piezo_control.core.params import spec_map
 from piezo_control.core.trajectories import trajectory_from_params
 
 
@@ -12,10 +20,14 @@ def make_trajectory(p: dict):
     return trajectory_from_params(p, p["sample_rate_hz"])
 
 
-def make_feedforward(p: dict) -> PhaseHysteresisCompensator:
-    model = load_model(p["model"])
-    ff = PhaseHysteresisCompensator.from_model(model, p["sample_rate_hz"], lead=p["lead"],
-                                               include_zoh=p["lead_include_zoh"])
+def make_feedforward(p: dict) -> Feedforward:
+    spec = load_spec(p["model"])
+    try:
+        ff = Feedforward.from_model(spec, p["sample_rate_hz"], prefilter=p.get("prefilter", "lead"),
+                                    inverse=p.get("inverse") or None, lead=p["lead"],
+                                    include_zoh=p["lead_include_zoh"])
+    except ValueError as exc:
+        raise ModelFileError(str(exc)) from None
     ff.set_trajectory(p["trajectory_shape"], p["trajectory_frequency"])
     return ff
 
@@ -29,15 +41,27 @@ def ukf_of(p: dict) -> UKFSettings:
                        r=p["ukf_r"], p0=p["ukf_p0"], ki_min=p["ki_min"], ki_max=p["ki_max"])
 
 
+def resolve_law(p: dict) -> tuple[str, str]:
+    """(combine, controller) from the feedback parameters: ``mode`` where set (a controller or combine
+    other than the defaults must then agree with it), else ``controller`` and ``combine``."""
+    specs = spec_map("feedback")
+    d_ctl, d_comb = specs["controller"].default, specs["combine"].default
+    mode, ctl, comb = p.get("mode", ""), p.get("controller", d_ctl), p.get("combine", d_comb)
+    if mode:
+        comb_m, ctl_m = LEGACY_MODES[mode]
+        if (ctl != d_ctl and ctl != ctl_m) or (comb != d_comb and comb != comb_m):
+            raise ValueError(f"mode {mode} is combine {comb_m} + controller {ctl_m}, but controller/combine say "
+                             f"{ctl or ctl_m}/{comb or comb_m}: set mode or controller/combine, not both")
+        return comb_m, ctl_m
+    return law_of(controller=ctl, combine=comb)
+
+
 def feedback_limits(p: dict) -> tuple[VoltageLimits, dict]:
-    """Voltage limits from the model file (amplifier input range, PEA range / amplifier gain)."""
-    model = load_model(p["model"])
-    lim = limits_of(model)
-    amp = find_block(model, "amplifier")
-    if amp is None:
-        raise ModelFileError(f"{model['_path']}: no amplifier block to refer the PEA limits to the input")
-    gain = SecondOrder.from_dict(amp).gain
-    return VoltageLimits(tuple(lim["amplifier_input_v"]), tuple(lim["pea_v"]), gain), lim
+    """Voltage limits from the model file: the amplifier input range and the PEA range over the
+    amplifier's gain, or ``limits: input_v`` for a model without an amplifier block."""
+    spec = load_spec(p["model"])
+    lim = spec.limits
+    return VoltageLimits(tuple(lim["amplifier_input_v"]), tuple(lim["pea_v"]), spec.amplifier_gain), lim
 
 
 def make_feedback(p: dict) -> FeedbackController:
@@ -53,4 +77,101 @@ def make_feedback(p: dict) -> FeedbackController:
         if lo < lim[key][0] or hi > lim[key][1]:
             raise ValueError(f"{name} {list(given)} is wider than the model file's {lim[key]}")
         setattr(limits, key, (lo, hi))
-    return FeedbackController(p["sample_rate_hz"], p["mode"], gains_of(p), ukf_of(p), limits)
+    combine, controller = resolve_law(p)
+    inverse = None
+    spec = load_spec(p["model"])
+    if spec.inverse is not None:
+        # the inverse the model file gives, for combine: series (now or after a run-time switch)
+        inverse = INVERSES.get(spec.inverse_type)(spec.inverse, g_before=spec.gain_before_hysteresis,
+                                                  g_after=spec.gain_after_hysteresis)
+    elif combine == "series":
+        raise ModelFileError(f"{spec.path}: combine: series needs an 'inverse' section in the model file")
+    params = {k: p[k] for k in ("kp", "ki", "kd", "ukf_sigma", "ukf_vartheta", "ukf_kappa", "ukf_q", "ukf_r",
+                                "ukf_p0", "ki_min", "ki_max") if k in p}
+    return FeedbackController(p["sample_rate_hz"], controller=controller, combine=combine, params=params,
+                              limits=limits, inverse=inverse)
+
+
+def check_graph(params: dict) -> None:
+    """Cross-node checks of a whole graph's parameters (launcher, engine); ValueError with the reason."""
+    fb, ff = params.get("feedback", {}), params.get("feedforward", {})
+    combine, _ = resolve_law(fb)
+    if combine == "series" and (ff.get("inverse") or "") != "none":
+        raise ValueError("feedback.combine: series puts the model's inverse after the controller: set "
+                         "feedforward.inverse: none (a feed-forward inverse as well would apply it twice)")
+
+
+# --- run-time changes ---------------------------------------------------------------------------------
+def _set_law(core, p, changes, dry):
+    if "mode" in changes and ({"controller", "combine"} & set(changes)):
+        raise ValueError("set mode or controller/combine, not both at once")
+    if "mode" in changes and not changes["mode"]:
+        return {}                         # unset: controller and combine say (nothing changes)
+    if "mode" in changes:
+        combine, controller = LEGACY_MODES[changes["mode"]]
+    else:
+        combine, controller = law_of(controller=p.get("controller") or core.controller_name,
+                                     combine=p.get("combine") or core.combine)
+    if combine == "series" and core.series_inverse is None:
+        raise ValueError("combine: series needs an 'inverse' section in the model file")
+    if not dry:
+        core.set_law(combine, controller)
+    # the parameters mirror what now runs: mode is seed 000's name of the law, or unset
+    name = mode_name(combine, controller)
+    return {"mode": name if name in LEGACY_MODES else "", "controller": controller, "combine": combine}
+
+
+def _set_params(core, p, changes, dry):
+    gains_of(p).validate()
+    if not dry:
+        core.set_params({k: p[k] for k in ("kp", "ki", "kd")})
+    return {}
+
+
+def _update(core, p, changes, dry):
+    (core.check_update if dry else core.update)(**changes)
+    return {}
+
+
+def _set_lead(core, p, changes, dry):
+    if not dry:
+        core.set_lead(p["lead"])
+    return {}
+
+
+def _set_include_zoh(core, p, changes, dry):
+    if not dry:
+        core.set_include_zoh(p["lead_include_zoh"])
+    return {}
+
+
+def _set_trajectory(core, p, changes, dry):
+    if not dry:
+        core.set_trajectory(p["trajectory_shape"], p["trajectory_frequency"])
+    return {}
+
+
+def _node(core, p, changes, dry):
+    return {}                             # read by the node itself from its parameters (plant: max_samples)
+
+
+SETTERS = {"node": _node, "set_law": _set_law, "set_params": _set_params, "update": _update, "set_lead": _set_lead,
+           "set_include_zoh": _set_include_zoh, "set_trajectory": _set_trajectory}
+
+
+def apply_runtime(node: str, core, p: dict, changes: dict, dry_run: bool = False) -> dict:
+    """Validate (``dry_run``) or apply checked run-time ``changes`` to ``core``; ``p`` are the node's
+    current parameters.  Returns the parameters to record afterwards (changes plus what they imply,
+    e.g. ``mode`` sets ``controller`` and ``combine``).  ValueError with the reason; on a dry run, or
+    when a check fails, nothing changes."""
+    specs = spec_map(node)
+    bad = sorted(n for n in changes if not specs[n].runtime)
+    if bad:
+        raise ValueError(f"{', '.join(bad)} cannot change at run time")
+    new = dict(p, **changes)
+    implied = {}
+    for setter in dict.fromkeys(specs[n].setter for n in changes):     # each setter once, in table order
+        mine = {n: v for n, v in changes.items() if specs[n].setter == setter}
+        implied.update(SETTERS[setter](core, new, mine, dry_run))
+    implied.update(changes)
+    return implied

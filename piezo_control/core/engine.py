@@ -11,9 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from piezo_control.core.cores import gains_of, make_feedback, make_feedforward, make_trajectory
-from piezo_control.core.feedback import MODE_CODES
-from piezo_control.core.params import SIGNALS
+from piezo_control.core.cores import apply_runtime, check_graph, make_feedback, make_feedforward, make_trajectory
+from piezo_control.core.params import SIGNALS, spec_map
 from piezo_control.core.scenario import Scenario
 
 from piezo_control.core.plant_factory import make_plant
@@ -42,37 +41,32 @@ class GraphCores:
     def __init__(self, sc: Scenario):
         p = sc.params
         self.p = {n: dict(v) for n, v in p.items()}
+        check_graph(self.p)
         self.traj = make_trajectory(p["trajectory"])
         self.ff = make_feedforward(p["feedforward"])
         self.fb = make_feedback(p["feedback"])
+        self.p["feedback"].update(controller=self.fb.controller_name, combine=self.fb.combine)
         self.plant = make_plant(p["plant"])
         self.d, self.U = self.plant.initial_output()
 
     def set_param(self, node: str, name: str, value):
-        self.p[node][name] = value
-        if node == "trajectory":
-            self.traj.update(**{name: value})
-            if name in ("shape", "frequency"):
-                self.ff.set_trajectory(self.traj.spec.shape, self.traj.spec.frequency)
-        elif node == "feedforward":
-            if name == "lead":
-                self.ff.set_lead(value)
-            elif name in ("trajectory_shape", "trajectory_frequency"):
-                self.ff.set_trajectory(self.p[node]["trajectory_shape"], self.p[node]["trajectory_frequency"])
-        elif node == "feedback":
-            if name == "mode":
-                self.fb.set_mode(value)
-            elif name in ("kp", "ki", "kd"):
-                self.fb.set_gains(gains_of(self.p[node]))
-        else:
+        """A run-time change, as the node applies it (cores.apply_runtime, from the spec table)."""
+        core = {"trajectory": self.traj, "feedforward": self.ff, "feedback": self.fb}.get(node)
+        if core is None:
             raise ValueError(f"{node}.{name} cannot change at run time")
+        value = spec_map(node)[name].check(value)
+        self.p[node].update(apply_runtime(node, core, self.p[node], {name: value}))
+        if node == "trajectory" and name in ("shape", "frequency"):
+            # the feed-forward follows the trajectory's shape and frequency (its /parameter_events)
+            follow = {"trajectory_shape": self.traj.spec.shape, "trajectory_frequency": self.traj.spec.frequency}
+            self.p["feedforward"].update(apply_runtime("feedforward", self.ff, self.p["feedforward"], follow))
 
     def step(self):
         r = self.traj.step()
         u_ff, r_lead = self.ff.step(r)
         d, U = self.d, self.U
         u, u_fb, e, ki = self.fb.step(r, u_ff, d)
-        mode = MODE_CODES[self.fb.mode]
+        mode = self.fb.mode_code
         self.d, self.U = self.plant.step(u)
         return r, r_lead, u_ff, u, u_fb, e, ki, mode, d, U
 

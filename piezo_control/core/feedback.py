@@ -1,4 +1,12 @@
-"""Feedback of seed 000 §3.2: PID and the UKF-tuned PID (Eqs. 16–22), and the mode switch.
+"""The feedback: a registered controller (core/laws/controllers.py) combined with the feed-forward, with
+the voltage limits, anti-windup, bumpless switching and the NaN hold — seed 000 §3.2 (Eqs. 16–22).
+
+``feedback.controller`` (none | pid | pid_ukf | a registered law) and ``feedback.combine``:
+``sum`` u = u_ff + u_fb; ``feedback_only`` u = u_fb; ``series`` u = H^-1(u_fb), the model file's inverse
+after the controller (whose output is then a virtual displacement in µm; seeds 002–004).
+Seed 000's modes are names for combinations (``LEGACY_MODES``): FF = sum + none, FB = feedback_only +
+pid, FF+PID = sum + pid, FF+PID+UKF = sum + pid_ukf; ``/piezo/mode`` carries their codes 0–3, and
+``100 + 10 i_combine + controller.code`` for any other combination (``mode_code``).
 
 Modes (seed 000 §4): ``FF`` u = u_ff; ``FB`` u = PID(e); ``FF+PID`` u = u_ff + PID(e);
 ``FF+PID+UKF`` u = u_ff + PID(e) whose integral gain is the state of an unscented Kalman filter.
@@ -29,114 +37,53 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .laws import CONTROLLERS
+from .laws.controllers import (PID, PIDGains, UKFIntegralGain, UKFSettings,  # noqa: F401  (re-exported)
+                               gains_from, ukf_from)
 
 MODES = ("FF", "FB", "FF+PID", "FF+PID+UKF")
 MODE_CODES = {m: float(i) for i, m in enumerate(MODES)}
+COMBINES = ("sum", "feedback_only", "series")
+LEGACY_MODES = {"FF": ("sum", "none"), "FB": ("feedback_only", "pid"), "FF+PID": ("sum", "pid"),
+                "FF+PID+UKF": ("sum", "pid_ukf")}
+_LEGACY_BY_LAW = {v: k for k, v in LEGACY_MODES.items()}
 
 
-@dataclass
-class PIDGains:
-    kp: float = 0.8      # V/µm       (seed 000 §4)
-    ki: float = 500.0    # V/(µm s)   (seed 000 §4)
-    kd: float = 0.0      # V s/µm     (seed 000 §3.2: set to zero)
-
-    def validate(self) -> "PIDGains":
-        for n in ("kp", "ki", "kd"):
-            v = getattr(self, n)
-            if not math.isfinite(v):
-                raise ValueError(f"{n} must be finite")
-            if v < 0:
-                raise ValueError(f"{n} must be >= 0 (negative gains turn the feedback positive)")
-        return self
+def mode_name(combine: str, controller: str) -> str:
+    """Seed 000's name of a combination where it has one, else 'combine+controller'."""
+    return _LEGACY_BY_LAW.get((combine, controller), f"{combine}+{controller}")
 
 
-class PID:
-    """u_fb = Kp e + Ki ∫e dt + Kd de/dt (Eq. 22), discrete at sample period T."""
-
-    def __init__(self, gains: PIDGains, sample_rate_hz: float):
-        self.g = gains.validate()
-        self.T = 1.0 / float(sample_rate_hz)
-        self.reset()
-
-    def reset(self, integral: float = 0.0):
-        self.integral = integral         # I_k = T sum e_i  (µm s)
-        self.e_prev = None
-
-    def output(self, e: float, ki: float | None = None) -> float:
-        ki = self.g.ki if ki is None else ki
-        de = 0.0 if self.e_prev is None else (e - self.e_prev) / self.T
-        self.e_prev = e
-        return self.g.kp * e + ki * self.integral + self.g.kd * de
-
-    def accumulate(self, e: float):
-        self.integral += e * self.T
+def mode_code(combine: str, controller: str) -> float:
+    """The /piezo/mode value: 0–3 for seed 000's modes, else 100 + 10 i_combine + the controller's code
+    (0–8; 9 for a controller whose code is outside 0–8)."""
+    name = _LEGACY_BY_LAW.get((combine, controller))
+    if name is not None:
+        return MODE_CODES[name]
+    c = CONTROLLERS.get(controller).code
+    return float(100 + 10 * COMBINES.index(combine) + (c if 0 <= c <= 8 else 9))
 
 
-@dataclass
-class UKFSettings:
-    sigma: float = 1e-3       # sigma points spread (Eq. 17), 1e-4 <= sigma <= 1
-    vartheta: float = 2.0     # Gaussian prior (Eq. 17)
-    kappa: float = 2.0        # kappa + n = 3 with n = 1
-    q: float = 1.0e-2         # process noise variance of Ki per sample (Ki^2)
-    r: float = 1.0e-4         # "measurement" noise variance R (V^2)
-    p0: float = 100.0         # initial variance of Ki
-    ki_min: float = 100.0
-    ki_max: float = 2000.0
-
-    def validate(self) -> "UKFSettings":
-        for n in ("sigma", "vartheta", "kappa", "q", "r", "p0", "ki_min", "ki_max"):
-            v = getattr(self, n)
-            if not math.isfinite(v):
-                raise ValueError(f"ukf {n} must be finite")
-        if not (1e-4 <= self.sigma <= 1):
-            raise ValueError("ukf sigma must be in [1e-4, 1] (seed 000 §3.2)")
-        if self.r <= 0 or self.q < 0 or self.p0 <= 0:
-            raise ValueError("ukf needs r > 0, q >= 0, p0 > 0")
-        if not (0 <= self.ki_min < self.ki_max):
-            raise ValueError("ukf needs 0 <= ki_min < ki_max")
-        return self
+def law_of(mode: str | None = None, controller: str | None = None, combine: str | None = None) -> tuple:
+    """(combine, controller) from a legacy mode or the two law parameters; ValueError with the reason."""
+    if mode is not None:
+        if mode not in LEGACY_MODES:
+            raise ValueError(f"unknown mode '{mode}' (one of {', '.join(MODES)})")
+        return LEGACY_MODES[mode]
+    if combine not in COMBINES:
+        raise ValueError(f"unknown combine '{combine}' (one of {', '.join(COMBINES)})")
+    CONTROLLERS.get(controller)
+    if combine == "series" and controller == "none":
+        raise ValueError("combine: series needs a controller (the inverse acts on its output)")
+    return combine, controller
 
 
-class UKFIntegralGain:
-    """Scalar UKF whose state is the integral gain x = Ki (Eqs. 16–20)."""
-
-    l = 1  # state dimension
-
-    def __init__(self, settings: UKFSettings, x0: float):
-        self.s = settings.validate()
-        lam = self.s.sigma**2 * (self.l + self.s.kappa)          # Eq. 17 as printed
-        self.lam = lam
-        self.wm = [lam / (self.l + lam), 0.5 / (self.l + lam), 0.5 / (self.l + lam)]
-        self.wc = [lam / (self.l + lam) + (1 - self.s.sigma**2 + self.s.vartheta)] + self.wm[1:]
-        self.reset(x0)
-
-    def reset(self, x0: float):
-        self.x = float(min(max(x0, self.s.ki_min), self.s.ki_max))
-        self.P = self.s.p0
-
-    def sigma_points(self):
-        spread = math.sqrt((self.l + self.lam) * self.P)
-        return [self.x, self.x + spread, self.x - spread]        # Eq. 17
-
-    def update(self, kp: float, e: float, integral: float) -> float:
-        """One predict/update cycle (Eqs. 18–20); returns x_{k|k}."""
-        wm, wc = self.wm, self.wc
-        chi = self.sigma_points()
-        chi_pred = chi                                            # Eq. 18: F(x) = x
-        x_pred = sum(w * c for w, c in zip(wm, chi_pred))
-        P_pred = sum(w * (c - x_pred) ** 2 for w, c in zip(wc, chi_pred)) + self.s.q
-        # Eq. 19: the observation function H(x) = Kp e_k + x I_k (Eq. 16) on the predicted points.
-        # (Eq. 19 reuses chi_{k|k-1}; we do not redraw sigma points from P_pred, as printed.)
-        gam = [kp * e + c * integral for c in chi_pred]
-        y_pred = sum(w * g for w, g in zip(wm, gam))
-        S = sum(w * (g - y_pred) ** 2 for w, g in zip(wc, gam)) + self.s.r
-        psi = sum(w * (c - x_pred) * (g - y_pred) for w, c, g in zip(wc, chi_pred, gam))
-        # Eq. 20 with the tracking error as the innovation
-        K = psi / S
-        x_new = x_pred + K * e
-        self.P = max(P_pred - K * psi, 1e-12)
-        self.x = min(max(x_new, self.s.ki_min), self.s.ki_max)
-        return self.x
+def params_from(gains: PIDGains | None = None, ukf: UKFSettings | None = None) -> dict:
+    g = (gains or PIDGains()).validate()
+    u = (ukf or UKFSettings()).validate()
+    return {"kp": g.kp, "ki": g.ki, "kd": g.kd, "ukf_sigma": u.sigma, "ukf_vartheta": u.vartheta,
+            "ukf_kappa": u.kappa, "ukf_q": u.q, "ukf_r": u.r, "ukf_p0": u.p0, "ki_min": u.ki_min,
+            "ki_max": u.ki_max}
 
 
 @dataclass
@@ -157,68 +104,110 @@ class VoltageLimits:
 
 
 class FeedbackController:
-    """step(y_d, u_ff, d) -> (u, u_fb, e, Ki) with the mode switch, voltage limits and NaN handling."""
+    """step(y_d, u_ff, d) -> (u, u_fb, e, Ki): the controller law, the combination, the voltage limits
+    (always enforced), conditional integration against wind-up, bumpless switching and the NaN hold.
+
+    Parameters
+    ----------
+    sample_rate_hz : float
+    mode : str, optional
+        Seed 000's name of a (combine, controller) pair; ignored when ``controller`` is given.
+    gains, ukf : PIDGains, UKFSettings, optional
+        Seed 000's gains (the defaults of §4); or ``params``, the feedback node's parameter dict.
+    limits : VoltageLimits
+    controller, combine : str, optional
+        The law by name (core/laws) and how it meets the feed-forward.
+    inverse : laws.Inverse, optional
+        The inverse placed after the controller, for ``combine: series``.
+    """
 
     def __init__(self, sample_rate_hz: float, mode: str = "FF+PID+UKF", gains: PIDGains | None = None,
-                 ukf: UKFSettings | None = None, limits: VoltageLimits | None = None):
+                 ukf: UKFSettings | None = None, limits: VoltageLimits | None = None,
+                 controller: str | None = None, combine: str | None = None, params: dict | None = None,
+                 inverse=None):
         self.fs = float(sample_rate_hz)
-        self.gains = (gains or PIDGains()).validate()
-        self.pid = PID(self.gains, self.fs)
-        self.ukf_settings = (ukf or UKFSettings()).validate()
-        self.ukf = UKFIntegralGain(self.ukf_settings, self.gains.ki)
+        self.params = dict(params) if params is not None else params_from(gains, ukf)
+        self.gains = gains_from(self.params)
+        ukf_from(self.params)                    # every law parameter is checked, whichever law runs now
+        if controller is not None:
+            combine, controller = law_of(controller=controller, combine=combine or "sum")
+        else:
+            combine, controller = law_of(mode=mode)
+        if combine == "series" and inverse is None:
+            raise ValueError("combine: series needs the model file's inverse (none given)")
+        self.series_inverse = inverse
+        self.combine, self.controller_name = combine, controller
+        self.controller = CONTROLLERS.get(controller)(self.params, self.fs)
         self.limits = limits or VoltageLimits()
         self.u_min, self.u_max = self.limits.u_range
-        if mode not in MODES:
-            raise ValueError(f"unknown mode '{mode}' (one of {', '.join(MODES)})")
-        self.mode = mode
         self.u = self.u_min
         self.u_fb = 0.0
         self.e = 0.0
         self.nonfinite_count = 0
         self.saturated_count = 0
+        self._pending = None
 
-    # --- parameters -------------------------------------------------------------------------------
+    @property
+    def mode(self) -> str:
+        return mode_name(self.combine, self.controller_name)
+
+    @property
+    def mode_code(self) -> float:
+        return mode_code(self.combine, self.controller_name)
+
+    # --- run-time parameters (params.py names these setters) ----------------------------------------
     def set_mode(self, mode: str):
-        """Takes effect at the next step(); bumpless into PID modes (integral back-calculated)."""
-        if mode not in MODES:
-            raise ValueError(f"unknown mode '{mode}' (one of {', '.join(MODES)})")
-        if mode == self.mode:
-            self.__dict__.pop("_pending_mode", None)     # cancels an earlier request not yet applied
-            return
-        self._pending_mode = mode
+        """Takes effect at the next step(); bumpless into modes with a controller (integral back-calculated)."""
+        self.set_law(*law_of(mode=mode))
+
+    def set_law(self, combine: str, controller: str):
+        combine, controller = law_of(controller=controller, combine=combine)
+        if combine == "series" and self.series_inverse is None:
+            raise ValueError("combine: series needs the model file's inverse (this controller was built without)")
+        law, current = (combine, controller), (self.combine, self.controller_name)
+        if law == (self._pending or current):
+            return                        # already running or already requested
+        self._pending = None if law == current else law   # back to the running law cancels a request
+
+    def set_params(self, p: dict):
+        """New gains (and the other law parameters) for the running controller."""
+        new = dict(self.params, **{k: v for k, v in p.items() if k in self.params or k.startswith(("k", "ukf"))})
+        gains_from(new)
+        self.params = new
+        self.gains = gains_from(new)
+        self.controller.set_params(new)
 
     def set_gains(self, gains: PIDGains):
         gains.validate()
-        self.gains = gains
-        self.pid.g = gains
-        if self.mode != "FF+PID+UKF":
-            self.ukf.reset(gains.ki)
+        self.set_params({"kp": gains.kp, "ki": gains.ki, "kd": gains.kd})
 
     @property
     def ki(self) -> float:
-        return self.ukf.x if self.mode == "FF+PID+UKF" else self.gains.ki
+        return self.controller.ki
 
-    def _apply_pending_mode(self, u_ff: float, e: float):
-        mode = self.__dict__.pop("_pending_mode", None)
-        if mode is None:
+    @property
+    def pid(self):
+        """The running law's PID state (seed 000's controllers), None for a law without one."""
+        return getattr(self.controller, "pid", None)
+
+    def _apply_pending(self, u_ff: float, e: float) -> bool:
+        law, self._pending = self._pending, None
+        if law is None:
             return False
-        old_u = self.u
-        self.mode = mode
-        if mode == "FF+PID+UKF":
-            self.ukf.reset(self.gains.ki)      # the filter restarts from the configured Ki and P0
-        if mode != "FF":
-            # bumpless transfer: choose the integral so that the first new command equals the last one
-            base = 0.0 if mode == "FB" else u_ff
-            ki = self.ki
-            if ki > 0:
-                # step() then adds e T to the integral before forming Kp e + Ki I
-                self.pid.integral = (old_u - base - self.gains.kp * e) / ki - e * self.pid.T
-            self.pid.e_prev = None
+        old_u, old_combine = self.u, self.combine
+        combine, controller = law
+        if controller != self.controller_name:
+            self.controller = CONTROLLERS.get(controller)(self.params, self.fs)
+        self.combine, self.controller_name = combine, controller
+        if controller != "none" and "series" not in (combine, old_combine):
+            # bumpless transfer: the state such that the first new command equals the last one
+            # (into or out of series the command is not a sum: the controller restarts from rest)
+            base = 0.0 if combine == "feedback_only" else u_ff
+            self.controller.transfer(old_u - base, e)
         return True
 
     def reset(self):
-        self.pid.reset()
-        self.ukf.reset(self.gains.ki)
+        self.controller.reset()
         self.u = self.u_min
         self.u_fb = 0.0
 
@@ -229,126 +218,79 @@ class FeedbackController:
             self.nonfinite_count += 1
             return self.u, self.u_fb, self.e, self.ki
         e = y_d - d                                   # e = y_d - d (seed 000 §3.2)
-        switched = self._apply_pending_mode(u_ff, e)
-        mode = self.mode
-        if mode == "FF":
-            u_fb = 0.0
-            self.pid.e_prev = e
-            u = u_ff
+        self._apply_pending(u_ff, e)
+        ctl = self.controller
+        u_fb = ctl.step(e)
+        if not math.isfinite(u_fb):                   # a law that fails never reaches the amplifier
+            self.nonfinite_count += 1
+            ctl.reset()
+            return self.u, self.u_fb, self.e, self.ki
+        combine = self.combine
+        if combine == "sum":
+            u = u_ff + u_fb
+        elif combine == "feedback_only":
+            u = u_fb
         else:
-            self.pid.accumulate(e)                    # I_k includes e_k (Eq. 16: sum to k)
-            if mode == "FF+PID+UKF" and not switched:
-                # (on the switching sample the transferred integral assumes the initial Ki: bumpless)
-                ki = self.ukf.update(self.gains.kp, e, self.pid.integral)   # Eqs. 17–20
-            elif mode == "FF+PID+UKF":
-                ki = self.ukf.x
-            else:
-                ki = self.gains.ki
-            u_fb = self.pid.output(e, ki)             # Eq. 21 / Eq. 22
-            u = u_fb if mode == "FB" else u_ff + u_fb
+            u = self.series_inverse.step(u_fb)
         # voltage limits, always enforced; conditional integration against wind-up
         if u > self.u_max or u < self.u_min:
             self.saturated_count += 1
-            if mode != "FF" and ((u > self.u_max and e > 0) or (u < self.u_min and e < 0)):
-                self.pid.integral -= e * self.pid.T
+            if ctl.integrating and ((u > self.u_max and e > 0) or (u < self.u_min and e < 0)):
+                ctl.unwind(e)
             u = self.u_max if u > self.u_max else self.u_min
         self.u, self.u_fb, self.e = u, u_fb, e
         return u, u_fb, e, self.ki
 
 
-def _rows(vals) -> np.ndarray:
-    return np.asarray(vals, dtype=float)
-
-
-_FB, _PID, _UKF = (MODE_CODES[m] for m in ("FB", "FF+PID", "FF+PID+UKF"))
-
-
 class FeedbackBatch:
-    """The batch path of FeedbackController: ``step`` for B rows at once, each row with its own gains,
-    limits and UKF settings and a fixed mode (no switching) — the offline grid of seed 000 Table 3.
-    Written out on (B,) arrays in the same operation order as FeedbackController.step and
-    UKFIntegralGain.update (Eqs. 16–20), so each row gives the scalar core's numbers (test_table3).
-
-    The rows must come sorted by mode (FF, FB, FF+PID, FF+PID+UKF): each mode's arithmetic then runs on
-    its own contiguous slice, with no masks.
-    """
+    """The batch path of FeedbackController: ``step`` for B rows at once, each row with its own law,
+    gains and limits, fixed from sample 0 (no switching) — the offline grid of seed 000 Table 3.  Rows of
+    one (controller, combine) run that controller's own batch path; the combination, the limits and the
+    anti-windup are the scalar step's, in the same operation order, so each row gives its numbers."""
 
     def __init__(self, fbs):
-        self.mode = _rows([MODE_CODES[f.mode] for f in fbs])
-        if np.any(np.diff(self.mode) < 0):
-            raise ValueError("feedback rows must be sorted by mode")
-        B = len(fbs)
-        self.a = int(np.searchsorted(self.mode, _FB))      # [0, a) FF, [a, b) FB, [b, c) FF+PID, [c, B) UKF
-        self.b = int(np.searchsorted(self.mode, _PID))
-        self.c = int(np.searchsorted(self.mode, _UKF))
-        self.B = B
-        self.kp = _rows([f.gains.kp for f in fbs])
-        self.ki = _rows([f.gains.ki for f in fbs])
-        self.kd = _rows([f.gains.kd for f in fbs])
-        self.T = _rows([f.pid.T for f in fbs])
-        self.u_min = _rows([f.u_min for f in fbs])
-        self.u_max = _rows([f.u_max for f in fbs])
-        u = fbs[self.c:]                                    # the UKF rows
-        self.lam1 = _rows([f.ukf.l + f.ukf.lam for f in u])
-        self.wm = [_rows([f.ukf.wm[i] for f in u]) for i in range(3)]
-        self.wc = [_rows([f.ukf.wc[i] for f in u]) for i in range(3)]
-        self.q = _rows([f.ukf.s.q for f in u])
-        self.r = _rows([f.ukf.s.r for f in u])
-        self.ki_min = _rows([f.ukf.s.ki_min for f in u])
-        self.ki_max = _rows([f.ukf.s.ki_max for f in u])
-        self.x = _rows([f.ukf.x for f in u])
-        self.P = _rows([f.ukf.P for f in u])
-        self.kp_u = self.kp[self.c:]
-        self.integral = _rows([f.pid.integral for f in fbs])
-        self.e_prev = None
-        self.ki_out = self.ki.copy()
+        self.B = B = len(fbs)
         for f in fbs:
-            if "_pending_mode" in f.__dict__ or f.pid.e_prev is not None or f.pid.integral != 0.0:
+            if f._pending is not None:
                 raise ValueError("feedback core is not fresh (FeedbackBatch starts from a new controller)")
-
-    def _ukf(self, e, I):
-        """UKFIntegralGain.update (Eqs. 17–20), same operation order, on the UKF rows."""
-        wm0, wm1, wm2 = self.wm
-        wc0, wc1, wc2 = self.wc
-        x = self.x
-        spread = np.sqrt(self.lam1 * self.P)
-        c0, c1, c2 = x, x + spread, x - spread
-        xp = wm0 * c0 + wm1 * c1 + wm2 * c2
-        d0, d1, d2 = c0 - xp, c1 - xp, c2 - xp
-        Pp = wc0 * d0 ** 2 + wc1 * d1 ** 2 + wc2 * d2 ** 2 + self.q
-        kpe = self.kp_u * e
-        g0, g1, g2 = kpe + c0 * I, kpe + c1 * I, kpe + c2 * I
-        yp = wm0 * g0 + wm1 * g1 + wm2 * g2
-        h0, h1, h2 = g0 - yp, g1 - yp, g2 - yp
-        S = wc0 * h0 ** 2 + wc1 * h1 ** 2 + wc2 * h2 ** 2 + self.r
-        psi = wc0 * d0 * h0 + wc1 * d1 * h1 + wc2 * d2 * h2
-        K = psi / S
-        x_new = xp + K * e
-        self.P = np.maximum(Pp - K * psi, 1e-12)
-        self.x = np.minimum(np.maximum(x_new, self.ki_min), self.ki_max)
-        return self.x
+        groups: dict = {}
+        for i, f in enumerate(fbs):
+            groups.setdefault((f.controller_name, f.combine), []).append(i)
+        self.groups = []
+        for (name, combine), idx in groups.items():
+            rows = [fbs[i].controller for i in idx]
+            inv = None
+            if combine == "series":
+                inv = type(fbs[idx[0]].series_inverse).batch([fbs[i].series_inverse for i in idx])
+            self.groups.append((np.asarray(idx), combine, type(rows[0]).batch(rows),
+                                type(rows[0]).integrating, inv))
+        self.mode = np.asarray([f.mode_code for f in fbs], dtype=float)
+        self.u_min = np.asarray([f.u_min for f in fbs], dtype=float)
+        self.u_max = np.asarray([f.u_max for f in fbs], dtype=float)
 
     def step(self, y_d, u_ff, d):
-        a, b, c = self.a, self.b, self.c
         e = y_d - d
-        T = self.T
-        I = self.integral
-        I[a:] += e[a:] * T[a:]                              # I_k includes e_k (every mode but FF)
-        ki = self.ki_out
-        if c < self.B:
-            ki[c:] = self._ukf(e[c:], I[c:])
-        de = 0.0 if self.e_prev is None else (e[a:] - self.e_prev[a:]) / T[a:]
-        self.e_prev = e
-        u_fb = np.zeros(self.B)
-        u_fb[a:] = self.kp[a:] * e[a:] + ki[a:] * I[a:] + self.kd[a:] * de
-        u = u_fb.copy()                                     # FB rows: u = u_fb
-        u[:a] = u_ff[:a]                                    # FF rows: u = u_ff
-        u[b:] += u_ff[b:]                                   # FF+PID rows: u = u_ff + u_fb
+        u_fb = np.empty(self.B)
+        u = np.empty(self.B)
+        ki = np.empty(self.B)
+        for idx, combine, ctl, _, inv in self.groups:
+            ufb_g, ki_g = ctl.step(e[idx])
+            u_fb[idx] = ufb_g
+            ki[idx] = ki_g
+            if combine == "sum":
+                u[idx] = u_ff[idx] + ufb_g
+            elif combine == "feedback_only":
+                u[idx] = ufb_g
+            else:
+                u[idx] = inv.step(ufb_g)
         hi = u > self.u_max
         lo = u < self.u_min
         if np.count_nonzero(hi) or np.count_nonzero(lo):    # limits; conditional integration
             wind = (hi & (e > 0)) | (lo & (e < 0))
-            wind[:a] = False
-            I[wind] -= e[wind] * T[wind]
+            for idx, _, ctl, integrating, _ in self.groups:
+                if integrating:
+                    m = wind[idx]
+                    if m.any():
+                        ctl.unwind(m, e[idx])
             u = np.minimum(np.maximum(u, self.u_min), self.u_max)
-        return u, u_fb, e, ki.copy()
+        return u, u_fb, e, ki

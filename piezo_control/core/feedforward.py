@@ -1,4 +1,8 @@
-"""Phase–hysteresis hybrid compensator of seed 000 §3.1 (Fig. 7): lead shift, then the direct inverse MPI.
+"""The feed-forward: a prefilter, then an inverse (each a registered law, core/laws/), with NaN hold.
+
+Seed 000 §3.1 (Fig. 7) is ``prefilter: lead`` + ``inverse: mpi``: the phase–hysteresis hybrid
+compensator, lead shift then the direct inverse MPI.  The equations live with the laws
+(``laws/prefilters.py``: Eqs. 10–15; ``laws/inverses.py``: Eqs. 3–6); what follows documents them.
 
 Lead (Eqs. 10, 11, 13, 15): the lags of G_VA and G_PEA at the trajectory frequency omega give a time
 shift ``dt = (phi_1 + phi_2) / omega``; the compensated trajectory is ``y_dp(t) = y_d(t + dt)``.
@@ -22,128 +26,54 @@ k1 k2 of G_VA and G_PEA (Eqs. 8, 9), whose dynamics are handled by the lead.
 from __future__ import annotations
 
 import math
-from collections import deque
 
 import numpy as np
 
-from piezo_control.core.models.linear import SecondOrder
-from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI
+from .laws import INVERSES, PREFILTERS
+from .laws.inverses import MPIInverse
+from .laws.prefilters import LeadCompensator, LeadPrefilter, lead_time_shift  # noqa: F401  (re-exported)
+from .modelfile import as_spec
+from .models.linear import SecondOrder
+from .models.prandtl_ishlinskii import MPIParams
 
 
-def lead_time_shift(frequency_hz: float, amplifier: SecondOrder, pea: SecondOrder,
-                    sample_rate_hz: float | None = None, include_zoh: bool = True) -> float:
-    """Eq. 11 time shift (s) at the trajectory frequency, plus T/2 for the zero-order hold."""
-    if frequency_hz <= 0:
-        # omega -> 0 limit of Eq. 11: the group delay 2 zeta / wn of each second-order block
-        dt = 2 * amplifier.damping / amplifier.natural_freq_rad_s + 2 * pea.damping / pea.natural_freq_rad_s
-    else:
-        w = 2 * math.pi * frequency_hz
-        dt = (float(amplifier.phase_lag(w)) + float(pea.phase_lag(w))) / w
-    if include_zoh and sample_rate_hz:
-        dt += 0.5 / sample_rate_hz
-    return dt
+class Feedforward:
+    """u_ff = inverse(prefilter(y_d)) (seed 000 Fig. 7, the feed-forward part of Eq. 22).
 
+    Parameters
+    ----------
+    prefilter : laws.Prefilter
+    inverse : laws.Inverse
+    """
 
-def _lagrange_weights(x: float, nodes) -> list:
-    w = []
-    for j, xj in enumerate(nodes):
-        p = 1.0
-        for m, xm in enumerate(nodes):
-            if m != j:
-                p *= (x - xm) / (xj - xm)
-        w.append(p)
-    return w
-
-
-class LeadCompensator:
-    """y_dp[k] = y_d(kT + dt) from the samples y_d[0..k] (see module docstring for the method)."""
-
-    def __init__(self, sample_rate_hz: float, shift_s: float, period_s: float | None = None, enabled: bool = True):
-        self.fs = float(sample_rate_hz)
-        self.enabled = enabled
-        self.configure(shift_s, period_s)
-
-    def configure(self, shift_s: float, period_s: float | None):
-        if not math.isfinite(shift_s) or shift_s < 0:
-            raise ValueError("lead shift must be a finite time >= 0")
-        self.shift = shift_s * self.fs                       # samples
-        self.period = None if period_s is None else period_s * self.fs
-        n = int(math.ceil(self.period)) + 4 if self.period else 3
-        self.hist = deque(maxlen=max(n, 3))
-        self._extrap_w = _lagrange_weights(self.shift, [0.0, -1.0, -2.0])
-        if self.period:
-            # read at fractional lag D = period - shift samples back (shift reduced modulo the period)
-            D = self.period - (self.shift % self.period)
-            if D < 1.0:
-                D += self.period
-            i0 = int(math.floor(D))
-            # nodes at lags i0-1, i0, i0+1, i0+2 (lag = samples back), evaluate at lag D
-            self._lags = [i0 - 1, i0, i0 + 1, i0 + 2]
-            self._interp_w = _lagrange_weights(-D, [-float(L) for L in self._lags])
-            self._need = i0 + 3
-        else:
-            self._lags = None
-
-    def reset(self):
-        self.hist.clear()
-
-    def step(self, y: float) -> float:
-        h = self.hist
-        h.appendleft(float(y))
-        if not self.enabled or self.shift == 0.0:
-            return float(y)
-        if self._lags is not None and len(h) >= self._need:
-            return sum(w * h[L] for w, L in zip(self._interp_w, self._lags))
-        if len(h) >= 3:
-            w = self._extrap_w
-            return w[0] * h[0] + w[1] * h[1] + w[2] * h[2]
-        return float(y)
-
-
-class PhaseHysteresisCompensator:
-    """u_ff = inverse-MPI(lead(y_d)) / (k1 k2) (seed 000 Fig. 7, Eq. 22 feed-forward part)."""
-
-    def __init__(self, amplifier: SecondOrder, pea: SecondOrder, inverse: MPIParams, sample_rate_hz: float,
-                 lead: bool = True, include_zoh: bool = True):
-        self.amplifier, self.pea = amplifier, pea
-        self.fs = float(sample_rate_hz)
-        self.inverse = ModifiedPI(inverse)
-        self.dc_gain = amplifier.gain * pea.gain
-        if not math.isfinite(self.dc_gain) or self.dc_gain <= 0:
-            raise ValueError("amplifier and PEA gains must be positive")
-        self.include_zoh = include_zoh
-        self.lead = LeadCompensator(self.fs, 0.0, None, enabled=lead)
-        self.shape, self.frequency_hz = "sine", 100.0
-        self.set_trajectory("sine", 100.0)
+    def __init__(self, prefilter, inverse):
+        self.prefilter, self.inverse = prefilter, inverse
         self.last = (0.0, 0.0)
         self.nonfinite_count = 0
 
-    @classmethod
-    def from_model(cls, model: dict, sample_rate_hz: float, lead: bool = True, include_zoh: bool = True):
-        from piezo_control.core.modelfile import compensator_parts
-        amp, pea, inv = compensator_parts(model)
-        return cls(amp, pea, inv, sample_rate_hz, lead=lead, include_zoh=include_zoh)
-
+    # --- run-time parameters (params.py names these setters) ----------------------------------------
     def set_trajectory(self, shape: str, frequency_hz: float):
-        """Recompute the Eq. 11 shift for the trajectory now being tracked."""
-        self.shape, self.frequency_hz = shape, float(frequency_hz)
-        if shape in ("step", "staircase"):
-            shift, period = 0.0, None
-        elif shape == "chirp":
-            shift, period = lead_time_shift(0.0, self.amplifier, self.pea, self.fs, self.include_zoh), None
-        else:
-            shift = lead_time_shift(self.frequency_hz, self.amplifier, self.pea, self.fs, self.include_zoh)
-            period = 1.0 / self.frequency_hz
-        enabled = self.lead.enabled
-        self.lead.configure(shift, period)
-        self.lead.enabled = enabled
-        self.shift_s = shift
+        """The trajectory now being tracked (omega of Eq. 10 for the lead)."""
+        self.prefilter.set_trajectory(shape, frequency_hz)
 
     def set_lead(self, enabled: bool):
-        self.lead.enabled = bool(enabled)
+        self.prefilter.set_enabled(bool(enabled))
+
+    def set_include_zoh(self, include: bool):
+        if hasattr(self.prefilter, "set_include_zoh"):
+            self.prefilter.set_include_zoh(include)
+
+    @property
+    def shift_s(self) -> float:
+        return self.prefilter.shift_s
+
+    @property
+    def lead(self):
+        """The lead compensator of a ``lead`` prefilter (None for other prefilters)."""
+        return getattr(self.prefilter, "lead", None)
 
     def reset(self):
-        self.lead.reset()
+        self.prefilter.reset()
         self.inverse.reset()
         self.last = (0.0, 0.0)
 
@@ -152,11 +82,38 @@ class PhaseHysteresisCompensator:
         if not math.isfinite(y_d):
             self.nonfinite_count += 1
             return self.last
-        y_dp = self.lead.step(y_d)
-        w = self.inverse.step(y_dp)
-        self.last = (w / self.dc_gain, y_dp)
+        y_dp = self.prefilter.step(y_d)
+        self.last = (self.inverse.step(y_dp), y_dp)
         return self.last
 
     def run(self, ys) -> tuple[np.ndarray, np.ndarray]:
         out = np.array([self.step(y) for y in np.asarray(ys, dtype=float)])
         return out[:, 0], out[:, 1]
+
+    @classmethod
+    def from_model(cls, model, sample_rate_hz: float, prefilter: str = "lead", inverse: str | None = None,
+                   lead: bool = True, include_zoh: bool = True) -> "Feedforward":
+        """The laws a parameter names, built from a parsed model (modelfile.ModelSpec or its dict)."""
+        spec = as_spec(model)
+        inv_type = inverse or spec.inverse_type
+        inv_cls = INVERSES.get(inv_type)
+        if inv_type != "none" and spec.inverse is None:
+            raise ValueError(f"{spec.path}: no 'inverse' section for the '{inv_type}' inverse; identify one "
+                             "with piezo-identify")
+        inv = inv_cls(spec.inverse, g_before=spec.gain_before_hysteresis, g_after=spec.gain_after_hysteresis)
+        pre = PREFILTERS.get(prefilter)(spec.lead_systems, sample_rate_hz, enabled=lead, include_zoh=include_zoh)
+        return cls(pre, inv)
+
+
+class PhaseHysteresisCompensator(Feedforward):
+    """Seed 000's compensator from its parts: ``lead`` over (G_VA, G_PEA), then ``mpi`` / (k1 k2)."""
+
+    def __init__(self, amplifier: SecondOrder, pea: SecondOrder, inverse: MPIParams, sample_rate_hz: float,
+                 lead: bool = True, include_zoh: bool = True):
+        dc = amplifier.gain * pea.gain
+        if not math.isfinite(dc) or dc <= 0:
+            raise ValueError("amplifier and PEA gains must be positive")
+        self.amplifier, self.pea = amplifier, pea
+        super().__init__(LeadPrefilter([amplifier, pea], sample_rate_hz, enabled=lead, include_zoh=include_zoh),
+                         MPIInverse(inverse.to_dict(), g_before=dc))
+        self.dc_gain = dc

@@ -10,13 +10,19 @@ blocks:                      # u [V] -> d [µm], in signal order
   - {type: pea_dynamics, num: [5.7042e14], den: [1, 2.9345e8, 5.8060e14]} # Eq. 9
   - {type: mpi, thresholds: [...], weights: [...], poly: {1: ..., 3: ...}}  # Eqs. 3-6
   - {type: sensor, noise_std_um: 0.004, lowpass_hz: 10000, order: 2}
-inverse: {thresholds: [...], weights: [...], poly: {...}}                   # Table 2 form, d -> W
-limits: {amplifier_input_v: [0, 10], pea_v: [0, 150]}
+inverse: {type: mpi, thresholds: [...], weights: [...], poly: {...}}        # Table 2 form, d -> W
+limits: {amplifier_input_v: [0, 10], pea_v: [0, 150]}   # without an amplifier block: {input_v: [lo, hi]}
 seed: 1
 provenance: "how these numbers were obtained"
 ```
 Second-order blocks take either ``num``/``den`` (the paper's polynomial form) or
 ``gain``/``natural_freq_hz`` (or ``natural_freq_rad_s``)/``damping``.
+
+The ``inverse:`` section names its class by ``type:`` (default ``mpi``; core/laws/inverses.py), which
+checks the rest of the section.  The amplifier block is optional: the command limits are the
+amplifier's input range and the PEA range over its gain, or ``limits: input_v`` without one.
+``parse_model`` gives the typed view (``ModelSpec``) the controller side uses: it reads the linear
+blocks' parameters, it never builds simulator blocks.
 
 Loading never half-succeeds: any problem raises ``ModelFileError`` with one line naming the file and
 the field.  Block-specific checks live with the blocks (piezo_control.core.blocks); this module checks the
@@ -34,6 +40,10 @@ import yaml
 # libyaml's loader where installed (same YAML 1.1 rules as yaml.SafeLoader, ~10x faster)
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
+from dataclasses import dataclass, field
+
+from piezo_control.core.laws import INVERSES
+from piezo_control.core.models import linear as _linear
 from piezo_control.core.models.linear import SecondOrder
 from piezo_control.core.models.prandtl_ishlinskii import MPIParams
 
@@ -126,14 +136,18 @@ def check_model(m: dict, where: str = "model") -> None:
         except (ValueError, TypeError, KeyError) as exc:
             raise ModelFileError(f"{where}: block {i} ({b['type']}): {exc}") from None
     if "inverse" in m:
+        inv = m["inverse"]
+        if not isinstance(inv, dict):
+            raise ModelFileError(f"{where}: inverse: expected a mapping (type: ..., and its parameters)")
+        t = inv.get("type", "mpi")
         try:
-            _mpi(m["inverse"])
+            INVERSES.get(t).check({k: v for k, v in inv.items() if k != "type"})
         except (ValueError, TypeError, KeyError) as exc:
-            raise ModelFileError(f"{where}: inverse: {exc}") from None
+            raise ModelFileError(f"{where}: inverse ({t}): {exc}") from None
     lim = m.get("limits", {})
     if not isinstance(lim, dict):
         raise ModelFileError(f"{where}: limits must be a mapping")
-    for key in ("amplifier_input_v", "pea_v"):
+    for key in ("amplifier_input_v", "pea_v", "input_v"):
         if key in lim:
             v = lim[key]
             if not (isinstance(v, (list, tuple)) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v) and v[0] < v[1]):
@@ -173,10 +187,108 @@ def compensator_parts(m: dict):
 
 
 def limits_of(m: dict) -> dict:
+    """The command limits: ``amplifier_input_v`` and ``pea_v`` (seed 000's defaults 0–10 V, 0–150 V with
+    an amplifier block); without one, ``input_v`` (or ``amplifier_input_v``) must be given."""
     lim = dict(m.get("limits", {}))
+    if find_block(m, "amplifier") is None and "amplifier_input_v" not in lim:
+        if "input_v" not in lim:
+            raise ModelFileError(f"{m.get('_path', 'model')}: no amplifier block and no limits.input_v: the "
+                                 "command range must be given")
+        lim["amplifier_input_v"] = list(lim["input_v"])
+        lim.setdefault("pea_v", [-math.inf, math.inf])
     lim.setdefault("amplifier_input_v", [0.0, 10.0])
     lim.setdefault("pea_v", [0.0, 150.0])
     return lim
+
+
+LINEAR_TYPES = ("amplifier", "pea_dynamics", "linear")
+
+
+def linear_system(b: dict):
+    """The continuous LTI system of a linear block spec (a SecondOrder where it is one)."""
+    try:
+        return SecondOrder.from_dict(b)
+    except (ValueError, KeyError, TypeError):
+        general = getattr(_linear, "LinearSystem", None)
+        if general is None:
+            raise
+        return general.from_dict(b)
+
+
+def _dc(sys) -> float:
+    g = getattr(sys, "dc_gain", None)
+    if g is None:
+        return float(sys.gain)
+    return float(g() if callable(g) else g)
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """The parts of a model file the controller side uses, parsed once (``parse_model``).
+
+    ``lead_systems``: the linear blocks before the first nonlinear block (G_VA, G_PEA in seed 000), whose
+    phase the lead compensates; ``gain_before_hysteresis`` / ``gain_after_hysteresis``: the DC gains of
+    the linear blocks before / after that block, by which the inverse's output / input are scaled."""
+
+    path: str
+    fs: float
+    blocks: tuple
+    inverse: dict | None
+    inverse_type: str
+    limits: dict
+    lead_systems: tuple = ()
+    gain_before_hysteresis: float = 1.0
+    gain_after_hysteresis: float = 1.0
+    amplifier_gain: float = 1.0
+    raw: dict = field(default_factory=dict, compare=False, repr=False)
+
+
+def parse_model(m: dict) -> ModelSpec:
+    """A checked model dict (``load_model``) as a ModelSpec; ModelFileError with one line otherwise."""
+    where = m.get("_path", "model")
+    blocks = list(m.get("blocks", []))
+    try:
+        first_nl = next((i for i, b in enumerate(blocks) if b.get("type") not in LINEAR_TYPES), len(blocks))
+        before = [linear_system(b) for b in blocks[:first_nl] if b.get("type") in LINEAR_TYPES]
+        after = [linear_system(b) for b in blocks[first_nl:] if b.get("type") in LINEAR_TYPES]
+        amp = find_block(m, "amplifier")
+        amp_gain = _dc(linear_system(amp)) if amp is not None else 1.0
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ModelFileError(f"{where}: {exc}") from None
+    g_before = 1.0
+    for i, g in enumerate(before):
+        g_before = _dc(g) if i == 0 else g_before * _dc(g)
+    g_after = 1.0
+    for i, g in enumerate(after):
+        g_after = _dc(g) if i == 0 else g_after * _dc(g)
+    inv = m.get("inverse")
+    inv_type = inv.get("type", "mpi") if isinstance(inv, dict) else "mpi"
+    inv_params = None if inv is None else {k: v for k, v in inv.items() if k != "type"}
+    return ModelSpec(str(where), float(m.get("sample_rate_hz", 25000)), tuple(blocks), inv_params, inv_type,
+                     limits_of(m), tuple(before), g_before, g_after, amp_gain, m)
+
+
+def as_spec(model) -> ModelSpec:
+    """A ModelSpec from a ModelSpec, a model dict or a path/preset name."""
+    if isinstance(model, ModelSpec):
+        return model
+    if isinstance(model, dict):
+        return parse_model(model)
+    return load_spec(model)
+
+
+_SPEC_CACHE: dict = {}
+
+
+def load_spec(path) -> ModelSpec:
+    """``parse_model(load_model(path))``, once per file version."""
+    m = load_model(path)
+    p = Path(m["_path"])
+    st = p.stat()
+    key = (str(p.resolve()), st.st_mtime_ns, st.st_size)
+    if key not in _SPEC_CACHE:
+        _SPEC_CACHE[key] = parse_model(m)
+    return _SPEC_CACHE[key]
 
 
 def dump_model(m: dict, path: str | os.PathLike) -> None:

@@ -1,4 +1,8 @@
-"""Every node parameter in one table: name, default, type, range, description, read-only flag.
+"""Every node parameter in one table: name, default, type, range, description, read-only flag, and
+whether it may change at run time and which core setter applies it (``runtime``/``setter``: the nodes
+validate a change in their on-set callback and apply it in the post-set callback through
+``cores.apply_runtime``, and the offline engine's ``GraphCores.set_param`` dispatches from the same
+table, so the two cannot diverge).
 
 The ROS nodes build their ParameterDescriptors and their set-parameters validation from these specs;
 the offline engine and the launcher validate config files with the same specs, so a value the node
@@ -8,8 +12,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Callable
 
-from piezo_control.core.feedback import MODES
+from piezo_control.core.feedback import COMBINES, MODES
+from piezo_control.core.laws import CONTROLLERS, INVERSES, PREFILTERS
 from piezo_control.core.trajectories import SHAPES
 
 
@@ -25,6 +31,9 @@ class ParamSpec:
     integer: bool = False
     lo_open: bool = False
     extra: str = field(default="", compare=False)
+    runtime: bool = False          # may change while the graph runs
+    setter: str = ""               # the core setter that applies it (cores.SETTERS)
+    validate: Callable | None = field(default=None, compare=False)   # extra check: raises ValueError
 
     @property
     def kind(self) -> type:
@@ -41,7 +50,13 @@ class ParamSpec:
             if not isinstance(value, str):
                 raise ValueError(f"{self.name} must be a string")
             if self.choices and value not in self.choices:
-                raise ValueError(f"{self.name}: unknown value '{value}' (one of {', '.join(self.choices)})")
+                shown = [c for c in self.choices if c]
+                raise ValueError(f"{self.name}: unknown value '{value}' (one of {', '.join(shown)})")
+            if self.validate is not None and value:
+                try:
+                    self.validate(value)
+                except ValueError as exc:
+                    raise ValueError(f"{self.name}: {exc}") from None
             return value
         if k in (int, float):
             if isinstance(value, str):
@@ -87,35 +102,46 @@ def _common():
 
 
 TRAJECTORY = _common() + [
-    ParamSpec("shape", "sine", "Trajectory shape", choices=SHAPES),
-    ParamSpec("amplitude", 4.5, "Half the stroke (µm); the trajectory spans [offset, offset + 2 amplitude]", lo=0.0, hi=20.0),
-    ParamSpec("offset", 1.5, "Lowest point of the trajectory (µm)", lo=-20.0, hi=40.0),
+    ParamSpec("shape", "sine", "Trajectory shape", choices=SHAPES, runtime=True, setter="update"),
+    ParamSpec("amplitude", 4.5, "Half the stroke (µm); the trajectory spans [offset, offset + 2 amplitude]", lo=0.0, hi=20.0, runtime=True, setter="update"),
+    ParamSpec("offset", 1.5, "Lowest point of the trajectory (µm)", lo=-20.0, hi=40.0, runtime=True, setter="update"),
     ParamSpec("frequency", 100.0, "Frequency (Hz): fundamental (sine, triangle, multisine), chirp end, staircase level rate",
-              lo=0.0, hi=12500.0, lo_open=True, extra=" (must be below the Nyquist frequency)"),
-    ParamSpec("steps", 5, "Staircase levels", lo=1, hi=1000, integer=True),
-    ParamSpec("step_time_s", 1e-3, "Time of the step (s)", lo=0.0, hi=1e6),
-    ParamSpec("chirp_start_hz", 1.0, "Chirp start frequency (Hz)", lo=0.0, hi=12500.0, lo_open=True),
-    ParamSpec("chirp_duration_s", 1.0, "Chirp sweep duration (s)", lo=0.0, hi=1e6, lo_open=True),
-    ParamSpec("harmonics", 5, "Multisine harmonics", lo=1, hi=1000, integer=True),
+              lo=0.0, hi=12500.0, lo_open=True, extra=" (must be below the Nyquist frequency)", runtime=True, setter="update"),
+    ParamSpec("steps", 5, "Staircase levels", lo=1, hi=1000, integer=True, runtime=True, setter="update"),
+    ParamSpec("step_time_s", 1e-3, "Time of the step (s)", lo=0.0, hi=1e6, runtime=True, setter="update"),
+    ParamSpec("chirp_start_hz", 1.0, "Chirp start frequency (Hz)", lo=0.0, hi=12500.0, lo_open=True, runtime=True, setter="update"),
+    ParamSpec("chirp_duration_s", 1.0, "Chirp sweep duration (s)", lo=0.0, hi=1e6, lo_open=True, runtime=True, setter="update"),
+    ParamSpec("harmonics", 5, "Multisine harmonics", lo=1, hi=1000, integer=True, runtime=True, setter="update"),
 ]
 
 FEEDFORWARD = _common() + [
     ParamSpec("model", "model_seed000_nominal.yaml", "Compensator model file (G_VA, G_PEA, direct-inverse MPI)",
               read_only=True),
-    ParamSpec("lead", True, "Lead compensation (Eqs. 10-13, 15) on or off"),
-    ParamSpec("lead_include_zoh", True, "Add T/2 to the Eq. 11 shift for the DAC's zero-order hold"),
+    ParamSpec("inverse", "", "Feed-forward inverse (registered: mpi, none, ...); unset: the model file's "
+              "inverse type", validate=INVERSES.get, read_only=True),
+    ParamSpec("prefilter", "lead", "Feed-forward prefilter (registered: lead, none, ...)", validate=PREFILTERS.get,
+              read_only=True),
+    ParamSpec("lead", True, "Lead compensation (Eqs. 10-13, 15) on or off", runtime=True, setter="set_lead"),
+    ParamSpec("lead_include_zoh", True, "Add T/2 to the Eq. 11 shift for the DAC's zero-order hold", runtime=True, setter="set_include_zoh"),
     ParamSpec("trajectory_shape", "sine", "Shape being tracked (sets the lead method); follows /trajectory",
-              choices=SHAPES),
+              choices=SHAPES, runtime=True, setter="set_trajectory"),
     ParamSpec("trajectory_frequency", 100.0, "Frequency being tracked (Hz), omega of Eq. 10; follows /trajectory",
-              lo=0.0, hi=12500.0, lo_open=True),
+              lo=0.0, hi=12500.0, lo_open=True, runtime=True, setter="set_trajectory"),
     ParamSpec("trajectory_node", "trajectory", "Node whose shape/frequency parameter events the lead follows"),
 ]
 
 FEEDBACK = _common() + [
-    ParamSpec("mode", "FF+PID+UKF", "Controller mode", choices=MODES),
-    ParamSpec("kp", 0.8, "Proportional gain (V/µm), seed 000 §4", lo=0.0, hi=100.0),
-    ParamSpec("ki", 500.0, "Integral gain (V/(µm s)), seed 000 §4; the UKF's initial state", lo=0.0, hi=1e6),
-    ParamSpec("kd", 0.0, "Derivative gain (V s/µm), zero in seed 000", lo=0.0, hi=1.0),
+    ParamSpec("mode", "", "Seed 000's name for a law: FF = sum+none, FB = feedback_only+pid, FF+PID = sum+pid, "
+              "FF+PID+UKF = sum+pid_ukf (the default controller and combine); setting it sets both; "
+              "unset: controller and combine say", choices=("",) + MODES, runtime=True, setter="set_law"),
+    ParamSpec("controller", "pid_ukf", "Feedback law (registered: none, pid, pid_ukf, ...)",
+              validate=CONTROLLERS.get, runtime=True, setter="set_law"),
+    ParamSpec("combine", "sum", "sum: u = u_ff + u_fb; feedback_only: u = u_fb; series: u = H^-1(u_fb), the model "
+              "file's inverse after the controller", choices=COMBINES,
+              runtime=True, setter="set_law"),
+    ParamSpec("kp", 0.8, "Proportional gain (V/µm), seed 000 §4", lo=0.0, hi=100.0, runtime=True, setter="set_params"),
+    ParamSpec("ki", 500.0, "Integral gain (V/(µm s)), seed 000 §4; the UKF's initial state", lo=0.0, hi=1e6, runtime=True, setter="set_params"),
+    ParamSpec("kd", 0.0, "Derivative gain (V s/µm), zero in seed 000", lo=0.0, hi=1.0, runtime=True, setter="set_params"),
     ParamSpec("ukf_sigma", 1e-3, "UKF sigma (Eq. 17)", lo=1e-4, hi=1.0),
     ParamSpec("ukf_vartheta", 2.0, "UKF vartheta (Eq. 17)", lo=0.0, hi=10.0),
     ParamSpec("ukf_kappa", 2.0, "UKF kappa (kappa + n = 3)", lo=0.0, hi=10.0),
@@ -138,9 +164,9 @@ PLANT = _common() + [
     ParamSpec("seed", -1, "Noise seed (-1: the model file's seed)", lo=-1, hi=2**31 - 1, integer=True, read_only=True),
     ParamSpec("temperature_c", 25.0, "Stage temperature (°C); 25 °C is the identification temperature",
               lo=-25.0, hi=85.0, read_only=True, extra=" (PZS001 operating range -25..85 °C)"),
-    ParamSpec("max_samples", 0, "Stop after this many samples (0: run until stopped)", lo=0, hi=2**62, integer=True),
+    ParamSpec("max_samples", 0, "Stop after this many samples (0: run until stopped)", lo=0, hi=2**62, integer=True, runtime=True, setter="node"),
     ParamSpec("watchdog_s", 2.0, "Steady-clock watchdog: report a stalled lock-step graph after this many seconds",
-              lo=0.1, hi=3600.0),
+              lo=0.1, hi=3600.0, runtime=True, setter="node"),
     ParamSpec("recorders", 0, "Lock-step start: number of recorders that must be listening before sample 0",
               lo=0, hi=10, integer=True, read_only=True),
     ParamSpec("listeners", 0, "Lock-step start: extra subscribers of /piezo/displacement to wait for (e.g. a monitor)",

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import yaml
 
 from piezo_control.core.modelfile import ModelFileError, load_yaml
+from piezo_control.core.cores import check_graph
 from piezo_control.core.params import NODE_PARAMS, spec_map
 
 GRAPH_NODES = ("trajectory", "feedforward", "feedback", "plant", "recorder")
@@ -177,6 +178,11 @@ def load_scenario(paths=(), overrides=()) -> Scenario:
         node, p, v = parse_override(ov)
         schedule.append(ScheduledChange(at, node, p, _check(node, p, v, f"schedule {item}")))
     schedule.sort(key=lambda c: c.at_s)
+    # the law: mode, controller and combine agree, and the two nodes' laws fit together
+    try:
+        check_graph(params)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     # the feed-forward follows the trajectory it compensates
     params["feedforward"]["trajectory_shape"] = params["trajectory"]["shape"]
     params["feedforward"]["trajectory_frequency"] = params["trajectory"]["frequency"]

@@ -101,13 +101,18 @@ class TrajectoryGenerator:
         else:
             self._ms = None
 
-    def value_at_phase(self, cycles: float) -> float:
-        """The shape as a function of the phase in cycles (fraction of the period)."""
+    def value_at_phase(self, cycles):
+        """The shape as a function of the phase in cycles (fraction of the period); ``cycles`` may be an
+        array (sine, triangle)."""
         s = self.spec
         A, off = s.amplitude, s.offset
+        arr = isinstance(cycles, np.ndarray)
         if s.shape in ("sine", "chirp"):
-            return A * math.sin(2 * math.pi * cycles - math.pi / 2) + A + off          # Eq. 12
+            sin = np.sin if arr else math.sin
+            return A * sin(2 * math.pi * cycles - math.pi / 2) + A + off               # Eq. 12
         if s.shape == "triangle":
+            if arr:
+                return 4 * A * np.abs(cycles - np.floor(cycles + 0.5)) + off
             return 4 * A * abs(cycles - math.floor(cycles + 0.5)) + off                # Eq. 14 (x2, see above)
         if s.shape == "multisine":
             ph, lo, hi, c0 = self._ms
@@ -139,7 +144,23 @@ class TrajectoryGenerator:
         return y
 
     def run(self, n: int) -> np.ndarray:
-        return np.array([self.step() for _ in range(int(n))])
+        """The next n samples; a fresh sine or triangle vectorised in time (the phase summed sequentially,
+        so the same floats as ``step``)."""
+        n = int(n)
+        s = self.spec
+        if s.shape in ("sine", "triangle") and self.k == 0 and self.phase == 0.0 and n > 0:
+            inc = s.frequency / self.fs                  # step(): phase += f / fs
+            steps = np.full(n, inc)
+            steps[0] = 0.0
+            c = np.cumsum(steps)
+            self.phase = float(c[-1]) + inc
+            self.k = n
+            return self.value_at_phase(c)
+        return np.array([self.step() for _ in range(n)])
+
+    def check_update(self, **changes) -> None:
+        """Raise ValueError (with the reason) if ``update(**changes)`` would; change nothing."""
+        replace(self.spec, **changes).validate(self.fs)
 
 
 def trajectory_from_params(params: dict, sample_rate_hz: float) -> TrajectoryGenerator:

@@ -19,11 +19,13 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from std_msgs.msg import Float64, String
 
 from piezo_control.ros import graph
+from piezo_control.core.cores import apply_runtime
 from piezo_control.core.modelfile import ModelFileError
 from piezo_control.core.params import NODE_PARAMS, ParamSpec
 
@@ -328,7 +330,8 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
 
 
 class PiezoNode(Node):
-    """A node whose parameters come from a spec table; subclasses implement ``apply_params``."""
+    """A node whose parameters come from a spec table; run-time changes reach ``self.core`` through the
+    setters the table names (core.cores.apply_runtime)."""
 
     NODE = ""   # key in piezo_control.core.params.NODE_PARAMS
 
@@ -339,6 +342,7 @@ class PiezoNode(Node):
         # Register validation first, then declare (ros2/demos set_parameters_callback.py): the
         # initial values from a params file go through the same checks as run-time changes.
         self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._post_set)
         declared = {}
         for s in self.specs.values():
             # FloatingPointRange is inclusive; open lower bounds (frequency > 0) are checked by the spec
@@ -361,6 +365,8 @@ class PiezoNode(Node):
 
     # --- parameters ----------------------------------------------------------------------
     def _on_set(self, params) -> SetParametersResult:
+        """Validate only (ros2/demos set_parameters_callback.py): the type and range from the spec table,
+        then the core's own check through the same setter that will apply it (cores.apply_runtime)."""
         changes = {}
         for prm in params:
             spec = self.specs.get(prm.name)
@@ -372,19 +378,34 @@ class PiezoNode(Node):
                 return SetParametersResult(successful=False, reason=str(exc))
         if not self._started:
             return SetParametersResult(successful=True)
+        changes = {k: v for k, v in changes.items() if v != self.p.get(k)}
+        if not changes:
+            return SetParametersResult(successful=True)
         try:
-            self.apply_params(changes)        # must raise ValueError without changing anything
+            apply_runtime(self.NODE, getattr(self, "core", None), self.p, changes, dry_run=True)
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        self.p.update(changes)
         return SetParametersResult(successful=True)
+
+    def _post_set(self, params) -> None:
+        """Apply what _on_set accepted (between samples), then mirror the parameters it implies (setting
+        ``mode`` sets ``controller`` and ``combine``)."""
+        if not self._started:
+            return
+        changes = {prm.name: self.specs[prm.name].check(prm.value) for prm in params if prm.name in self.specs}
+        changes = {k: v for k, v in changes.items() if v != self.p.get(k)}
+        if not changes:
+            return
+        implied = apply_runtime(self.NODE, getattr(self, "core", None), self.p, changes)
+        self.p.update(implied)
+        mirror = [Parameter(k, value=v) for k, v in implied.items()
+                  if k not in changes and self.get_parameter(k).value != v]
+        if mirror:
+            self.set_parameters(mirror)
 
     def default_for(self, spec: ParamSpec, declared: dict):
         """Default of a parameter, possibly derived from those declared before it (e.g. a model file)."""
         return spec.default
-
-    def apply_params(self, changes: dict) -> None:
-        """Apply validated run-time changes to the core (between samples)."""
 
     # --- topics ---------------------------------------------------------------------------
     def pub(self, topic: str) -> "Float64Out":

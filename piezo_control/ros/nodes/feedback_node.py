@@ -1,8 +1,10 @@
 """feedback: (/piezo/reference, /piezo/u_ff, /piezo/displacement) -> /piezo/u (V) and diagnostics.
 
 Publishes /piezo/u (the amplifier command, always inside the voltage limits), /piezo/u_fb (V),
-/piezo/error (µm), /piezo/integral_gain (V/(µm s)) and /piezo/mode (0 FF, 1 FB, 2 FF+PID, 3 FF+PID+UKF,
-one per sample, so a bag shows exactly at which sample a switch took effect).
+/piezo/error (µm), /piezo/integral_gain (V/(µm s)) and /piezo/mode (0 FF, 1 FB, 2 FF+PID, 3 FF+PID+UKF;
+100 + 10 i_combine + the controller's code for other laws: core.feedback.mode_code), one per sample, so a
+bag shows exactly at which sample a switch took effect.  The law is ``controller`` + ``combine`` (or
+seed 000's ``mode``), switched at run time between samples (core.cores.apply_runtime).
 
 clock: sim — sample k is computed when the k-th message of all three inputs has arrived.
 clock: wall — a fixed-rate timer with the latest values; no new measurement for ``stale_periods``
@@ -12,11 +14,11 @@ from __future__ import annotations
 
 from collections import deque
 
-from piezo_control.core.cores import feedback_limits, gains_of, make_feedback
-from piezo_control.core.feedback import MODE_CODES
+from rclpy.parameter import Parameter
+
+from piezo_control.core.cores import feedback_limits, make_feedback
 from piezo_control.ros.nodes.base import PiezoNode, f64_value, run_node
 
-RUNTIME = ("mode", "kp", "ki", "kd")
 
 
 class FeedbackNode(PiezoNode):
@@ -25,6 +27,12 @@ class FeedbackNode(PiezoNode):
     def __init__(self, **kw):
         super().__init__(**kw)
         self.core = make_feedback(self.core_params)
+        # controller and combine say what runs (a mode given at start sets both)
+        law = {"controller": self.core.controller_name, "combine": self.core.combine}
+        mirror = [Parameter(k, value=v) for k, v in law.items() if self.p[k] != v]
+        if mirror:
+            self.set_parameters(mirror)
+            self.p.update(law)
         lim = self.core.limits
         self.get_logger().info(f"command limits u in [{self.core.u_min:g}, {self.core.u_max:g}] V "
                                f"(amplifier input {list(lim.amplifier_input_v)} V, PEA {list(lim.pea_v)} V "
@@ -57,19 +65,6 @@ class FeedbackNode(PiezoNode):
             return [float(v) for v in lim["amplifier_input_v" if spec.name.startswith("amp") else "pea_v"]]
         return spec.default
 
-    def apply_params(self, changes):
-        bad = sorted(set(changes) - set(RUNTIME))
-        if bad:
-            raise ValueError(f"{', '.join(bad)} cannot change at run time")
-        p = dict(self.p, **changes)
-        if {"kp", "ki", "kd"} & set(changes):
-            gains_of(p).validate()
-        if "mode" in changes:
-            self.core.set_mode(p["mode"])      # takes effect at the next sample
-        if {"kp", "ki", "kd"} & set(changes):
-            self.core.set_gains(gains_of(p))
-
-    # --- sim: lock-step ---------------------------------------------------------------------
     def _push(self, q, raw):
         q.append(f64_value(raw))
         if self.q_ref and self.q_uff and self.q_d:
@@ -84,7 +79,7 @@ class FeedbackNode(PiezoNode):
         self.pub_ufb.send(u_fb)
         self.pub_e.send(e)
         self.pub_ki.send(ki)
-        self.pub_mode.send(MODE_CODES[self.core.mode])
+        self.pub_mode.send(self.core.mode_code)
 
     # --- wall: latest value ---------------------------------------------------------------------
     def _on_d_latest(self, raw):

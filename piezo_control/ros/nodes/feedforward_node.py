@@ -12,7 +12,6 @@ from rclpy.parameter import Parameter
 from piezo_control.core.cores import make_feedforward
 from piezo_control.ros.nodes.base import PiezoNode, f64_bytes, f64_value, run_node
 
-RUNTIME = ("lead", "lead_include_zoh", "trajectory_shape", "trajectory_frequency")
 
 
 class FeedforwardNode(PiezoNode):
@@ -31,18 +30,6 @@ class FeedforwardNode(PiezoNode):
             self.sub("/piezo/reference", self.on_reference_latest)
             self.start_wall_timer(self.on_timer)
         self._started = True
-
-    def apply_params(self, changes):
-        bad = sorted(set(changes) - set(RUNTIME))
-        if bad:
-            raise ValueError(f"{', '.join(bad)} cannot change at run time")
-        p = dict(self.p, **changes)
-        if "lead_include_zoh" in changes:
-            self.core.include_zoh = p["lead_include_zoh"]
-        if "lead" in changes:
-            self.core.set_lead(p["lead"])
-        if {"trajectory_shape", "trajectory_frequency", "lead_include_zoh"} & set(changes):
-            self.core.set_trajectory(p["trajectory_shape"], p["trajectory_frequency"])
 
     def on_param_event(self, ev: ParameterEvent):
         if ev.node.lstrip("/") != self.p["trajectory_node"].lstrip("/") and not ev.node.endswith("/" + self.p["trajectory_node"]):

@@ -61,10 +61,6 @@ class PlantNode(PiezoNode):
             self._t_last, self._substeps, self.stage_time_lost_s = None, 0.0, 0.0
         self._started = True
 
-    def apply_params(self, changes):
-        if set(changes) - {"max_samples", "watchdog_s"}:
-            raise ValueError(f"{', '.join(sorted(set(changes) - {'max_samples', 'watchdog_s'}))} cannot change at run time")
-
     # --- start: the barrier of piezo_control.ros.graph ---------------------------------------------
     def try_start(self):
         if self.running or self.link.failure.done():

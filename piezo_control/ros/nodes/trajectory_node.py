@@ -8,8 +8,6 @@ from __future__ import annotations
 from piezo_control.core.cores import make_trajectory
 from piezo_control.ros.nodes.base import PiezoNode, run_node
 
-RUNTIME = ("shape", "amplitude", "offset", "frequency", "steps", "step_time_s", "chirp_start_hz",
-           "chirp_duration_s", "harmonics")
 
 
 class TrajectoryNode(PiezoNode):
@@ -24,13 +22,6 @@ class TrajectoryNode(PiezoNode):
         else:
             self.start_wall_timer(self.on_timer)
         self._started = True
-
-    def apply_params(self, changes):
-        runtime = {k: v for k, v in changes.items() if k in RUNTIME}
-        if len(runtime) != len(changes):
-            bad = sorted(set(changes) - set(runtime))
-            raise ValueError(f"{', '.join(bad)} cannot change at run time")
-        self.core.update(**runtime)   # validates (e.g. frequency below Nyquist) before changing
 
     def on_tick(self, _raw):
         self.pub_ref.send(self.core.step())
