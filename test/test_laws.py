@@ -257,3 +257,28 @@ print('JSON', json.dumps(out))
     mode = read_bag(out / "bag")["/piezo/mode"].values
     runs = [mode[0]] + [m for a, m in zip(mode[:-1], mode[1:]) if m != a]
     assert runs == [2.0, 3.0, 112.0, 0.0, 1.0], runs   # FF+PID, FF+PID+UKF, feedback_only+pid_ukf, FF, FB
+
+
+def test_series_puts_the_inverse_after_the_controller():
+    """combine: series, u = H^-1(PID(e)) (seeds 002–004's arrangement): the model's inverse linearises the
+    stage for the PID, which then tracks a 50 Hz sine several times better than the PID alone on the
+    voltage (seed 000's FB); a feed-forward inverse as well, or series without a controller, is refused."""
+    from piezo_control.core.engine import run_scenario
+    from piezo_control.core.scenario import ConfigError, load_scenario
+    base = ["piezo_launch.duration_s:=0.1", "trajectory.frequency:=50.0"]
+
+    def rmse(*ov):
+        rec = run_scenario(load_scenario([], base + list(ov)))
+        e = rec.signals["reference"][1250:] - rec.signals["displacement"][1250:]
+        return float(np.sqrt(np.mean(e ** 2))), rec
+
+    series, rec = rmse("feedforward.inverse:=none", "feedback.combine:=series", "feedback.controller:=pid",
+                       "feedback.kp:=0.8", "feedback.ki:=10000.0")
+    fb, _ = rmse("feedback.mode:=FB")
+    assert series < fb / 5, (series, fb)                      # measured 0.097 vs 0.997 µm
+    assert np.all(rec.signals["u_ff"] == 0.0) and np.all(rec.signals["mode"] == 121.0)
+    with pytest.raises(ConfigError, match="feedforward.inverse: none"):
+        load_scenario([], base + ["feedback.combine:=series", "feedback.controller:=pid"])
+    with pytest.raises(ConfigError, match="series needs a controller"):
+        load_scenario([], base + ["feedforward.inverse:=none", "feedback.combine:=series",
+                                  "feedback.controller:=none"])

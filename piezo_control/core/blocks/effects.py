@@ -24,7 +24,8 @@ from scipy import signal
 
 from piezo_control.core.numeric import is_scalar
 
-from piezo_control.core.blocks import Block, DigitalFilter, _finite, register
+from piezo_control.core.blocks.base import Block, _finite, register
+from piezo_control.core.blocks.standard import DigitalFilter
 
 EFFECT_NAMES = ("amplifier_dynamics", "time_delay", "sensor_lowpass", "creep", "thermal_drift",
                 "rate_dependent_hysteresis", "asymmetric_saturation", "electrostriction", "resonance",

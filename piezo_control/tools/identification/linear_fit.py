@@ -3,7 +3,7 @@
 Model: the block ``G(s) = k / (1 + b1 s + b2 s^2)`` (Eq. 1 with ``wn = 1/sqrt(b2)``,
 ``zeta = b1 wn / 2``), possibly in series with known blocks before it, driven by the held DAC output
 u and simulated exactly as the plant does (the cascade's zero-order-hold equivalent,
-piezo_control.core.models.linear.DiscreteCascade, run with ``scipy.signal.lfilter``).  Output error on the
+piezo_control.core.models.linear.DiscreteCascade.transfer_function, run with ``scipy.signal.lfilter``).  Output error on the
 recorded signal (U for G_VA; W, the inverse-MPI image of d, for G_PEA), sample convention of
 piezo_control.tools.identification.data (the output at tick k responds to u[0..k-1]).
 
@@ -24,10 +24,9 @@ import time
 
 import numpy as np
 from scipy import signal
-from scipy.linalg import expm
 from scipy.optimize import least_squares
 
-from piezo_control.core.models.linear import SecondOrder, cascade_state_space
+from piezo_control.core.models.linear import DiscreteCascade, SecondOrder
 
 Q_BOUNDS = (1e-6, 25.0)          # zeta from 0.1 to 500
 
@@ -48,43 +47,15 @@ def rmse(y, yhat) -> float:
 def zoh_filter(blocks: list[SecondOrder], fs: float):
     """(b, a) of the cascade's ZOH equivalent, input u -> last block's output, y[k] from u[0..k-1].
 
-    The same system as DiscreteCascade (the plant's ZOH discretisation), computed from the poles:
-    G(s)/s = r0/s + sum r_i/(s - p_i), so G(z) = r0 + sum r_i (z - 1)/(z - exp(p_i T)).  Repeated
-    poles (zeta = 1, or equal blocks) fall back to the matrix exponential.
+    The plant's own discretisation: ``DiscreteCascade(blocks, fs).transfer_function()``
+    (piezo_control.core.models.linear, the one ZOH implementation; any order, repeated poles too).
     """
-    T = 1.0 / fs
-    K = 1.0
-    poles = []
-    for blk in blocks:
-        wn, z = blk.natural_freq_rad_s, blk.damping
-        K *= blk.gain * wn * wn
-        disc = complex(z * z - 1.0) ** 0.5
-        poles += [wn * (-z + disc), wn * (-z - disc)]
-    p = np.asarray(poles, dtype=complex)
-    n = len(p)
-    sep = min(abs(p[i] - p[j]) / max(abs(p[i]), abs(p[j])) for i in range(n) for j in range(i + 1, n))
-    if sep < 1e-6:
-        return _zoh_filter_expm(blocks, fs)
-    zp = np.exp(p * T)
-    r0 = K / np.prod(-p)
-    num = r0 * np.poly(zp)
-    for i in range(n):
-        ri = K / (p[i] * np.prod([p[i] - p[j] for j in range(n) if j != i]))
-        num = num + ri * np.polymul([1.0, -1.0], np.poly(np.delete(zp, i)))
-    b = np.real(num)
-    b[0] = 0.0                      # strictly proper: r0 + sum r_i = 0 up to rounding
-    return b, np.real(np.poly(zp))
+    return DiscreteCascade(list(blocks), fs).transfer_function()
 
 
 def _zoh_filter_expm(blocks, fs):
-    A, B, C = cascade_state_space(list(blocks))
-    n = A.shape[0]
-    M = np.zeros((n + 1, n + 1))
-    M[:n, :n] = A
-    M[:n, n:] = B
-    E = expm(M / fs)
-    b, a = signal.ss2tf(E[:n, :n], E[:n, n:], C[-1:, :], np.zeros((1, 1)))
-    return np.asarray(b[0], dtype=float), np.asarray(a, dtype=float)
+    """Kept for callers of the former fallback: the same as ``zoh_filter``."""
+    return zoh_filter(blocks, fs)
 
 
 def simulate(blocks: list[SecondOrder], fs: float, u) -> np.ndarray:
