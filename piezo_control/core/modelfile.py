@@ -42,7 +42,9 @@ _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 from dataclasses import dataclass, field
 
+from piezo_control.core.blocks import BLOCK_TYPES, build_block
 from piezo_control.core.laws import INVERSES
+from piezo_control.core.laws.inverses import MPIInverse
 from piezo_control.core.models import linear as _linear
 from piezo_control.core.models.linear import SecondOrder
 from piezo_control.core.models.prandtl_ishlinskii import MPIParams
@@ -55,12 +57,14 @@ class ModelFileError(ValueError):
 
 
 def package_share() -> Path:
-    """share/piezo_control on a ROS install, else the source tree (editable install / checkout)."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory("piezo_control"))
-    except Exception:
-        return Path(__file__).resolve().parents[2]
+    """share/piezo_control on a ROS install, else the source tree (editable install / checkout).
+
+    The lookup ament_index_python's get_package_share_directory does (the first prefix in
+    AMENT_PREFIX_PATH holding the package's marker), written out so that core/ needs no ROS package."""
+    for prefix in filter(None, os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)):
+        if (Path(prefix) / "share" / "ament_index" / "resource_index" / "packages" / "piezo_control").is_file():
+            return Path(prefix) / "share" / "piezo_control"
+    return Path(__file__).resolve().parents[2]
 
 
 def resolve_config_path(name: str | os.PathLike) -> Path:
@@ -125,7 +129,6 @@ def check_model(m: dict, where: str = "model") -> None:
     blocks = m.get("blocks")
     if not isinstance(blocks, list) or not blocks:
         raise ModelFileError(f"{where}: 'blocks' must be a non-empty list")
-    from piezo_control.core.blocks import BLOCK_TYPES, build_block   # the registry of every plant block
     for i, b in enumerate(blocks):
         if not isinstance(b, dict) or "type" not in b:
             raise ModelFileError(f"{where}: block {i} has no 'type'")
@@ -155,9 +158,7 @@ def check_model(m: dict, where: str = "model") -> None:
 
 
 def _mpi(d: dict) -> MPIParams:
-    if not isinstance(d, dict):
-        raise ValueError("expected a mapping with thresholds, weights, poly")
-    return MPIParams(list(d["thresholds"]), list(d["weights"]), dict(d.get("poly", {1: 1.0}))).validate()
+    return MPIInverse.check({k: v for k, v in d.items() if k != "type"} if isinstance(d, dict) else d)
 
 
 def find_block(m: dict, type_: str) -> dict | None:

@@ -94,3 +94,9 @@ class Registry:
 
     def __iter__(self):
         return iter(self.names())
+
+    def __getitem__(self, name: str) -> type:
+        return self.get(name)
+
+    def __len__(self) -> int:
+        return len(self._classes)

@@ -7,7 +7,9 @@ import warnings
 
 import numpy as np
 
-BLOCK_TYPES: dict[str, type] = {}
+from piezo_control.core.registry import Registry
+
+BLOCK_TYPES = Registry("plant block")     # the first of the three registries (core/laws/base.py: the others)
 
 
 class BatchFallbackWarning(RuntimeWarning):
@@ -16,11 +18,7 @@ class BatchFallbackWarning(RuntimeWarning):
 
 def register(name):
     """Class decorator: the block is built for ``type: name`` in a model file."""
-    def deco(cls):
-        BLOCK_TYPES[name] = cls
-        cls.type_name = name
-        return cls
-    return deco
+    return BLOCK_TYPES.register(name)
 
 
 def _finite(name, v, lo=None, hi=None, lo_open=False):

@@ -325,7 +325,7 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
         d.integer_range = [IntegerRange(from_value=int(spec.lo if spec.lo is not None else -2**63),
                                         to_value=int(spec.hi if spec.hi is not None else 2**63 - 1), step=1)]
     if spec.choices:
-        d.additional_constraints = "one of: " + ", ".join(spec.choices)
+        d.additional_constraints = "one of: " + ", ".join(c for c in spec.choices if c)
     return d
 
 
