@@ -64,6 +64,20 @@ def mode_code(combine: str, controller: str) -> float:
     return float(100 + 10 * COMBINES.index(combine) + (c if 0 <= c <= 8 else 9))
 
 
+def describe_mode_code(code: float) -> str:
+    """The law a /piezo/mode value names: seed 000's mode, 'combine+controller', or 'mode<code>'."""
+    c = int(round(code))
+    if 0 <= c < len(MODES):
+        return MODES[c]
+    if 100 <= c < 100 + 10 * len(COMBINES):
+        combine, digit = COMBINES[(c - 100) // 10], (c - 100) % 10
+        names = [n for n in CONTROLLERS.names() if CONTROLLERS.get(n).code == digit]
+        if len(names) == 1:
+            return f"{combine}+{names[0]}"
+        return f"{combine}+controller{digit}"
+    return f"mode{c}"
+
+
 def law_of(mode: str | None = None, controller: str | None = None, combine: str | None = None) -> tuple:
     """(combine, controller) from a legacy mode or the two law parameters; ValueError with the reason."""
     if mode is not None:

@@ -3,7 +3,8 @@
 All take the desired trajectory ``ref`` (y_d, µm) and the measured displacement ``meas`` (y, µm),
 sample by sample; the tracking error is e = y_d - y.
 
-* RMSE = sqrt(mean e²), MAE = mean |e|: seed 000 Table 3 (and seed 004 Eq. 11 for RMSE).
+* RMSE = sqrt(mean e²), MAE = mean |e|: seed 000 Table 3 (and seed 004 Eq. 11 for RMSE).  ``rms(e)`` is
+  the same root mean square of a residual or error sequence that is already formed (fits, diagnosis).
 * MAXE = max |e|: seed 004 Eq. 11.
 * RE = sqrt(Σ e² / Σ y_d²) × 100 %: seed 004 Eq. 11, the error relative to the root-mean-square of
   the *desired* trajectory (the paper's d(k) is the desired trajectory, y_a(k) the actual output).
@@ -18,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["tracking_metrics", "hysteresis_width", "hysteresis_width_profile",
-           "rmse", "mae", "maxe", "relative_error", "max_relative_error"]
+           "rms", "rmse", "mae", "maxe", "relative_error", "max_relative_error"]
 
 _SQRT2 = np.sqrt(2.0)
 
@@ -31,10 +32,19 @@ def _pair(ref, meas):
     return ref, meas
 
 
+def rms(e) -> float:
+    """Root mean square sqrt(Σ e²/N) of an error or residual sequence e: the RMSE when e = y_d - y.
+
+    Unlike ``rmse`` it takes the error itself and does not check it: an empty e gives NaN (numpy's
+    warning), as the fits and the diagnosis computed it inline before.
+    """
+    return float(np.sqrt(np.mean(np.asarray(e, dtype=float) ** 2)))
+
+
 def rmse(ref, meas) -> float:
     """Root-mean-square error sqrt(Σ e²/N) (seed 000 Table 3; seed 004 Eq. 11)."""
     ref, meas = _pair(ref, meas)
-    return float(np.sqrt(np.mean((ref - meas) ** 2)))
+    return rms(ref - meas)
 
 
 def mae(ref, meas) -> float:

@@ -13,12 +13,18 @@ import tempfile
 import time
 from pathlib import Path
 
-from piezo_control.tools.cli_util import ArgumentParser, positive
+from piezo_control.core.engine import GraphCores
+from piezo_control.core.modelfile import resolve_config_path
 from piezo_control.core.scenario import load_scenario
+from piezo_control.ros.stress import add_arguments as stress_arguments, parse_period_reports, run as stress_run
+from piezo_control.tools.cli_util import ArgumentParser, positive
+from piezo_control.tools.diagnose.bench import EFFECT_NAMES, add_arguments as diagnose_arguments, main as diagnose_main
+from piezo_control.tools.diagnose.realdata import add_arguments as real_arguments, main as real_main
+from piezo_control.tools.outputs import OutputError, check_output_dir
+from piezo_control.tools.table3 import add_arguments as table3_arguments, main as table3_main
 
 
 def core_costs(n: int = 20000) -> dict:
-    from piezo_control.core.engine import GraphCores
     out = {}
     for mode in ("FF", "FB", "FF+PID", "FF+PID+UKF"):
         g = GraphCores(load_scenario([], [f"feedback.mode:={mode}"]))
@@ -47,14 +53,12 @@ def graph_rate(processes: bool, duration: float) -> tuple[float, float]:
 
 def wall_periods(processes: bool, duration: float) -> dict:
     """clock: wall at 1 kHz (config/wall.yaml): each node's timer report after the first second."""
-    from piezo_control.core.modelfile import resolve_config_path
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [str(Path(sys.executable).parent / "piezo-launch"), str(resolve_config_path("wall.yaml")),
                "--duration", str(duration), "--out", tmp] + (["--processes"] if processes else [])
         p = subprocess.run(cmd, capture_output=True, text=True)
         if p.returncode != 0:
             raise RuntimeError(f"piezo-launch (wall) failed (exit code {p.returncode}): {_last_line(p.stderr)}")
-        from piezo_control.ros.stress import parse_period_reports
         return parse_period_reports(p.stdout + p.stderr)
 
 
@@ -65,8 +69,6 @@ def _last_line(text: str) -> str:
 
 def _check_diagnose_args(ap, a):
     """piezo-bench diagnose's arguments, before its pools start (a bad one was a worker's traceback)."""
-    from piezo_control.tools.diagnose.bench import EFFECT_NAMES
-    from piezo_control.tools.outputs import OutputError, check_output_dir
     if a.effects is not None:
         bad = [e for e in a.effects.split(",") if e not in EFFECT_NAMES]
         if "" in bad:
@@ -90,22 +92,15 @@ def main(argv=None) -> int:
     g = sub.add_parser("graph", help="lock-step graph throughput and per-node compute")
     g.add_argument("--duration", type=positive, default=0.4, help="simulated seconds per layout")
     g.add_argument("--wall-duration", type=positive, default=5.0, help="wall seconds of the clock: wall runs")
-    from piezo_control.tools.table3 import add_arguments as table3_arguments
     t3 = sub.add_parser("table3", help="seed 000 Tables 3-5 on the simulated stage (offline engine)")
     table3_arguments(t3)
-    from piezo_control.tools.diagnose.bench import add_arguments as diagnose_arguments
     dg = diagnose_arguments(sub.add_parser("diagnose", help="piezo-diagnose on concealed effects (confusion matrix, FP rates)"))
-    from piezo_control.tools.diagnose.realdata import add_arguments as real_arguments
     real_arguments(sub.add_parser("diagnose-real", help="piezo-diagnose on the real PICMA record, with injected effects"))
-    from piezo_control.ros.stress import add_arguments as stress_arguments
     stress_arguments(sub)
     a = ap.parse_args(argv)
     if a.what in ("stress", "soak"):
-        from piezo_control.ros.stress import run as stress_run
         return stress_run(a, ap)
     if a.what == "table3":
-        from piezo_control.tools.outputs import OutputError, check_output_dir
-        from piezo_control.tools.table3 import main as table3_main
         try:
             if a.out:
                 check_output_dir(a.out)         # before the runs, not after them
@@ -113,11 +108,9 @@ def main(argv=None) -> int:
             t3.error(str(exc))
         return table3_main(a)
     if a.what == "diagnose":
-        from piezo_control.tools.diagnose.bench import main as diagnose_main
         _check_diagnose_args(dg, a)
         return diagnose_main(a)
     if a.what == "diagnose-real":
-        from piezo_control.tools.diagnose.realdata import main as real_main
         return real_main(a)
     costs = core_costs()
     print("per-sample compute of each core (µs), by feedback mode:")

@@ -18,7 +18,9 @@ works for ``ros2 launch piezo_control piezo.launch.py config:=DIR/params.yaml`` 
 """
 from __future__ import annotations
 
+import ctypes
 import os
+import random
 import shutil
 import signal
 import subprocess
@@ -28,9 +30,15 @@ from pathlib import Path
 
 import yaml
 
-from piezo_control.ros import graph
+from piezo_control.core.engine import GraphCores
 from piezo_control.core.modelfile import ModelFileError
 from piezo_control.core.scenario import GRAPH_NODES, LAUNCHER, Scenario, scenario_from_cli
+from piezo_control.ros import graph
+from piezo_control.tools.cli_util import ArgumentParser, nonnegative, positive     # one-line usage errors, exit code 1
+from piezo_control.tools.outputs import check_output_dir, output_dir
+
+# rclpy, the ROS messages and the nodes (which import rclpy) are imported in the functions that run the
+# graph: parsing the arguments and checking the scenario need no ROS, and nor does importing this module.
 
 MODULES = {
     "trajectory": "piezo_control.ros.nodes.trajectory_node",
@@ -62,7 +70,7 @@ def write_params(sc: Scenario, path: Path, bag_dir: Path, record: bool, listener
 
 
 def _overrides(params: dict):
-    from rclpy.parameter import Parameter
+    from rclpy.parameter import Parameter       # lazy: rclpy
     return [Parameter(k, value=v) for k, v in params.items()]
 
 
@@ -79,7 +87,6 @@ def _child_setup():
     And SIGTERM when the launcher dies (even by SIGKILL), so no node is left running."""
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
-        import ctypes
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
     except (OSError, AttributeError):   # pragma: no cover - not Linux
         pass
@@ -152,6 +159,7 @@ def run_composed(sc: Scenario, params: dict, params_file: Path, record: bool, lo
                  start_s: float = 120.0, stall_s: float = 30.0) -> int:
     """The loop's four nodes in this process on one executor; the recorder in its own process, so that
     its drains never delay the loop (in clock: wall they would push the timers' period error up)."""
+    # lazy: rclpy (the nodes import it too)
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
@@ -173,7 +181,7 @@ def run_composed(sc: Scenario, params: dict, params_file: Path, record: bool, lo
                    "plant": PlantNode}
         for name, cls in classes.items():
             nodes[name] = cls(parameter_overrides=_overrides(params[name]["ros__parameters"]))
-        from rclpy.experimental import EventsExecutor
+        from rclpy.experimental import EventsExecutor      # lazy: rclpy
         ex = EventsExecutor()
         for n in nodes.values():
             ex.add_node(n)
@@ -213,7 +221,7 @@ def _stopped_early(stop, nodes: dict, log) -> int | None:
 
 def _apply(nodes: dict, c, where: str, log):
     """A scheduled change through the node's own parameter callback (the same checks as a service call)."""
-    from rclpy.parameter import Parameter
+    from rclpy.parameter import Parameter       # lazy: rclpy
     res = nodes[c.node].set_parameters([Parameter(c.param, value=c.value)])[0]
     log(f"[piezo-launch] {where}: {c.node}.{c.param} := {c.value}" + ("" if res.successful else f" rejected: {res.reason}"))
 
@@ -221,8 +229,7 @@ def _apply(nodes: dict, c, where: str, log):
 def _spin_sim(sc: Scenario, nodes: dict, ex, pending: list, stop, watch, procs, log) -> int:
     """clock: sim, composed: lock-step until the plant's max_samples; scheduled changes exactly at their
     sample (the plant pauses, the change goes through the node's own callback, the plant resumes)."""
-
-    from piezo_control.ros.nodes.base import Waker
+    from piezo_control.ros.nodes.base import Waker      # lazy: rclpy (nodes.base imports it)
     plant = nodes["plant"]
     failures = _failures(nodes)
     if pending:
@@ -262,8 +269,7 @@ def wall_clock(sc: Scenario) -> bool:
 def _spin_wall(sc: Scenario, nodes: dict, ex, pending: list, stop, watch, procs, log) -> int:
     """clock: wall, composed: spin for duration_s of wall time after the start; scheduled changes at their
     wall time."""
-
-    from piezo_control.ros.nodes.base import Waker, period_report
+    from piezo_control.ros.nodes.base import Waker, period_report      # lazy: rclpy (nodes.base imports it)
     plant = nodes["plant"]
     failures = _failures(nodes)
     with Waker(0.1, stop, *failures) as waker:        # the duration and the schedule to 0.1 s
@@ -307,8 +313,7 @@ def run_processes(sc: Scenario, params_file: Path, record: bool, log=print, star
                   stall_s: float = 30.0, start_jitter_s: float = 0.0, seed: int | None = None) -> int:
     """One process per node, started in order (recorder first) or, with ``start_jitter_s``, each after its
     own random delay: the start barrier makes the order irrelevant (piezo-bench stress checks it)."""
-    import random
-
+    # lazy: rclpy (and the messages; the nodes' modules and the parameter client import rclpy too)
     import rclpy
     from rclpy.signals import SignalHandlerOptions
     from std_msgs.msg import Float64, String
@@ -425,7 +430,6 @@ def _note(peers, text):
 
 
 def parse_args(argv):
-    from piezo_control.tools.cli_util import ArgumentParser, nonnegative, positive     # one-line usage errors, exit code 1
     ap = ArgumentParser(prog="piezo-launch", description=__doc__.split("\n\n")[0])
     ap.add_argument("items", nargs="*", help="CONFIG.yaml files (later ones win) and node.param:=value overrides")
     ap.add_argument("--processes", action="store_true", help="one process per node (default: composed)")
@@ -453,13 +457,11 @@ def check_domain(text: str | None) -> None:
 
 
 def main(argv=None) -> int:
-    from piezo_control.tools.outputs import check_output_dir, output_dir
     a = parse_args(sys.argv[1:] if argv is None else argv)
     record = not a.no_record
     try:
         sc = scenario_from_cli(a.items, a.duration)
         # fail fast on model files, cores and the output directory before starting any process
-        from piezo_control.core.engine import GraphCores
         GraphCores(sc)
         check_domain(os.environ.get("ROS_DOMAIN_ID"))
         out = check_output_dir(a.out)

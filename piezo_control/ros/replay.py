@@ -45,11 +45,17 @@ from pathlib import Path
 
 import numpy as np
 
+from piezo_control.core.modelfile import ModelFileError, load_model, resolve_config_path
+from piezo_control.core.params import spec_map
+from piezo_control.core.plant_factory import make_plant
+from piezo_control.ros.launcher import child_env, spawn_module, stop_process
+from piezo_control.core.metrics import rms
 from piezo_control.tools.bag import FLOAT64, BagError, BagWriter, bag_info, read_bag
 from piezo_control.tools.cli_util import ArgumentParser, finite, nonnegative, nonnegative_int, positive
-from piezo_control.ros.launcher import child_env, spawn_module, stop_process
 from piezo_control.tools.outputs import check_output_dir, output_dir
-from piezo_control.core.modelfile import ModelFileError
+
+# rclpy and the nodes (which import it) are imported where the replay runs over ROS: the offline
+# drive (--model without --live) and the argument checks need no ROS.
 
 PROG = "piezo-replay"
 COMMAND = "/piezo/u"
@@ -173,6 +179,7 @@ def build_stream(series: dict, clock_hz: float = 100.0) -> Stream:
 # ---------------------------------------------------------------------------------------------
 
 def run_replay(stream: Stream, rate: float, loop: bool, wait_for_subscribers: int, ros_args, log=print) -> int:
+    # lazy: rclpy (the nodes import it too)
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
@@ -276,7 +283,6 @@ def simulate(plant, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def plant_params(model, seed, temperature, fs) -> dict:
     """The plant node's parameters, checked by its own specs (same reasons as the node gives)."""
-    from piezo_control.core.params import spec_map
     specs = spec_map("plant")
     p = {"model": str(model), "seed": seed, "temperature_c": temperature, "sample_rate_hz": fs}
     return {k: specs[k].check(v) for k, v in p.items()}
@@ -296,15 +302,11 @@ def compare(t_u, d_sim, rec) -> dict:
     if not ok.any():
         return {"compared_samples": 0, "rmse_um": None, "maxe_um": None}
     e = a[ok] - b[ok]
-    return {"compared_samples": int(ok.sum()), "rmse_um": float(np.sqrt(np.mean(e * e))),
-            "maxe_um": float(np.abs(e).max())}
+    return {"compared_samples": int(ok.sum()), "rmse_um": rms(e), "maxe_um": float(np.abs(e).max())}
 
 
 def drive_plant(bag, out, model="stage_seed000.yaml", seed=-1, temperature=25.0, sample_rate=None,
                 start_s=0.0, duration_s=None, overwrite=False, live=False, log=print) -> dict:
-    from piezo_control.core.plant_factory import make_plant
-    from piezo_control.core.modelfile import load_model, resolve_config_path
-
     out = Path(out)
     bagdir = out / "bag"
     if (bagdir.exists() or bagdir.is_symlink()) and not overwrite:
@@ -364,6 +366,7 @@ def _write_outputs(out: Path, bagdir: Path, overwrite: bool, doc: dict, series, 
 
 def drive_live(u_grid, p: dict, log=print, start_timeout_s: float = 60.0, stall_s: float = 10.0):
     """Lock-step over ROS: a real ``plant`` process (clock: sim) answered by LiveDriveNode."""
+    # lazy: rclpy (the nodes import it too)
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
@@ -380,7 +383,7 @@ def drive_live(u_grid, p: dict, log=print, start_timeout_s: float = 60.0, stall_
     node = proc = None
     logf = tempfile.TemporaryFile(mode="w+")
     try:
-        from rclpy.experimental import EventsExecutor
+        from rclpy.experimental import EventsExecutor      # lazy: rclpy
         node = LiveDriveNode(u_grid)
         ex = EventsExecutor()
         ex.add_node(node)

@@ -24,6 +24,14 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
+import yaml
+
+from piezo_control.core.engine import run_scenario
+from piezo_control.core.modelfile import resolve_config_path
+from piezo_control.core.scenario import load_scenario
+from piezo_control.tools.bag import CUSTOM_DATA_KEY, BagError, bag_info, read_bag
+from piezo_control.tools.cli_util import nonnegative, nonnegative_int, positive, positive_int
+from piezo_control.tools.outputs import OutputError, check_output_file, output_files
 
 BIN = Path(sys.executable).parent
 # piezo-launch's exit codes (launcher.py): 2 a node died or failed, 3 stall / no start, 4 recording incomplete
@@ -71,7 +79,6 @@ def _run_launch(args, timeout_s):
 
 def check_run(code, out, bagdir: Path, expect: dict, n: int) -> tuple[str, dict]:
     """(failure kind or '', samples per topic) of one run."""
-    from piezo_control.tools.bag import BagError, read_bag
     if code is None:
         return "timeout", {}
     if code != 0:
@@ -90,8 +97,6 @@ def check_run(code, out, bagdir: Path, expect: dict, n: int) -> tuple[str, dict]
 
 
 def stress(runs: int, layouts, duration: float, jitter: float, load: int, timeout_s: float, log=print) -> dict:
-    from piezo_control.core.scenario import load_scenario
-    from piezo_control.core.engine import run_scenario
     overrides = [f"piezo_launch.duration_s:={duration}"]
     rec = run_scenario(load_scenario([], overrides))
     expect = {f"/piezo/{k}": v for k, v in rec.signals.items()}
@@ -140,7 +145,7 @@ def parse_period_reports(text: str) -> dict:
 
 
 def _tree_rss(pid: int) -> dict:
-    import psutil
+    import psutil       # lazy: psutil (only the soak measures memory)
     out = {}
     try:
         root = psutil.Process(pid)
@@ -157,11 +162,6 @@ def _tree_rss(pid: int) -> dict:
 
 def soak(minutes: float, processes: bool, every_s: float = 5.0, log=print) -> dict:
     """A clock: wall run of ``minutes`` with the recorder on: RSS growth, periods, completeness."""
-    import yaml
-
-    from piezo_control.tools.bag import bag_info
-    from piezo_control.core.modelfile import resolve_config_path
-    from piezo_control.ros.nodes.recorder_node import CUSTOM_DATA_KEY
     with tempfile.TemporaryDirectory() as tmp:
         args = [str(resolve_config_path("wall.yaml")), "--duration", str(minutes * 60.0), "--out", tmp]
         if processes:
@@ -216,7 +216,6 @@ def soak(minutes: float, processes: bool, every_s: float = 5.0, log=print) -> di
 
 
 def add_arguments(sub):
-    from piezo_control.tools.cli_util import nonnegative, nonnegative_int, positive, positive_int
     st = sub.add_parser("stress", help="the graph N times per layout under load, random start order and delays")
     st.add_argument("--runs", type=positive_int, default=30, help="runs per layout (default 30)")
     st.add_argument("--layouts", default="processes,composed", help="comma-separated: processes, composed")
@@ -232,7 +231,6 @@ def add_arguments(sub):
 
 
 def run(a, ap) -> int:
-    from piezo_control.tools.outputs import OutputError, check_output_file, output_files
     if a.json:
         try:
             check_output_file(a.json)      # before the runs, not after them

@@ -30,12 +30,13 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 from piezo_control.core.params import SIGNALS
 
 __all__ = [
-    "FLOAT64", "PARAMETER_EVENT", "CLOCK", "STRING", "MESSAGE_DEFINITIONS", "BagError", "BagWriter",
+    "CUSTOM_DATA_KEY", "FLOAT64", "PARAMETER_EVENT", "CLOCK", "STRING", "MESSAGE_DEFINITIONS", "BagError", "BagWriter",
     "Series", "encode_float64", "decode_float64", "qos_yaml", "parameter_event_cdr", "read_bag",
     "read_bag_rosbags", "read_parameter_events", "bag_info", "recover_bag", "default_recovery_dir",
     "describe_damage",
 ]
 
+CUSTOM_DATA_KEY = "piezo.recording"   # metadata.yaml custom_data: the recorder's completeness report
 FLOAT64 = "std_msgs/msg/Float64"
 PARAMETER_EVENT = "rcl_interfaces/msg/ParameterEvent"
 CLOCK = "rosgraph_msgs/msg/Clock"

@@ -21,17 +21,21 @@ from __future__ import annotations
 import os
 import sys
 
-from piezo_control.tools.cli_util import ArgumentParser, nonnegative, positive
-from piezo_control.core.modelfile import ModelFileError
+import numpy as np
+
+from piezo_control.core.engine import run_scenario
+from piezo_control.core.metrics import rmse
+from piezo_control.core.modelfile import ModelFileError, load_model
+from piezo_control.core.plant import Plant
 from piezo_control.core.scenario import scenario_from_cli
+from piezo_control.tools.bag import BagError, write_recording
+from piezo_control.tools.cli_util import ArgumentParser, nonnegative, positive
+from piezo_control.tools.identification.cli import add_column_options, columns_of
+from piezo_control.tools.identification.data import DataError, load_record
+from piezo_control.tools.outputs import check_output_dir, check_output_file, output_dir, output_files
 
 
 def cmd_run(a) -> int:
-    from piezo_control.tools.bag import BagError
-    from piezo_control.tools.outputs import check_output_dir, output_dir
-
-    from piezo_control.core.engine import run_scenario
-    from piezo_control.tools.bag import write_recording
     try:
         sc = scenario_from_cli(a.items, a.duration)
         out = check_output_dir(a.out)
@@ -55,14 +59,6 @@ def _error(exc) -> int:
 
 
 def cmd_predict(a) -> int:
-    import numpy as np
-
-    from piezo_control.tools.identification.data import DataError, load_record
-    from piezo_control.tools.identification.cli import columns_of
-    from piezo_control.core.modelfile import load_model
-    from piezo_control.tools.outputs import check_output_file, output_files
-
-    from piezo_control.core.plant import Plant
     try:
         if a.out:
             check_output_file(a.out)
@@ -89,8 +85,7 @@ def cmd_predict(a) -> int:
         else:
             offset = 0.0
         d_pred = d_pred + offset
-        e = rec.d[k0:] - d_pred[k0:]
-        err = float(np.sqrt(np.mean(e**2)))
+        err = rmse(rec.d[k0:], d_pred[k0:])
         clamped = int(np.sum((rec.u < plant.u_min) | (rec.u > plant.u_max)))
         if a.out:
             with output_files(a.out) as (tmp,):
@@ -116,7 +111,6 @@ def main(argv=None) -> int:
     r.add_argument("--out", required=True, help="output directory (bag in OUT/bag)")
     r.add_argument("--duration", type=positive, help="simulated seconds (overrides piezo_launch.duration_s)")
     r.add_argument("--overwrite", action="store_true")
-    from piezo_control.tools.identification.cli import add_column_options
     p = sub.add_parser("predict", help="simulate a model file on a recording's input and compare with its output")
     p.add_argument("model", metavar="MODEL.yaml")
     p.add_argument("data", metavar="DATA", help="bag dir/.mcap, .csv, .dat, .npy, .npz (as piezo-identify)")

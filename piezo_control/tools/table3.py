@@ -15,9 +15,9 @@ samples (tested); ``--engine scalar`` runs them one by one with ``run_scenario``
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
+import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -26,7 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from piezo_control.core import paper_seed000 as paper
-from piezo_control.core.metrics import hysteresis_width
+from piezo_control.core.batch_engine import run_batch
+from piezo_control.core.engine import run_scenario
+from piezo_control.core.metrics import hysteresis_width, mae, maxe, rmse
+from piezo_control.core.modelfile import ModelFileError
 from piezo_control.core.scenario import load_scenario
 
 DEFAULT_DURATION_S = 0.3
@@ -39,13 +42,10 @@ def _metrics(rec, skip_s: float) -> dict:
     k0 = int(round(skip_s * rec.fs))
     r = rec.signals["reference"][k0:]
     d = rec.signals["displacement"][k0:]
-    e = r - d
-    out = {"rmse_um": float(np.sqrt(np.mean(e ** 2))), "mae_um": float(np.mean(np.abs(e))),
-           "maxe_um": float(np.max(np.abs(e))), "stroke_um": float(np.ptp(r)),
+    out = {"rmse_um": rmse(r, d), "mae_um": mae(r, d), "maxe_um": maxe(r, d), "stroke_um": float(np.ptp(r)),
            "ki_end": float(rec.signals["integral_gain"][-1])}
     if "true_displacement" in rec.signals:
-        et = r - rec.signals["true_displacement"][k0:]
-        out["true_rmse_um"] = float(np.sqrt(np.mean(et ** 2)))
+        out["true_rmse_um"] = rmse(r, rec.signals["true_displacement"][k0:])
     w = hysteresis_width(r, d)           # seed 000 Table 4, piezo_control.core.metrics
     span = float(np.ptp(r))
     out["hysteresis_width_um"] = w
@@ -181,10 +181,8 @@ def run_table3(frequencies=paper.FREQUENCIES_HZ, trajectories=paper.TRAJECTORIES
     scs = [scenario_of(r, duration_s, items) for r in runs]
     t1 = time.perf_counter()
     if engine == "batch":
-        from piezo_control.core.batch_engine import run_batch
         recs = run_batch(scs, progress=progress, true_displacement=True)
     elif engine == "scalar":
-        from piezo_control.core.engine import run_scenario
         recs = [run_scenario(sc) for sc in scs]
     else:
         raise ValueError(f"unknown engine '{engine}' (batch or scalar)")
@@ -305,7 +303,7 @@ def format_markdown(res: Result) -> str:
 
 
 def plot(res: Result, path):
-    import matplotlib
+    import matplotlib       # lazy: matplotlib (only for the figure)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -369,9 +367,6 @@ def add_arguments(ap):
 
 
 def main(a) -> int:
-    import sys
-
-    from piezo_control.core.modelfile import ModelFileError
     try:
         freqs = [int(f) if float(f).is_integer() else f for f in a.frequencies]
         res = run_table3(freqs, a.trajectories, a.duration, a.skip, a.engine, a.items,

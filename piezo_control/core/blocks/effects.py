@@ -22,6 +22,7 @@ import math
 import numpy as np
 from scipy import signal
 
+from piezo_control.core.models.prandtl_ishlinskii import play_operators
 from piezo_control.core.numeric import is_scalar
 
 from piezo_control.core.blocks.base import Block, _finite, register
@@ -478,62 +479,5 @@ class RateDependentHysteresis(Block):
         return xs + self.w * (hs - xs)
 
 
-# --- a fast play-operator bank (monotone segments), used by the diagnosis to re-simulate the mpi ------
-
-def play_operators_fast(xs: np.ndarray, thresholds, h0=None) -> np.ndarray:
-    """Outputs (T, n) of n play operators (seed 000 Eq. 4) on one input; the same numbers as
-    ``piezo_control.core.models.prandtl_ishlinskii.run_play_operators``, much faster on smooth inputs.
-
-    While the input is monotone the recursion has a closed form: rising, h_k = max(h_s, x_k - r);
-    falling, h_k = min(h_s, x_k + r), with h_s the state at the start of the run.  The loop is over
-    runs (reversals), numpy over samples and operators within each.
-    """
-    xs = np.asarray(xs, dtype=float)
-    r = np.asarray(thresholds, dtype=float)
-    T = xs.size
-    h = np.zeros(r.size) if h0 is None else np.asarray(h0, dtype=float).copy()
-    out = np.empty((T, r.size))
-    if T == 0:
-        return out
-    d = np.diff(np.concatenate([[xs[0]], xs]))
-    # the first sample: the generic clip, then monotone runs split at sign changes of the increment
-    sgn = np.sign(d)
-    # zero increments belong to the current run
-    nz = np.flatnonzero(sgn != 0)
-    if nz.size:
-        fill = np.maximum.accumulate(np.where(sgn != 0, np.arange(T), 0))
-        sgn = np.where(sgn != 0, sgn, sgn[fill])
-        sgn[: nz[0]] = sgn[nz[0]]
-    else:
-        sgn[:] = 1.0
-    starts = np.flatnonzero(np.diff(sgn) != 0) + 1
-    # first sample: the generic clip
-    x0 = xs[0]
-    h = np.maximum(x0 - r, np.minimum(x0 + r, h))
-    out[0] = h
-    if T == 1:
-        return out
-    bounds = np.concatenate([[1], starts[starts > 1], [T]])
-    nrun = len(bounds) - 1
-    # the state at the start of each run: each run is a clamp of the state (rising: max(h, x_end - r),
-    # falling: min(h, x_end + r)); clamps compose into clamps, so all prefix compositions come from a
-    # log-depth (Hillis-Steele) scan, and the state after run j is clip(h0, L_j, U_j)
-    ends = bounds[1:] - 1
-    rising = sgn[bounds[:-1]] > 0
-    xe = xs[ends][:, None]
-    L = np.where(rising[:, None], xe - r, -np.inf)
-    U = np.where(rising[:, None], np.inf, xe + r)
-    d = 1
-    while d < nrun:
-        Ln = np.minimum(np.maximum(L[:-d], L[d:]), U[d:])
-        Un = np.minimum(np.maximum(U[:-d], L[d:]), U[d:])
-        L[d:], U[d:] = Ln, Un
-        d *= 2
-    h_end = np.minimum(np.maximum(h, L), U)
-    hs = np.vstack([h[None, :], h_end[:-1]])
-    run_of = np.repeat(np.arange(nrun), np.diff(bounds))
-    hk = hs[run_of]
-    xk = xs[1:, None]
-    up = rising[run_of][:, None]
-    out[1:] = np.where(up, np.maximum(hk, xk - r), np.minimum(hk, xk + r))
-    return out
+# the play operators over a whole sequence (Eq. 4): one implementation, in core/models
+play_operators_fast = play_operators

@@ -15,7 +15,7 @@ import numpy as np
 from scipy import signal
 
 from piezo_control.core.models.linear import DiscreteCascade, LinearSystem
-from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI
+from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI, play_step, polynomial
 from piezo_control.core.numeric import is_scalar
 
 from piezo_control.core.blocks.base import Block, _finite, register
@@ -243,14 +243,9 @@ class MPIBatch:
         self.h = _stack([b.model.bank._hl for b in rows])
 
     def step(self, v):
-        vv = v[:, None]
-        h = np.maximum(vv - self.r, np.minimum(vv + self.r, self.h))      # Eq. 4
-        self.h = h
+        self.h = h = play_step(v, self.r, self.h)                         # Eq. 4
         p = (self.w * h).sum(axis=1)                                      # Eq. 3
-        y = 0.0
-        for order, c in self.poly:                                        # Eq. 6
-            y = y + c * p ** order
-        return y
+        return polynomial(self.poly, p)                                   # Eq. 6
 
 
 # --- creep ------------------------------------------------------------------------------------------

@@ -42,12 +42,14 @@ class PlayOperatorBank:
         w0a = np.asarray(w0, dtype=float)
         if w0a.ndim == 0:
             self._batch = None
+            # Eq. 5 on floats: the scalar path keeps its state as a list (see _advance)
             self._hl = [max(float(w0a) - ri, min(float(w0a) + ri, 0.0)) for ri in self._rl]
         else:
-            self._batch = np.maximum(w0a[:, None] - self.r, np.minimum(w0a[:, None] + self.r, 0.0))
+            self._batch = play_step(w0a, self.r, 0.0)
 
     def _advance(self, w: float) -> list:
-        # Eq. 4, h = max(w - r, min(w + r, h_prev)), written with comparisons (cheaper than max/min)
+        # Eq. 4, h = max(w - r, min(w + r, h_prev)), written with comparisons (cheaper than max/min): the
+        # per-sample scalar fast path of step(); sequences go through run_play_operators / play_operators
         return [w - r if h < w - r else (w + r if h > w + r else h) for r, h in zip(self._rl, self._hl)]
 
     @property
@@ -62,16 +64,44 @@ class PlayOperatorBank:
         w = np.asarray(w, dtype=float)
         if self._batch is None or self._batch.shape[0] != w.shape[0]:
             self._batch = np.tile(np.asarray(self._hl), (w.shape[0], 1))
-        self._batch = np.maximum(w[:, None] - self.r, np.minimum(w[:, None] + self.r, self._batch))
+        self._batch = play_step(w, self.r, self._batch)
         return self._batch
 
 
-def odd_poly(coeffs: dict[int, float], x):
-    """Eq. 6 saturation polynomial: sum over odd orders j of c_j x^j."""
+def play_step(w, r, h):
+    """Eq. 4 for one sample of B independent inputs: ``max(w - r, min(w + r, h))`` with w (B,), the
+    thresholds r (n,) or per row (B, n) and the states h (B, n) (or a scalar: Eq. 5 with h = 0).
+    Returns the new states (B, n).  Sequences: ``run_play_operators`` / ``play_operators``."""
+    w = np.asarray(w, dtype=float)[:, None]
+    return np.maximum(w - r, np.minimum(w + r, h))
+
+
+def polynomial(coeffs, x, factors=None, scale=None):
+    """Eq. 6, the saturation polynomial ``sum_j c_j x^j``, on a scalar or an array (elementwise).
+
+    ``coeffs``: a mapping order -> c_j or (order, c_j) pairs, summed in the order given; any orders
+    (Eq. 6 keeps the odd ones, ``MPIParams.validate`` checks that, this function does not).
+    ``factors``: an optional mapping order -> extra factor f_j, giving ``sum_j (c_j f_j) x^j`` (orders
+    it does not hold keep f_j = 1; e.g. the diagnosis' ``cubic`` factor on the orders >= 3).
+    ``scale``: the coefficients of a normalised variable, ``sum_j c_j s (x / s)^j`` (= sum_j c_j
+    s^(1-j) x^j; the linear term is ``c_1 x``): how the least-squares fits keep their parameters O(1).
+    Every caller's sum is this one, term by term in the same floating-point operations.
+    """
+    items = coeffs.items() if hasattr(coeffs, "items") else coeffs
     y = 0.0 * x
-    for order, c in coeffs.items():
-        y = y + c * x**order
+    for order, c in items:
+        if factors is not None:
+            c = c * factors.get(order, 1.0)
+        if scale is None or order == 1:
+            y = y + c * x**order
+        else:
+            y = y + c * (x / scale) ** order * scale
     return y
+
+
+def odd_poly(coeffs: dict[int, float], x):
+    """Eq. 6 saturation polynomial: sum over odd orders j of c_j x^j (``polynomial`` without options)."""
+    return polynomial(coeffs, x)
 
 
 @dataclass
@@ -127,6 +157,7 @@ class ModifiedPI:
 
     def _sat(self, x):
         if is_scalar(x):
+            # Eq. 6 inline for one float (the per-sample fast path; the same sum as ``polynomial``)
             y = 0.0
             for order, c in self._poly:
                 y += c * x**order
@@ -144,6 +175,7 @@ class ModifiedPI:
             bank = self.bank
             bank._hl = h = bank._advance(float(x))
             p = sum(map(mul, self._wl, h))
+            # Eq. 6 inline, as in _sat: the per-sample hot path of the plant, no function call
             y = 0.0
             for order, c in self._poly:
                 y += c * p**order
@@ -180,4 +212,66 @@ def run_play_operators(bank: PlayOperatorBank, xs: np.ndarray) -> np.ndarray:
         out[t] = h
     bank._hl = h.tolist()
     bank._batch = None
+    return out
+
+
+def play_operators(xs, thresholds, h0=None) -> np.ndarray:
+    """Outputs (T, n) of n play operators (Eq. 4) on one input sequence, from the state ``h0`` before
+    its first sample (default zeros, which makes the first row Eq. 5): the same numbers as
+    ``run_play_operators`` on a bank in that state (each output is one of x_k - r, x_k + r or h0,
+    picked by comparisons, so the order of evaluation cannot round differently), much faster on smooth
+    inputs.  The diagnosis re-simulates the mpi with it.
+
+    While the input is monotone the recursion has a closed form: rising, h_k = max(h_s, x_k - r);
+    falling, h_k = min(h_s, x_k + r), with h_s the state at the start of the run.  The loop is over
+    runs (reversals), numpy over samples and operators within each.
+    """
+    xs = np.asarray(xs, dtype=float)
+    r = np.asarray(thresholds, dtype=float)
+    T = xs.size
+    h = np.zeros(r.size) if h0 is None else np.asarray(h0, dtype=float).copy()
+    out = np.empty((T, r.size))
+    if T == 0:
+        return out
+    d = np.diff(np.concatenate([[xs[0]], xs]))
+    # the first sample: the generic clip, then monotone runs split at sign changes of the increment
+    sgn = np.sign(d)
+    # zero increments belong to the current run
+    nz = np.flatnonzero(sgn != 0)
+    if nz.size:
+        fill = np.maximum.accumulate(np.where(sgn != 0, np.arange(T), 0))
+        sgn = np.where(sgn != 0, sgn, sgn[fill])
+        sgn[: nz[0]] = sgn[nz[0]]
+    else:
+        sgn[:] = 1.0
+    starts = np.flatnonzero(np.diff(sgn) != 0) + 1
+    # first sample: the generic clip
+    x0 = xs[0]
+    h = np.maximum(x0 - r, np.minimum(x0 + r, h))
+    out[0] = h
+    if T == 1:
+        return out
+    bounds = np.concatenate([[1], starts[starts > 1], [T]])
+    nrun = len(bounds) - 1
+    # the state at the start of each run: each run is a clamp of the state (rising: max(h, x_end - r),
+    # falling: min(h, x_end + r)); clamps compose into clamps, so all prefix compositions come from a
+    # log-depth (Hillis-Steele) scan, and the state after run j is clip(h0, L_j, U_j)
+    ends = bounds[1:] - 1
+    rising = sgn[bounds[:-1]] > 0
+    xe = xs[ends][:, None]
+    L = np.where(rising[:, None], xe - r, -np.inf)
+    U = np.where(rising[:, None], np.inf, xe + r)
+    d = 1
+    while d < nrun:
+        Ln = np.minimum(np.maximum(L[:-d], L[d:]), U[d:])
+        Un = np.minimum(np.maximum(U[:-d], L[d:]), U[d:])
+        L[d:], U[d:] = Ln, Un
+        d *= 2
+    h_end = np.minimum(np.maximum(h, L), U)
+    hs = np.vstack([h[None, :], h_end[:-1]])
+    run_of = np.repeat(np.arange(nrun), np.diff(bounds))
+    hk = hs[run_of]
+    xk = xs[1:, None]
+    up = rising[run_of][:, None]
+    out[1:] = np.where(up, np.maximum(hk, xk - r), np.minimum(hk, xk + r))
     return out

@@ -35,7 +35,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
 from piezo_control.ros import graph
-from piezo_control.tools.bag import FLOAT64, PARAMETER_EVENT, BagWriter, qos_yaml
+from piezo_control.tools.bag import CUSTOM_DATA_KEY, FLOAT64, PARAMETER_EVENT, BagWriter, qos_yaml  # noqa: F401
 from piezo_control.core.params import TOPICS
 from piezo_control.ros.nodes.base import PiezoNode, f64_value, run_node
 
@@ -51,7 +51,6 @@ SINK_QOS = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE, hist
 SINK_QOS_BEST_EFFORT = QoSProfile(depth=100000, reliability=ReliabilityPolicy.BEST_EFFORT,
                                   history=HistoryPolicy.KEEP_LAST)
 FIXED_TOPICS = TOPICS
-CUSTOM_DATA_KEY = "piezo.recording"
 
 
 @dataclass

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from piezo_control.tools.bag import FLOAT64, BagError, read_bag
-from piezo_control.core.feedback import MODES
+from piezo_control.core.feedback import describe_mode_code
 from piezo_control.core.metrics import tracking_metrics
 
 DEFAULT_TOPICS = {
@@ -133,7 +133,7 @@ def mode_name(code) -> tuple[str, int | None]:
     if code is None or not math.isfinite(code):
         return "unknown", None
     c = int(round(code))
-    return (MODES[c] if 0 <= c < len(MODES) else f"mode{c}"), c
+    return describe_mode_code(c), c
 
 
 def segments(mode: np.ndarray | None, n: int | None = None,
@@ -203,7 +203,7 @@ def compute(run: Run, skip_fraction: float = 0.1) -> tuple[dict, list[Segment]]:
 def welch(x, fs: float = 1.0, nperseg: int = 4096) -> tuple[np.ndarray, np.ndarray]:
     """One-sided power spectral density (scipy.signal.welch: Hann window, 50 % overlap, segment mean
     removed, density scaling), with nperseg shortened for short records."""
-    from scipy.signal import welch as scipy_welch     # imported here: only the spectrum figure needs it
+    from scipy.signal import welch as scipy_welch     # lazy: scipy (~1 s to import), only the spectrum figure needs it
     x = np.asarray(x, dtype=float)
     if len(x) < 2:
         raise ValueError("welch needs at least 2 samples")

@@ -13,7 +13,7 @@ MAX_POINTS = 4000   # per plotted line
 
 
 def _plt():
-    import matplotlib
+    import matplotlib       # lazy: matplotlib (--no-figures never imports it)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt

@@ -23,12 +23,20 @@ import argparse
 import json
 import math
 import multiprocessing as mp
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from piezo_control.core.blocks.effects import EFFECT_NAMES
+from piezo_control.core.metrics import rmse
+from piezo_control.core.modelfile import load_model
+from piezo_control.tools.diagnose.chain import Chain
+# imported with this module, so before the worker pools fork: every record of a run uses the same code
+from piezo_control.tools.diagnose.engine import Options, diagnose
+from piezo_control.tools.diagnose.report import _clean
+from piezo_control.tools.diagnose.synth import record, two_part
 
 FS = 10000.0
 DURATION = 2.0
@@ -37,7 +45,6 @@ VDOT_REF = None
 
 
 def _nominal(fs=FS):
-    from piezo_control.core.modelfile import load_model
     m = load_model("model_seed000_nominal.yaml")
     m["sample_rate_hz"] = float(fs)
     return m
@@ -75,8 +82,6 @@ def _size(db):
 
 def run_case(case: dict) -> dict:
     """One record: build it, diagnose it, score it."""
-    from piezo_control.tools.diagnose.engine import Options, diagnose
-    from piezo_control.tools.diagnose.synth import record, two_part
     fs = case.get("fs", FS)
     dur = case.get("duration", DURATION)
     m = _nominal(fs)
@@ -91,12 +96,11 @@ def run_case(case: dict) -> dict:
     dt = time.perf_counter() - t0
     # the model error on held-out data, against the noise-free truth (known here, never in a recording):
     # the part of the mismatch the noise does not hide, before (nominal) and after (augmented, as written)
-    from piezo_control.tools.diagnose.chain import Chain
     d_true = Chain(m, fs).simulate(u, case.get("perturb"), effects)
     ho = dg.ho_idx
     d_after = dg.arrays.get("d_final", dg.arrays["d_nom"])
-    err_nom = float(np.sqrt(np.mean((d_true[ho] - dg.arrays["d_nom"][ho]) ** 2)))
-    err_after = float(np.sqrt(np.mean((d_true[ho] - d_after[ho]) ** 2)))
+    err_nom = rmse(d_true[ho], dg.arrays["d_nom"][ho])
+    err_after = rmse(d_true[ho], d_after[ho])
     found = [f["effect"] for f in rep["findings"]]
     top = rep["findings"][0] if rep["findings"] else None
     amb = [top["effect"]] + top["ambiguous_with"] if (top and top["ambiguous_with"]) else []
@@ -150,8 +154,6 @@ def l50_from_sweep(levels, rates):
 
 
 def timing_25k(seconds=10.0) -> dict:
-    from piezo_control.tools.diagnose.engine import Options, diagnose
-    from piezo_control.tools.diagnose.synth import record, two_part
     fs = 25000.0
     m = _nominal(fs)
     u = two_part(fs, seconds, 3)
@@ -165,8 +167,6 @@ def timing_25k(seconds=10.0) -> dict:
 
 
 def main(a) -> int:
-    # imported before the worker pools fork, so that every record of a run uses the same code
-    from piezo_control.tools.diagnose import engine, synth  # noqa: F401
     t_all = time.perf_counter()
     quick = a.quick
     effects = [e for e in (a.effects.split(",") if a.effects else EFFECT_NAMES)]
@@ -260,7 +260,6 @@ def main(a) -> int:
     if a.out:
         d = Path(a.out)
         d.mkdir(parents=True, exist_ok=True)
-        from piezo_control.tools.diagnose.report import _clean
         (d / "bench_diagnose.json").write_text(json.dumps(_clean({**out, "runs": res, "sweep_runs": res_sweep}), indent=1))
         (d / "bench_diagnose.md").write_text(text)
         print(f"wrote {d}/bench_diagnose.json and bench_diagnose.md")
@@ -437,5 +436,4 @@ def cli(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    import sys
     sys.exit(cli())

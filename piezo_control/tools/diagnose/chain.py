@@ -5,8 +5,8 @@ as ``Plant``), the sampled blocks before the ``mpi`` (voltage), the ``mpi`` and 
 and simulates a recorded input in the recording's sample convention (``d[k]`` responds to
 ``u[0..k-1]``; ``d[0]`` is the reading at rest, as ``Plant.initial_output``).  The result equals
 ``Plant.run`` with the sensor noise switched off (tested), but the play operators run by monotone
-segments (``play_operators_fast``), ~200x faster on smooth inputs, and the intermediate signals are
-kept so that a fit can change one part and re-run only what follows.
+segments (``prandtl_ishlinskii.play_operators``), ~200x faster on smooth inputs, and the intermediate
+signals are kept so that a fit can change one part and re-run only what follows.
 
 The nominal model's own parameters that a fit may change (the "parameter error" of the diagnosis):
 ``gain`` (multiplies the mpi output), ``width`` (multiplies the hysteretic weights, r > 0) and
@@ -19,9 +19,9 @@ import copy
 import numpy as np
 from scipy import signal
 
-from piezo_control.core.models.prandtl_ishlinskii import MPIParams
 from piezo_control.core.blocks import MPIHysteresis, build_block
-from piezo_control.core.blocks.effects import EFFECT_NAMES, EFFECT_STAGE, play_operators_fast
+from piezo_control.core.blocks.effects import EFFECT_NAMES, EFFECT_STAGE
+from piezo_control.core.models.prandtl_ishlinskii import MPIParams, play_operators, polynomial
 from piezo_control.core.plant import Plant
 
 SENSOR_TYPES = ("sensor", "sensor_lowpass")
@@ -110,7 +110,7 @@ class Chain:
         return x
 
     def operators(self, V: np.ndarray) -> np.ndarray:
-        return play_operators_fast(V, self.mpi.thresholds)
+        return play_operators(V, self.mpi.thresholds)
 
     def mpi_out(self, H: np.ndarray, theta=None) -> np.ndarray:
         """mpi output from operator outputs H with (gain, width, cubic) factors."""
@@ -119,9 +119,7 @@ class Chain:
         w = np.asarray(self.mpi.weights, dtype=float).copy()
         w[r > 0] *= sw
         p = H @ w
-        y = np.zeros_like(p)
-        for order, c in self.mpi.poly.items():
-            y = y + (c * (s3 if order >= 3 else 1.0)) * p**order
+        y = polynomial(self.mpi.poly, p, factors={order: s3 for order in self.mpi.poly if order >= 3})
         return g * y
 
     def split_effects(self, effects):

@@ -20,8 +20,12 @@ import sys
 import tempfile
 from pathlib import Path
 
-from piezo_control.tools.cli_util import ArgumentParser, nonnegative, nonnegative_int, positive
+from piezo_control.core.blocks.effects import EFFECT_NAMES
 from piezo_control.core.modelfile import ModelFileError, dump_model, load_model
+from piezo_control.tools.cli_util import ArgumentParser, nonnegative, nonnegative_int, positive
+from piezo_control.tools.diagnose.engine import DiagnoseError, Options, diagnose
+from piezo_control.tools.diagnose.report import figures, markdown, write_json
+from piezo_control.tools.identification.data import Columns, DataError, load_record
 from piezo_control.tools.outputs import check_output_dir, output_dir
 
 OUTPUTS = ("report.json", "report.md", "residual.png", "spectrum.png", "heldout.png", "augmented.yaml")
@@ -55,12 +59,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run(a) -> int:
-    from piezo_control.tools.identification.data import Columns, DataError, load_record
-    from piezo_control.core.blocks.effects import EFFECT_NAMES
-
-    from piezo_control.tools.diagnose.engine import DiagnoseError, Options, diagnose
-    from piezo_control.tools.diagnose.report import figures, markdown, write_json
-
     out = Path(a.out)
     try:
         if not 0.1 <= a.heldout_fraction <= 0.9:

@@ -3,8 +3,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 
 def _creep_pct(spec, t):
     return 100 * sum(g * (1 - math.exp(-t / tau)) for g, tau in zip(spec["gains"], spec["time_constants_s"]))

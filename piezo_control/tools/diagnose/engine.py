@@ -36,11 +36,12 @@ import numpy as np
 from scipy import signal
 from scipy.optimize import least_squares
 
-from piezo_control.core.blocks import build_block
-from piezo_control.core.blocks.effects import EFFECT_NAMES, EFFECT_STAGE
+from piezo_control.core.blocks.effects import EFFECT_NAMES, EFFECT_STAGE, _tustin_second_order
+from piezo_control.core.metrics import rms
 
 from piezo_control.tools.diagnose import stats as S
 from piezo_control.tools.diagnose.chain import Chain
+from piezo_control.tools.diagnose.describe import describe
 
 
 class DiagnoseError(ValueError):
@@ -118,7 +119,7 @@ class Fit:
 
     @property
     def rmse_ho(self):
-        return float(np.sqrt(np.mean(self.e_ho**2)))
+        return rms(self.e_ho)
 
 
 THETA_BOUNDS = ((0.7, 1.3), (0.5, 1.5), (-1.0, 3.0))
@@ -525,7 +526,6 @@ class Diagnosis:
 
     def _resonance_guesses(self, F):
         """Starting frequencies: a log grid scanned with the mode's gain fitted linearly (r ~ g (M(x) - x))."""
-        from piezo_control.core.blocks.effects import _tustin_second_order
         fs = self.fs
         r = F["rf"]
         x = F["x"]
@@ -604,10 +604,9 @@ class Diagnosis:
         bands, spec = S.flagged_bands(r_nom, fs, sigma, o.alpha)
         ranges = S.flagged_ranges(r_nom, nominal.d_sim[ev] * self.chain.sign, sigma, o.alpha)
         self.timing["nominal_and_tests_s"] = time.perf_counter() - t_start
-        rmse_nom = float(np.sqrt(np.mean(r_nom**2)))
         mismatch = {
-            "noise_floor_um": sigma, "nominal_rmse_um": rmse_nom,
-            "nominal_rmse_fit_um": float(np.sqrt(np.mean(nominal.e_fit**2))), "nominal_rmse_heldout_um": nominal.rmse_ho,
+            "noise_floor_um": sigma, "nominal_rmse_um": rms(r_nom),
+            "nominal_rmse_fit_um": rms(nominal.e_fit), "nominal_rmse_heldout_um": nominal.rmse_ho,
             "global_test": {"ljung_box_q": q, "ljung_box_lags": 20, "ljung_box_p": p_lb, "cross_correlation_s": s_cc,
                             "cross_correlation_lags": 21, "cross_correlation_p": p_cc, "p_value": p_global,
                             "alpha": o.alpha, "rejected": bool(p_global < o.alpha)},
@@ -749,7 +748,7 @@ class Diagnosis:
         off = float(np.mean(e[self.fit_idx]))
         e = e - off
         ex = Fit(final.theta, eff_out, final.k, e[self.fit_idx], self.ho_rows(e), exact, off)
-        report["final"] = {"fit_rmse_um": float(np.sqrt(np.mean(ex.e_fit**2))), "heldout_rmse_um": ex.rmse_ho,
+        report["final"] = {"fit_rmse_um": rms(ex.e_fit), "heldout_rmse_um": ex.rmse_ho,
                            "heldout_rmse_nominal_um": nominal.rmse_ho, "output_offset_um": off,
                            "effects": [e_["type"] for e_ in eff_out], "nominal_parameters_refitted": bool(theta_out)}
         report["unexplained"] = self._unexplained(ex, nominal, sigma)
@@ -771,7 +770,7 @@ class Diagnosis:
         return {"effect": f.variant.effect, "variant": f.variant.label, "f_statistic": F, "p_value": p,
                 "delta_aic": daic, "delta_bic": dbic, "n_eff": n_eff, "k": k_extra, "heldout_z": z, "heldout_lr": g,
                 "heldout_lr_threshold": S.chi2_threshold(self.opts.alpha, k_extra),
-                "fit_rmse_before": float(np.sqrt(np.mean(base.e_fit**2))), "fit_rmse_after": float(np.sqrt(np.mean(f.e_fit**2))),
+                "fit_rmse_before": rms(base.e_fit), "fit_rmse_after": rms(f.e_fit),
                 "heldout_rmse_before": base.rmse_ho, "heldout_rmse_after": f.rmse_ho,
                 "plausible": bool(ok), "implausible_because": "" if ok else why,
                 "parameters": _params(f), "_fit": f}
@@ -807,7 +806,6 @@ class Diagnosis:
         return out
 
     def _finding(self, fit: Fit, x: dict, final: Fit) -> dict:
-        from piezo_control.tools.diagnose.describe import describe
         f = {"effect": x["effect"], "parameters": x["parameters"],
              "evidence": {k: x[k] for k in ("f_statistic", "p_value", "p_holm", "delta_aic", "delta_bic", "n_eff", "k",
                                              "heldout_lr", "heldout_lr_threshold", "heldout_z")},
@@ -823,6 +821,7 @@ class Diagnosis:
 
     def _unexplained(self, final: Fit, nominal: Fit, sigma) -> dict:
         e = final.e_ho
+        # mean squares (the structured part is ms - sigma^2); their roots below are the RMSE of metrics.rms
         ms = float(np.mean(e**2))
         ms0 = float(np.mean(nominal.e_ho**2))
         struct = max(0.0, ms - sigma**2)

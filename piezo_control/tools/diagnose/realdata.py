@@ -13,9 +13,15 @@ from __future__ import annotations
 
 import argparse
 import copy
+import sys
 from pathlib import Path
 
 import numpy as np
+
+from piezo_control.core.blocks import build_block
+from piezo_control.tools.diagnose.engine import diagnose
+from piezo_control.tools.identification.data import Columns, DataError, load_record
+from piezo_control.tools.identification.pipeline import Options as IdOptions, identify
 
 #: the copy kept in the repository (``../shared/data/real/yan9a_picma_P885_stack`` is the original)
 DEFAULT_DATA = Path(__file__).resolve().parents[3] / "test" / "data" / "yan9a_picma_P885_stack"
@@ -31,7 +37,6 @@ def inject_delay(rec, n: int):
 def inject_block(rec, spec: dict, on_displacement: bool = True):
     """The record with an effect block applied to its displacement (about its mean), or, for an
     input-independent block, added to it (``on_displacement=False``: the block runs on zeros)."""
-    from piezo_control.core.blocks import build_block
     r = copy.deepcopy(rec)
     b = build_block(spec, rec.fs)
     if on_displacement:
@@ -44,8 +49,6 @@ def inject_block(rec, spec: dict, on_displacement: bool = True):
 
 def load(data_dir: Path = DEFAULT_DATA):
     """(nominal model, test record, identification record)."""
-    from piezo_control.tools.identification.data import Columns, load_record
-    from piezo_control.tools.identification.pipeline import Options as IdOptions, identify
     cols = Columns(input="1", output="5", sample_rate=200.0)
     train = load_record(Path(data_dir) / "Model_Vi_Do.dat", cols)
     test = load_record(Path(data_dir) / "Test_Vi_Do_Di.dat", cols)
@@ -75,11 +78,6 @@ def _line(label, rep) -> str:
 
 
 def main(a) -> int:
-    import sys
-
-    from piezo_control.tools.identification.data import DataError
-
-    from piezo_control.tools.diagnose.engine import diagnose
     try:
         model, test, train = load(a.data)
     except (DataError, OSError) as exc:

@@ -149,6 +149,7 @@ def lag_of(f: dict):
 
 
 def figures(dg, rep: dict, outdir: Path):
+    # lazy: matplotlib (and scipy.signal: only the figures need them; --no-figures never imports them)
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from piezo_control.tools.bag import BagError, bag_info, read_bag
+
 MIN_SAMPLES = 50
 
 CSV_DEFAULTS = {"time": "t", "input": "u", "output": "d", "amplified": "U"}
@@ -197,7 +199,6 @@ def _from_table(path: Path, c: Columns) -> Record:
 # --- bags ---------------------------------------------------------------------------------------
 
 def _from_bag(path: Path, c: Columns) -> Record:
-    from piezo_control.tools.bag import BagError, read_bag, bag_info
     try:
         info = bag_info(path)
     except BagError as exc:

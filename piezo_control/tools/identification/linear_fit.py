@@ -26,6 +26,7 @@ import numpy as np
 from scipy import signal
 from scipy.optimize import least_squares
 
+from piezo_control.core.metrics import rms
 from piezo_control.core.models.linear import DiscreteCascade, SecondOrder
 
 Q_BOUNDS = (1e-6, 25.0)          # zeta from 0.1 to 500
@@ -41,7 +42,8 @@ def fit_percent(y, yhat) -> float:
 
 
 def rmse(y, yhat) -> float:
-    return float(np.sqrt(np.mean((np.asarray(y, dtype=float) - np.asarray(yhat, dtype=float)) ** 2)))
+    """core.metrics.rms of y - yhat (broadcasting, unlike core.metrics.rmse, which checks the shapes)."""
+    return rms(np.asarray(y, dtype=float) - np.asarray(yhat, dtype=float))
 
 
 def zoh_filter(blocks: list[SecondOrder], fs: float):

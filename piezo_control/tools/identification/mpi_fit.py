@@ -18,7 +18,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares, lsq_linear
 
-from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI, PlayOperatorBank, run_play_operators
+from piezo_control.core.metrics import rms, rmse
+from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI, PlayOperatorBank, polynomial, run_play_operators
 
 
 def uniform_thresholds(x: np.ndarray, n: int) -> list:
@@ -59,10 +60,12 @@ def fit_mpi(x: np.ndarray, y: np.ndarray, n_operators: int = 10, poly_orders=(1,
     if not higher:
         params = MPIParams(r, w0.tolist(), {1: 1.0})
         resid = Hm @ w0 - y
-        return params, {"rmse": float(np.sqrt(np.mean(resid**2))), "nfev": 0}
+        return params, {"rmse": rms(resid), "nfev": 0}
     xs = float(np.max(np.abs(Hm @ w0))) or 1.0   # scale for the polynomial coefficients
 
     def model(p):
+        # Eq. 6 on H w, c1 = 1, higher coefficients c_j xs^(j-1); kept inline, not polynomial(scale=xs) as
+        # in fit_mpi_rows: that rounds differently and moves least_squares' result (the presets' inverse)
         w = p[: len(r)]
         xp = Hm @ w
         out = xp.copy()
@@ -80,8 +83,7 @@ def fit_mpi(x: np.ndarray, y: np.ndarray, n_operators: int = 10, poly_orders=(1,
         poly[o] = float(c / xs ** (o - 1))
     params = MPIParams(r, w.tolist(), poly).validate()
     pred = ModifiedPI(params).run(x)
-    rmse = float(np.sqrt(np.mean((pred - y) ** 2)))
-    return params, {"rmse": rmse, "nfev": int(res.nfev), "cost": float(res.cost)}
+    return params, {"rmse": rmse(pred, y), "nfev": int(res.nfev), "cost": float(res.cost)}
 
 
 def fit_mpi_rows(H: np.ndarray, y: np.ndarray, thresholds, poly_orders=(1, 3, 5), nonnegative: bool = True,
@@ -111,10 +113,8 @@ def fit_mpi_rows(H: np.ndarray, y: np.ndarray, thresholds, poly_orders=(1, 3, 5)
     nh = len(higher)
 
     def model(p):
-        xp = H @ p[:n]
-        out = xp.copy()
-        for o, c in zip(higher, p[n:n + nh]):
-            out += c * (xp / xs) ** o * xs
+        # Eq. 6 on H w with c1 = 1 and the higher coefficients those of x / xs (O(1) for least_squares)
+        out = polynomial([(1, 1.0)] + list(zip(higher, p[n:n + nh])), H @ p[:n], scale=xs)
         if offset:
             out += p[-1]
         return out
@@ -132,8 +132,7 @@ def fit_mpi_rows(H: np.ndarray, y: np.ndarray, thresholds, poly_orders=(1, 3, 5)
         poly[o] = float(c / xs ** (o - 1))
     c0 = float(p[-1]) if offset else 0.0
     params = MPIParams(r, [float(v) for v in p[:n]], poly).validate()
-    resid = model(p) - y
-    return params, c0, {"rmse": float(np.sqrt(np.mean(resid**2))), "nfev": nfev}
+    return params, c0, {"rmse": rms(model(p) - y), "nfev": nfev}
 
 
 def uniform_loop_thresholds(x: np.ndarray, n: int) -> list:

@@ -41,11 +41,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from piezo_control.core.metrics import rmse
 from piezo_control.core.modelfile import FORMAT, check_model
 from piezo_control.core.models.linear import SecondOrder
 from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI, odd_poly
 from piezo_control.tools.identification.data import DataError, Record
-from piezo_control.tools.identification.linear_fit import (b1_of, dominant_pole_hz, fit_percent, fit_second_order, rmse, simulate,
+from piezo_control.tools.identification.linear_fit import (b1_of, dominant_pole_hz, fit_percent, fit_second_order, simulate,
                          static_block)
 from piezo_control.tools.identification.mpi_fit import fit_mpi_rows, inverse_thresholds, operator_matrix, uniform_loop_thresholds
 from piezo_control.tools.identification.segments import split_record, settled_start
@@ -101,7 +102,7 @@ class _Stages:
     def __init__(self, names, progress):
         self.bar = None
         if progress:
-            from tqdm import tqdm
+            from tqdm import tqdm       # lazy: tqdm (only with a progress bar)
             self.bar = tqdm(total=len(names), desc="piezo-identify", unit="step", leave=False)
         self.times = {}
         self._t = None

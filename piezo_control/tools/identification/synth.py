@@ -17,6 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from piezo_control.core.modelfile import load_model
+from piezo_control.core.plant import Plant
+
 
 def slow_sine(fs: float, freq_hz: float = 1.0, cycles: float = 3.0, u_range=(0.0, 10.0)) -> np.ndarray:
     t = np.arange(int(round(cycles * fs / freq_hz))) / fs
@@ -35,7 +38,6 @@ def swept_sine(fs: float, f0: float = 1.0, f1: float = 1000.0, duration_s: float
 def simulate_record(model: dict, u: np.ndarray, fs: float | None = None, seed: int | None = None,
                     U_noise_std: float = 0.0) -> dict:
     """Run ``u`` through ``Plant(model)`` from rest; returns {t, u, U, d} (recorder's sampling)."""
-    from piezo_control.core.plant import Plant
     fs = float(fs or model.get("sample_rate_hz", 25000))
     plant = Plant(copy.deepcopy(model), sample_rate_hz=fs, seed=seed)
     d0, U0 = plant.initial_output()
@@ -67,7 +69,6 @@ def write_csv(path, rec: dict, columns=("t", "u", "U", "d")) -> None:
 
 
 def main(argv=None) -> int:
-    from piezo_control.core.modelfile import load_model
     ap = argparse.ArgumentParser(description="Write seed-000 identification data from a simulated stage")
     ap.add_argument("--model", default="stage_seed000.yaml")
     ap.add_argument("--out", required=True)
