@@ -282,3 +282,33 @@ def test_series_puts_the_inverse_after_the_controller():
     with pytest.raises(ConfigError, match="series needs a controller"):
         load_scenario([], base + ["feedforward.inverse:=none", "feedback.combine:=series",
                                   "feedback.controller:=none"])
+
+
+def test_the_controller_side_reads_a_typed_model_and_builds_no_simulator_block(monkeypatch, tmp_path):
+    """modelfile.load_spec: the parts the controller uses (linear blocks for the lead, the DC gains
+    around the hysteresis, limits, the inverse by type), checked by their own classes; the plant's
+    blocks are not built (a broken hysteresis block is the plant's error, a broken amplifier is both's)."""
+    import yaml
+    from piezo_control.core import modelfile
+    from piezo_control.core.modelfile import ModelFileError, load_model, load_spec, resolve_config_path
+
+    def no_build(*a, **k):
+        raise AssertionError("the controller side built a simulator block")
+    monkeypatch.setattr(modelfile, "build_block", no_build)
+    m = yaml.safe_load(open(resolve_config_path("model_seed000_nominal.yaml")))
+    m["blocks"][2]["weights"] = m["blocks"][2]["weights"][:-1]          # mpi: 9 weights, 10 thresholds
+    f = tmp_path / "m.yaml"
+    f.write_text(yaml.safe_dump(m))
+    spec = load_spec(f)
+    assert spec.inverse_type == "mpi" and len(spec.lead_systems) == 2
+    amp, pea = spec.lead_systems
+    assert spec.gain_before_hysteresis == amp.gain * pea.gain and spec.gain_after_hysteresis == 1.0
+    assert spec.limits["amplifier_input_v"] == [0, 10] and spec.amplifier_gain == amp.gain
+    monkeypatch.undo()
+    with pytest.raises(ModelFileError, match=r"block 2 \(mpi\): mpi: 9 weights for 10 thresholds"):
+        load_model(f)
+    m["blocks"][0]["den"] = [1, -5.0, 3.0]
+    f2 = tmp_path / "m2.yaml"
+    f2.write_text(yaml.safe_dump(m))
+    with pytest.raises(ModelFileError, match=r"block 0 \(amplifier\): .*real part > 0"):
+        load_spec(f2)

@@ -97,21 +97,24 @@ def load_yaml(path: str | os.PathLike) -> dict:
 _MODEL_CACHE: dict = {}
 
 
-def load_model(path: str | os.PathLike) -> dict:
+def load_model(path: str | os.PathLike, simulate: bool = True) -> dict:
     """Load and check a model file; returns a fresh dict (the caller may change it) with ``_path`` set.
 
-    Files are parsed and checked once per (path, mtime, size): building one graph reads the same model
-    three times (feed-forward, feedback, plant) and a results grid builds dozens of graphs.
+    ``simulate=False`` (the controller side, ``load_spec``): every block's type is checked and the
+    linear blocks are parsed, but no simulator block is built; the plant, the diagnosis and the
+    identification load with ``simulate=True`` (each block checked by building it with its class).
+    Files are parsed and checked once per (path, mtime, size, simulate): building one graph reads the
+    same model three times (feed-forward, feedback, plant) and a results grid builds dozens of graphs.
     """
     p = resolve_config_path(path)
     try:
         st = p.stat()
-        key = (str(p.resolve()), st.st_mtime_ns, st.st_size)
+        key = (str(p.resolve()), st.st_mtime_ns, st.st_size, bool(simulate))
     except OSError as exc:
         raise ModelFileError(f"{p}: cannot read ({exc.strerror})") from None
     if key not in _MODEL_CACHE:
         m = load_yaml(p)
-        check_model(m, str(p))
+        check_model(m, str(p), simulate=simulate)
         m["_path"] = str(p)
         _MODEL_CACHE[key] = m
     m = copy.deepcopy(_MODEL_CACHE[key])
@@ -119,7 +122,9 @@ def load_model(path: str | os.PathLike) -> dict:
     return m
 
 
-def check_model(m: dict, where: str = "model") -> None:
+def check_model(m: dict, where: str = "model", simulate: bool = True) -> None:
+    """One-line ModelFileError for anything wrong; ``simulate=False`` builds no simulator block (see
+    ``load_model``)."""
     fmt = m.get("format", FORMAT)
     if fmt != FORMAT:
         raise ModelFileError(f"{where}: unknown format '{fmt}' (expected {FORMAT})")
@@ -135,7 +140,10 @@ def check_model(m: dict, where: str = "model") -> None:
         if b["type"] not in BLOCK_TYPES:
             raise ModelFileError(f"{where}: block {i}: unknown type '{b['type']}' (known: {', '.join(sorted(BLOCK_TYPES))})")
         try:
-            build_block(b, float(fs), seed=0)
+            if simulate:
+                build_block(b, float(fs), seed=0)
+            elif b["type"] in LINEAR_TYPES:
+                linear_system(b)
         except (ValueError, TypeError, KeyError) as exc:
             raise ModelFileError(f"{where}: block {i} ({b['type']}): {exc}") from None
     if "inverse" in m:
@@ -283,7 +291,7 @@ _SPEC_CACHE: dict = {}
 
 def load_spec(path) -> ModelSpec:
     """``parse_model(load_model(path))``, once per file version."""
-    m = load_model(path)
+    m = load_model(path, simulate=False)
     p = Path(m["_path"])
     st = p.stat()
     key = (str(p.resolve()), st.st_mtime_ns, st.st_size)
