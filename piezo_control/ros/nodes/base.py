@@ -47,6 +47,7 @@ STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history
 # the last of the statuses that arrived together (the loop's final counts at shutdown overwrote each other)
 STATUS_READER_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STATUS_ACK_S = 5.0      # at shutdown: how long the final status waits for every status reader's ack
 ACK_TIMEOUT_S = 5.0      # at shutdown, how long the writers wait for their readers' acknowledgements
 HELD_MAX = 100000        # loop messages held before the node's plant starts (another graph's are dropped)
 
@@ -309,7 +310,9 @@ class GraphLink:
         self.waiting_for = ("not acknowledged: " + ", ".join(unacked)) if unacked else ""
         try:
             self.publish(force=True)
-            self.status_pub.wait_for_all_acked(Duration(seconds=2))
+            # the final counts are what tells the recorder its bag is complete: give a starved reader time
+            # (two test suites on two cores: 2 s was not always enough)
+            self.status_pub.wait_for_all_acked(Duration(seconds=STATUS_ACK_S))
         except Exception:
             pass
         return unacked
