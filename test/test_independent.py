@@ -22,7 +22,7 @@ MODULE = ROOT / "piezo_control" / "tools" / "independent.py"
 FS = 25000.0
 FORBIDDEN = ("piezo_control.core.blocks", "piezo_control.core.models", "piezo_control.core.plant",
              "piezo_control.tools.diagnose", "piezo_control.tools.identification")
-ALLOWED_PROJECT = ("piezo_control.core.metrics",)
+ALLOWED_PROJECT = ("piezo_control.core.metrics", "piezo_control.tools.cli_util")   # metrics; argument parsing (stdlib only)
 
 
 # --- the rule: no model code shared ----------------------------------------------------------------

@@ -7,10 +7,11 @@ post-set callback; the offline engine's ``GraphCores.set_param`` calls it too.
 """
 from __future__ import annotations
 
-from piezo_control.core.feedback import (FeedbackController, LEGACY_MODES, PIDGains, UKFSettings, VoltageLimits,
+from piezo_control.core.feedback import (FeedbackController, LEGACY_MODES, VoltageLimits,
                                          law_of, mode_name)
 from piezo_control.core.feedforward import Feedforward
 from piezo_control.core.laws import INVERSES
+from piezo_control.core.laws.controllers import gains_from
 from piezo_control.core.modelfile import ModelFileError, load_spec
 from piezo_control.core.params import spec_map
 from piezo_control.core.trajectories import trajectory_from_params
@@ -32,15 +33,6 @@ def make_feedforward(p: dict) -> Feedforward:
     return ff
 
 
-def gains_of(p: dict) -> PIDGains:
-    return PIDGains(p["kp"], p["ki"], p["kd"])
-
-
-def ukf_of(p: dict) -> UKFSettings:
-    return UKFSettings(sigma=p["ukf_sigma"], vartheta=p["ukf_vartheta"], kappa=p["ukf_kappa"], q=p["ukf_q"],
-                       r=p["ukf_r"], p0=p["ukf_p0"], ki_min=p["ki_min"], ki_max=p["ki_max"])
-
-
 def resolve_law(p: dict) -> tuple[str, str]:
     """(combine, controller) from the feedback parameters: ``mode`` where set (a controller or combine
     other than the defaults must then agree with it), else ``controller`` and ``combine``."""
@@ -56,17 +48,21 @@ def resolve_law(p: dict) -> tuple[str, str]:
     return law_of(controller=ctl, combine=comb)
 
 
-def feedback_limits(p: dict) -> tuple[VoltageLimits, dict]:
-    """Voltage limits from the model file: the amplifier input range and the PEA range over the
-    amplifier's gain, or ``limits: input_v`` for a model without an amplifier block."""
-    spec = load_spec(p["model"])
+def _limits_of(spec) -> tuple[VoltageLimits, dict]:
     lim = spec.limits
     return VoltageLimits(tuple(lim["amplifier_input_v"]), tuple(lim["pea_v"]), spec.amplifier_gain), lim
 
 
+def feedback_limits(p: dict) -> tuple[VoltageLimits, dict]:
+    """Voltage limits from the model file: the amplifier input range and the PEA range over the
+    amplifier's gain, or ``limits: input_v`` for a model without an amplifier block."""
+    return _limits_of(load_spec(p["model"]))
+
+
 def make_feedback(p: dict) -> FeedbackController:
     """The limits are the model file's, narrowed by the node's limit parameters (never widened)."""
-    limits, lim = feedback_limits(p)
+    spec = load_spec(p["model"])
+    limits, lim = _limits_of(spec)
     for key, name in (("amplifier_input_v", "amplifier_input_limits_v"), ("pea_v", "pea_voltage_limits_v")):
         given = p.get(name)
         if given is None:
@@ -79,7 +75,6 @@ def make_feedback(p: dict) -> FeedbackController:
         setattr(limits, key, (lo, hi))
     combine, controller = resolve_law(p)
     inverse = None
-    spec = load_spec(p["model"])
     if spec.inverse is not None:
         # the inverse the model file gives, for combine: series (now or after a run-time switch)
         inverse = INVERSES.get(spec.inverse_type)(spec.inverse, g_before=spec.gain_before_hysteresis,
@@ -122,7 +117,7 @@ def _set_law(core, p, changes, dry):
 
 
 def _set_params(core, p, changes, dry):
-    gains_of(p).validate()
+    gains_from(p)
     if not dry:
         core.set_params({k: p[k] for k in ("kp", "ki", "kd")})
     return {}

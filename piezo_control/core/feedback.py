@@ -185,10 +185,9 @@ class FeedbackController:
 
     def set_params(self, p: dict):
         """New gains (and the other law parameters) for the running controller."""
-        new = dict(self.params, **{k: v for k, v in p.items() if k in self.params or k.startswith(("k", "ukf"))})
-        gains_from(new)
+        new = dict(self.params, **p)
+        self.gains = gains_from(new)              # raises before anything changes
         self.params = new
-        self.gains = gains_from(new)
         self.controller.set_params(new)
 
     def set_gains(self, gains: PIDGains):
@@ -263,7 +262,7 @@ class FeedbackBatch:
     anti-windup are the scalar step's, in the same operation order, so each row gives its numbers."""
 
     def __init__(self, fbs):
-        self.B = B = len(fbs)
+        self.B = len(fbs)
         for f in fbs:
             if f._pending is not None:
                 raise ValueError("feedback core is not fresh (FeedbackBatch starts from a new controller)")

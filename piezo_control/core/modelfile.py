@@ -224,13 +224,6 @@ def linear_system(b: dict):
         return general.from_dict(b)
 
 
-def _dc(sys) -> float:
-    g = getattr(sys, "dc_gain", None)
-    if g is None:
-        return float(sys.gain)
-    return float(g() if callable(g) else g)
-
-
 @dataclass(frozen=True)
 class ModelSpec:
     """The parts of a model file the controller side uses, parsed once (``parse_model``).
@@ -261,15 +254,11 @@ def parse_model(m: dict) -> ModelSpec:
         before = [linear_system(b) for b in blocks[:first_nl] if b.get("type") in LINEAR_TYPES]
         after = [linear_system(b) for b in blocks[first_nl:] if b.get("type") in LINEAR_TYPES]
         amp = find_block(m, "amplifier")
-        amp_gain = _dc(linear_system(amp)) if amp is not None else 1.0
+        amp_gain = linear_system(amp).dc_gain() if amp is not None else 1.0
     except (ValueError, KeyError, TypeError) as exc:
         raise ModelFileError(f"{where}: {exc}") from None
-    g_before = 1.0
-    for i, g in enumerate(before):
-        g_before = _dc(g) if i == 0 else g_before * _dc(g)
-    g_after = 1.0
-    for i, g in enumerate(after):
-        g_after = _dc(g) if i == 0 else g_after * _dc(g)
+    g_before = math.prod(g.dc_gain() for g in before)
+    g_after = math.prod(g.dc_gain() for g in after)
     inv = m.get("inverse")
     inv_type = inv.get("type", "mpi") if isinstance(inv, dict) else "mpi"
     inv_params = None if inv is None else {k: v for k, v in inv.items() if k != "type"}

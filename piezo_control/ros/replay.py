@@ -51,7 +51,7 @@ from piezo_control.core.plant_factory import make_plant
 from piezo_control.ros.launcher import child_env, spawn_module, stop_process
 from piezo_control.core.metrics import rms
 from piezo_control.tools.bag import FLOAT64, BagError, BagWriter, bag_info, read_bag
-from piezo_control.tools.cli_util import ArgumentParser, finite, nonnegative, nonnegative_int, positive
+from piezo_control.tools.cli_util import error_line, ArgumentParser, finite, nonnegative, nonnegative_int, positive
 from piezo_control.tools.outputs import check_output_dir, output_dir
 
 # rclpy and the nodes (which import it) are imported where the replay runs over ROS: the offline
@@ -543,9 +543,7 @@ def _main_drive(a) -> int:
 
 
 def _error(exc) -> int:
-    msg = " ".join(str(exc).split()) or type(exc).__name__
-    print(f"{PROG}: error: {msg}", file=sys.stderr)
-    return 1
+    return error_line(PROG, exc)
 
 
 if __name__ == "__main__":

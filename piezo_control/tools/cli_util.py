@@ -10,11 +10,19 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 
 
 class ArgumentParser(argparse.ArgumentParser):
     def error(self, message):
         self.exit(1, f"{self.prog}: error: {' '.join(str(message).split())}\n")
+
+
+def error_line(prog: str, exc: BaseException) -> int:
+    """Print ``prog: error: message`` (one line, whitespace folded) on stderr; returns the exit code 1."""
+    msg = " ".join(str(exc).split()) or type(exc).__name__
+    print(f"{prog}: error: {msg}", file=sys.stderr)
+    return 1
 
 
 def _number(text: str, kind, what: str):

@@ -4,8 +4,8 @@
 blocks, so the nominal model was exactly right except for one effect.  This module writes the stage
 again from scratch -- other hysteresis families, another operator grid, another discretisation, other
 effect implementations -- so that a benchmark can see what the diagnosis does when the nominal model
-is *structurally* wrong, as it is on a real stage.  It imports numpy and scipy only (the rule is tested
-with ``ast``: nothing from ``piezo_control.core.blocks``, ``.core.models``, ``.core.plant*``,
+is *structurally* wrong, as it is on a real stage.  Its models import numpy and scipy only, its command
+line the package's argument parser (the rule is tested with ``ast``: nothing from ``piezo_control.core.blocks``, ``.core.models``, ``.core.plant*``,
 ``.tools.diagnose`` or ``.tools.identification``).
 
 Units: input u [V] (amplifier input, 0-10 V), stack voltage v [V] (0-100 V through the amplifier's
@@ -39,7 +39,6 @@ Command line::
 """
 from __future__ import annotations
 
-import argparse
 import copy
 import json
 import math
@@ -50,6 +49,8 @@ from pathlib import Path
 
 import numpy as np
 from scipy import linalg, signal
+
+from piezo_control.tools.cli_util import ArgumentParser, finite, nonnegative
 
 __all__ = [
     "BoucWen", "StopPreisach", "ColemanHodgdon", "quadratic_thresholds",
@@ -72,12 +73,35 @@ SENSOR_PREWARP_HZ = 1000.0
 # Hysteresis
 # ================================================================================================
 
+def _rk4(f, t, y, h, m):
+    """m classical Runge-Kutta steps of size h for dy/dt = f(t, y) from (t, y); returns y."""
+    for _ in range(m):
+        k1 = f(t, y)
+        k2 = f(t + 0.5 * h, y + 0.5 * h * k1)
+        k3 = f(t + 0.5 * h, y + 0.5 * h * k2)
+        k4 = f(t + h, y + h * k3)
+        y += h * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
+        t += h
+    return y
+
+
 class _Hysteresis:
     """Common part: rate of the drive, prehistory, run = step over the samples."""
 
     fs: float = FS_DEFAULT
     rate_coeff: float = 0.0
     rate_ref: float = 2.0e4
+
+    def _setup(self, fs, rate_coeff, rate_ref, sub_steps=1, max_dv=math.inf):
+        """The settings every family shares: sample rate, rate dependence, RK4 sub-steps."""
+        self.fs = float(fs)
+        self.rate_coeff, self.rate_ref = float(rate_coeff), float(rate_ref)
+        self.sub_steps = max(1, int(sub_steps))
+        self.max_dv = float(max_dv)
+
+    def _n_sub(self, dv: float) -> int:
+        """RK4 sub-steps for a drive change dv over one sample: at least sub_steps, at most max_dv each."""
+        return max(self.sub_steps, int(math.ceil(abs(dv) / self.max_dv)))
 
     def _rate_factor(self, vdot: float) -> float:
         """1 + a tanh(|dv/dt| / rate_ref): 1 for a rate-independent model (a = 0)."""
@@ -165,10 +189,7 @@ class BoucWen(_Hysteresis):
             raise ValueError("Bouc-Wen exponent n must be >= 1")
         if not (self.beta + self.gamma > 0 and self.beta >= self.gamma):
             raise ValueError("Bouc-Wen needs beta + gamma > 0 and beta >= gamma (bounded, class I/II)")
-        self.fs = float(fs)
-        self.sub_steps = max(1, int(sub_steps))
-        self.max_dv = float(max_dv)
-        self.rate_coeff, self.rate_ref = float(rate_coeff), float(rate_ref)
+        self._setup(fs, rate_coeff, rate_ref, sub_steps, max_dv)
         self.reset(prehistory)
 
     def _virgin(self):
@@ -208,15 +229,8 @@ class BoucWen(_Hysteresis):
             T = 1.0 / self.fs
             vdot = dv / T
             A = self.A * self._rate_factor(vdot)
-            m = max(self.sub_steps, int(math.ceil(abs(dv) / self.max_dv)))
-            h = T / m
-            f = self.rhs
-            for _ in range(m):
-                k1 = f(z, vdot, A)
-                k2 = f(z + 0.5 * h * k1, vdot, A)
-                k3 = f(z + 0.5 * h * k2, vdot, A)
-                k4 = f(z + h * k3, vdot, A)
-                z += h * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
+            rhs, m = self.rhs, self._n_sub(dv)
+            z = _rk4(lambda t, z: rhs(z, vdot, A), 0.0, z, T / m, m)
         self.z = z
         self.v = v
         return self.d_p * v - z
@@ -286,8 +300,7 @@ class StopPreisach(_Hysteresis):
             raise ValueError("stop operators need thresholds > 0 and weights >= 0 of equal length")
         if self.w.sum() >= self.k_e:
             raise ValueError("the stop weights must sum below k_e (positive slope at reversal)")
-        self.fs = float(fs)
-        self.rate_coeff, self.rate_ref = float(rate_coeff), float(rate_ref)
+        self._setup(fs, rate_coeff, rate_ref)
         self._rl = self.r.tolist()
         self._wl = self.w.tolist()
         self.reset(prehistory)
@@ -416,10 +429,7 @@ class ColemanHodgdon(_Hysteresis):
         self.alpha, self.a1, self.a2, self.g0, self.g1 = (float(x) for x in (alpha, a1, a2, g0, g1))
         if self.alpha <= 0:
             raise ValueError("Coleman-Hodgdon alpha must be > 0")
-        self.fs = float(fs)
-        self.sub_steps = max(1, int(sub_steps))
-        self.max_dv = float(max_dv)
-        self.rate_coeff, self.rate_ref = float(rate_coeff), float(rate_ref)
+        self._setup(fs, rate_coeff, rate_ref, sub_steps, max_dv)
         self.reset(prehistory)
 
     def _virgin(self):
@@ -435,20 +445,12 @@ class ColemanHodgdon(_Hysteresis):
             sg = 1.0 if dv > 0 else -1.0
             al = self.alpha / self._rate_factor(dv * self.fs)
             a1, a2, g0, g1 = self.a1, self.a2, self.g0, self.g1
-            m = max(self.sub_steps, int(math.ceil(abs(dv) / self.max_dv)))
-            h = dv / m
-            x = self.v
+            m = self._n_sub(dv)
 
             def f(x, y):
                 return al * sg * (a1 * x + a2 * x * x - y) + g0 + g1 * x
 
-            for _ in range(m):
-                k1 = f(x, y)
-                k2 = f(x + 0.5 * h, y + 0.5 * h * k1)
-                k3 = f(x + 0.5 * h, y + 0.5 * h * k2)
-                k4 = f(x + h, y + h * k3)
-                y += h * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
-                x += h
+            y = _rk4(f, self.v, y, dv / m, m)
         self.y = y
         self.v = v
         return y
@@ -1495,28 +1497,6 @@ def write_record(path, rec: dict, with_U: bool = False) -> Path:
 # Command line
 # ================================================================================================
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        self.exit(1, f"{self.prog}: error: {' '.join(str(message).split())}\n")
-
-
-def _finite(text):
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a finite number, got '{text}'") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text}")
-    return v
-
-
-def _nonneg(text):
-    v = _finite(text)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text}")
-    return v
-
-
 KINDS = ("calibration", "steps", "triangles", "multisine", "mixed")
 
 
@@ -1534,16 +1514,16 @@ def main(argv=None) -> int:
         Exit code (0; 1 with a one-line error on bad input).
     """
     prog = "python -m piezo_control.tools.independent"
-    ap = _Parser(prog=prog, description="Write records of an independent simulated piezo stage (CSV t,u,d) "
+    ap = ArgumentParser(prog=prog, description="Write records of an independent simulated piezo stage (CSV t,u,d) "
                                         "and the stage's description (stage.json).")
     ap.add_argument("--stage", help=f"stage: {', '.join(STAGES)}")
     ap.add_argument("--effect", default="null", help=f"null or one of: {', '.join(EFFECTS)}")
-    ap.add_argument("--level-db", type=_finite, default=0.0, help="effect level, dB relative to its nominal size")
+    ap.add_argument("--level-db", type=finite, default=0.0, help="effect level, dB relative to its nominal size")
     ap.add_argument("--excitation", default="calibration,mixed",
                     help=f"comma-separated kinds ({', '.join(KINDS)}); default calibration,mixed")
     ap.add_argument("--out", help="output directory")
     ap.add_argument("--seed", type=int, default=0, help="noise seed (each excitation adds its index)")
-    ap.add_argument("--noise-um", type=_nonneg, help="sensor noise rms [µm] (default the stage's, 0.004)")
+    ap.add_argument("--noise-um", type=nonnegative, help="sensor noise rms [µm] (default the stage's, 0.004)")
     ap.add_argument("--with-U", action="store_true", help="also write the amplifier output U")
     ap.add_argument("--list", action="store_true", help="list stages and effects and exit")
     a = ap.parse_args(argv)

@@ -29,7 +29,7 @@ from piezo_control.core.modelfile import ModelFileError, load_model
 from piezo_control.core.plant import Plant
 from piezo_control.core.scenario import scenario_from_cli
 from piezo_control.tools.bag import BagError, write_recording
-from piezo_control.tools.cli_util import ArgumentParser, nonnegative, positive
+from piezo_control.tools.cli_util import error_line, ArgumentParser, nonnegative, positive
 from piezo_control.tools.identification.cli import add_column_options, columns_of
 from piezo_control.tools.identification.data import DataError, load_record
 from piezo_control.tools.outputs import check_output_dir, check_output_file, output_dir, output_files
@@ -53,9 +53,7 @@ def cmd_run(a) -> int:
 
 
 def _error(exc) -> int:
-    msg = " ".join(str(exc).split()) or type(exc).__name__
-    print(f"piezo-sim: error: {msg}", file=sys.stderr)
-    return 1
+    return error_line("piezo-sim", exc)
 
 
 def cmd_predict(a) -> int:

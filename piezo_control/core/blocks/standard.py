@@ -330,6 +330,18 @@ class CreepBatch:
 
 
 # --- sensor -----------------------------------------------------------------------------------------
+def sos_step(sections, z, x):
+    """One sample of a cascade of second-order sections (transposed direct form II) on (B,) rows:
+    ``sections`` are (b0, b1, b2, a0, a1, a2) with a0 = 1, each coefficient a scalar (shared) or a (B,)
+    array (per row); ``z`` the (n_sections, 2, B) state, updated in place.  Returns the output (B,)."""
+    for i, (b0, b1, b2, a0, a1, a2) in enumerate(sections):
+        y = b0 * x + z[i, 0]
+        z[i, 0] = b1 * x - a1 * y + z[i, 1]
+        z[i, 1] = b2 * x - a2 * y
+        x = y
+    return x
+
+
 class DigitalFilter:
     """A scipy.signal IIR filter in SOS form with a per-sample path (for the sample loop)."""
 
@@ -354,13 +366,7 @@ class DigitalFilter:
         x = np.asarray(x, dtype=float)
         if self._batch is None or self._batch.shape[1] != x.shape[0]:
             self._batch = np.repeat(np.asarray(self.z)[:, :, None], x.shape[0], axis=2)
-        z = self._batch
-        for i, (b0, b1, b2, a0, a1, a2) in enumerate(self._sosl):
-            y = b0 * x + z[i, 0]
-            z[i, 0] = b1 * x - a1 * y + z[i, 1]
-            z[i, 1] = b2 * x - a2 * y
-            x = y
-        return x
+        return sos_step(self._sosl, self._batch, x)
 
     def run(self, xs):
         y, zf = signal.sosfilt(self.sos, np.asarray(xs, dtype=float), zi=np.asarray(self.z))
@@ -484,12 +490,7 @@ class SensorBatch:
 
     def step(self, v):
         if self.sos is not None:
-            z = self.z
-            for i, (b0, b1, b2, a0, a1, a2) in enumerate(self.sos):
-                y = b0 * v + z[i, 0]
-                z[i, 0] = b1 * v - a1 * y + z[i, 1]
-                z[i, 1] = b2 * v - a2 * y
-                v = y
+            v = sos_step(self.sos, self.z, v)
         if self.any_noise:
             if self._pos >= self._buf.shape[0]:
                 self._refill()

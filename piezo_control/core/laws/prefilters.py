@@ -14,14 +14,6 @@ import numpy as np
 from .base import PREFILTERS, Prefilter
 
 
-def _dc_group_delay(sys) -> float:
-    """The omega -> 0 limit of phi(omega) / omega: 2 zeta / wn for a second order (Eq. 10)."""
-    gd = getattr(sys, "group_delay_dc", None)
-    if gd is not None:
-        return float(gd() if callable(gd) else gd)
-    return 2 * sys.damping / sys.natural_freq_rad_s
-
-
 def lead_time_shift(frequency_hz: float, systems, *rest, include_zoh: bool = True) -> float:
     """Eq. 11 time shift (s) at the trajectory frequency, plus T/2 for the zero-order hold.
 
@@ -30,7 +22,8 @@ def lead_time_shift(frequency_hz: float, systems, *rest, include_zoh: bool = Tru
     frequency_hz : float
         The trajectory frequency (omega of Eq. 10 / 2 pi); 0 gives the omega -> 0 limit (chirp).
     systems : sequence
-        The stage's linear blocks (G_VA, G_PEA in seed 000), each with ``phase_lag(omega)`` (Eq. 10).
+        The stage's linear blocks (G_VA, G_PEA in seed 000), each with ``phase_lag(omega)`` (Eq. 10)
+        and ``group_delay_dc()`` (its omega -> 0 limit; models.linear's SecondOrder and LinearSystem).
     sample_rate_hz, include_zoh
         Add half a sample for the DAC's zero-order hold (see feedforward's docstring).
 
@@ -50,7 +43,7 @@ def lead_time_shift(frequency_hz: float, systems, *rest, include_zoh: bool = Tru
         include_zoh = rest.pop(0)
     if frequency_hz <= 0:
         # omega -> 0 limit of Eq. 11: the group delay of each block (2 zeta / wn for a second order)
-        dt = sum(_dc_group_delay(g) for g in systems)
+        dt = sum(g.group_delay_dc() for g in systems)
     else:
         w = 2 * math.pi * frequency_hz
         dt = sum(float(g.phase_lag(w)) for g in systems) / w

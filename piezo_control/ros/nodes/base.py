@@ -367,25 +367,24 @@ class PiezoNode(Node):
         return None
 
     # --- parameters ----------------------------------------------------------------------
-    def _on_set(self, params) -> SetParametersResult:
-        """Validate only (ros2/demos set_parameters_callback.py): the type and range from the spec table,
-        then the core's own check through the same setter that will apply it (cores.apply_runtime)."""
+    def _changes(self, params) -> dict:
+        """The parameters checked against the spec table (ValueError with the reason), without those
+        whose value does not change."""
         changes = {}
         for prm in params:
             spec = self.specs.get(prm.name)
             if spec is None:
-                return SetParametersResult(successful=False, reason=f"unknown parameter '{prm.name}'")
-            try:
-                changes[prm.name] = spec.check(prm.value)
-            except ValueError as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
-        if not self._started:
-            return SetParametersResult(successful=True)
-        changes = {k: v for k, v in changes.items() if v != self.p.get(k)}
-        if not changes:
-            return SetParametersResult(successful=True)
+                raise ValueError(f"unknown parameter '{prm.name}'")
+            changes[prm.name] = spec.check(prm.value)
+        return {k: v for k, v in changes.items() if v != self.p.get(k)} if self._started else changes
+
+    def _on_set(self, params) -> SetParametersResult:
+        """Validate only (ros2/demos set_parameters_callback.py): the type and range from the spec table,
+        then the core's own check through the same setter that will apply it (cores.apply_runtime)."""
         try:
-            apply_runtime(self.NODE, getattr(self, "core", None), self.p, changes, dry_run=True)
+            changes = self._changes(params)
+            if self._started and changes:
+                apply_runtime(self.NODE, getattr(self, "core", None), self.p, changes, dry_run=True)
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
@@ -395,8 +394,7 @@ class PiezoNode(Node):
         ``mode`` sets ``controller`` and ``combine``)."""
         if not self._started:
             return
-        changes = {prm.name: self.specs[prm.name].check(prm.value) for prm in params if prm.name in self.specs}
-        changes = {k: v for k, v in changes.items() if v != self.p.get(k)}
+        changes = self._changes(params)
         if not changes:
             return
         implied = apply_runtime(self.NODE, getattr(self, "core", None), self.p, changes)

@@ -13,11 +13,10 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 
-from piezo_control.tools.cli_util import ArgumentParser
+from piezo_control.tools.cli_util import error_line, ArgumentParser
 from piezo_control.tools.outputs import check_output_dir, output_dir
 from piezo_control.tools.bag import BagError
 from piezo_control.tools.analysis import figures as fig
@@ -115,9 +114,7 @@ def main(argv=None) -> int:
         res = analyze(a.bag, out, a.reference, a.measured, a.mode_topic, a.skip, a.command,
                       figures=not a.no_figures)
     except (BagError, AnalysisError, OSError, ValueError) as exc:
-        msg = " ".join(str(exc).split()) or type(exc).__name__
-        print(f"piezo-analyze: error: {msg}", file=sys.stderr)
-        return 1
+        return error_line("piezo-analyze", exc)
     print(f"{'segment':14s} {'RMSE (µm)':>10s} {'MAE (µm)':>10s} {'MAXE (µm)':>10s} "
           f"{'RE (%)':>8s} {'M_RE (%)':>8s} {'HW (µm)':>8s}")
     for s in res["segments"] or [dict(res["overall"], mode="overall")]:
