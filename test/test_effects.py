@@ -6,7 +6,10 @@ import pytest
 from scipy import signal
 
 from piezo_control.core.blocks import BLOCK_TYPES, build_block
-from piezo_control.core.blocks.effects import EFFECT_NAMES, play_operators_fast, slew_limit
+from piezo_control.core.blocks.effects import EFFECT_NAMES, EFFECT_STAGE, play_operators_fast, slew_limit
+from piezo_control.core.modelfile import dump_model, load_model
+from piezo_control.core.plant import Plant
+from piezo_control.tools.diagnose.describe import describe
 from piezo_control.core.models.prandtl_ishlinskii import PlayOperatorBank, run_play_operators
 
 FS = 25000.0
@@ -23,6 +26,7 @@ SPECS = {
     "electrostriction": {"coeff_per_um": 2e-3},
     "resonance": {"freq_hz": 1500.0, "damping": 0.03, "gain": 0.5},
     "slew_rate_limit": {"max_rate_v_per_s": 2.0e4},
+    "gain_drift": {"rate_per_s": 0.02, "step": 0.05, "time_constant_s": 0.05},
 }
 
 
@@ -77,6 +81,14 @@ BAD = [
     ("resonance", {"freq_hz": 1000, "gain": 0}, "gain"),
     ("slew_rate_limit", {"max_rate_v_per_s": 0}, "max_rate_v_per_s"),
     ("slew_rate_limit", {"current_limit_a": 0.1, "capacitance_f": -1}, "capacitance_f"),
+    ("gain_drift", {"rate_per_s": 0.5}, "rate_per_s"),
+    ("gain_drift", {"rate_per_s": -0.11}, "rate_per_s"),
+    ("gain_drift", {"rate_per_s": float("inf")}, "rate_per_s must be finite"),
+    ("gain_drift", {"step": 0.3}, "step"),
+    ("gain_drift", {"step": float("nan")}, "step must be finite"),
+    ("gain_drift", {"time_constant_s": 0}, "time_constant_s"),
+    ("gain_drift", {"time_constant_s": -1.0}, "time_constant_s"),
+    ("gain_drift", {"time_constant_s": float("inf")}, "time_constant_s must be finite"),
 ]
 
 
@@ -182,3 +194,151 @@ def test_slew_limit_function_matches_loop():
         yp = yp + min(max(v - yp, -0.4), 0.4)
         ref.append(yp)
     np.testing.assert_allclose(y, ref, atol=1e-12)
+
+
+# --- gain_drift: the stroke per volt drifting over the record (issue 11) ----------------------------
+
+def _gain_formula(k, rate=0.0, step=0.0, tau=1.0, fs=FS):
+    t = np.asarray(k, dtype=float) / fs
+    return 1.0 + rate * t + step * (1.0 - np.exp(-t / tau))
+
+
+def test_gain_drift_registered_after_the_mpi():
+    assert EFFECT_NAMES[-1] == "gain_drift" and "gain_drift" in BLOCK_TYPES
+    assert EFFECT_STAGE["gain_drift"] == "displacement"
+    b = build_block({"type": "gain_drift"}, FS)          # every parameter has a default
+    assert (b.rate, b.step_amplitude, b.tau) == (0.0, 0.0, 1.0)
+
+
+def test_gain_drift_step_equals_run_relative():
+    spec = {"type": "gain_drift", "rate_per_s": -0.07, "step": 0.15, "time_constant_s": 0.02}
+    x = _signal(8000) - 8.0                              # both signs, and through zero
+    a = build_block(spec, FS)
+    ys = np.array([a.step(float(v)) for v in x])
+    yr = build_block(spec, FS).run(x)
+    np.testing.assert_allclose(yr, ys, rtol=1e-12, atol=0)
+    # run after step continues the clock (and step after run), and reset restarts it
+    c = build_block(spec, FS)
+    y1 = np.array([c.step(float(v)) for v in x[:700]])
+    y2 = c.run(x[700:5000])
+    y3 = np.array([c.step(float(v)) for v in x[5000:5300]])
+    y4 = c.run(x[5300:])
+    assert c.k == x.size
+    np.testing.assert_allclose(np.concatenate([y1, y2, y3, y4]), ys, rtol=1e-12, atol=0)
+    c.reset()
+    assert c.k == 0
+    np.testing.assert_allclose(c.run(x), ys, rtol=1e-12, atol=0)
+    # (B,) scenarios advanced together share the clock, as thermal_drift's
+    d = build_block(spec, FS)
+    yb = np.array([d.step(np.array([v, 2 * v])) for v in x[:300]])
+    np.testing.assert_allclose(yb, np.stack([ys[:300], 2 * ys[:300]], axis=1), rtol=1e-12, atol=0)
+
+
+def test_gain_drift_multiplies_the_displacement():
+    n = 2 * int(FS) + 1                                  # 2 s
+    k = np.arange(n)
+    # the linear part: a constant level x0 reads x0 (1 + rate t), t = k / fs from the first sample
+    for x0 in (0.0, 5.0, 12.0, -3.0):
+        y = build_block({"type": "gain_drift", "rate_per_s": 0.01}, FS).run(np.full(n, x0))
+        np.testing.assert_allclose(y, x0 * (1 + 0.01 * k / FS), rtol=1e-13, atol=0)
+    z = build_block({"type": "gain_drift", "rate_per_s": 0.1, "step": -0.2, "time_constant_s": 0.3}, FS)
+    assert np.all(z.run(np.zeros(n)) == 0.0)             # 0 µm at 0 V stays 0: no drift at rest
+    y = build_block({"type": "gain_drift", "rate_per_s": 0.01}, FS).run(np.full(n, 10.0))
+    assert y[0] == 10.0 and abs(y[-1] - 10.2) < 1e-12    # +1 %/s of the level: 0.2 µm over 2 s at 10 µm
+    # the first-order part, with the linear one
+    spec = {"type": "gain_drift", "rate_per_s": -0.004, "step": 0.015, "time_constant_s": 0.4}
+    y = build_block(spec, FS).run(np.full(n, 7.0))
+    np.testing.assert_allclose(y, 7.0 * _gain_formula(k, -0.004, 0.015, 0.4), rtol=1e-13, atol=0)
+    t_end = (n - 1) / FS
+    assert abs(y[-1] / 7.0 - 1 - (-0.004 * t_end + 0.015 * (1 - math.exp(-t_end / 0.4)))) < 1e-13
+    # on any signal: exactly x times the formula's gain
+    x = _signal()
+    yx = build_block(spec, FS).run(x)
+    np.testing.assert_allclose(yx, x * _gain_formula(np.arange(x.size), -0.004, 0.015, 0.4), rtol=1e-13, atol=0)
+
+
+def test_gain_drift_is_not_additive():
+    """Unlike thermal_drift (an offset whatever the input), the drift is proportional to the level."""
+    n = int(FS)
+    spec = {"type": "gain_drift", "rate_per_s": 0.02, "step": 0.01, "time_constant_s": 0.1}
+    d_lo = build_block(spec, FS).run(np.full(n, 2.0)) - 2.0
+    d_hi = build_block(spec, FS).run(np.full(n, 10.0)) - 10.0
+    np.testing.assert_allclose(d_hi, 5.0 * d_lo, rtol=1e-12, atol=1e-15)
+    assert d_hi[-1] > 0.2 and abs(d_hi[-1] - d_lo[-1]) > 0.1  # not the same offset for both levels
+    # thermal_drift, for contrast: the same offset at either level
+    th = {"type": "thermal_drift", "slope_um_per_s": 0.02}
+    t_lo = build_block(th, FS).run(np.full(n, 2.0)) - 2.0
+    t_hi = build_block(th, FS).run(np.full(n, 10.0)) - 10.0
+    np.testing.assert_allclose(t_hi, t_lo, atol=1e-12)
+
+
+def test_gain_drift_zero_is_identity():
+    x = _signal()
+    for spec in ({}, {"rate_per_s": 0.0, "step": 0.0}, {"rate_per_s": 0.0, "step": 0.0, "time_constant_s": 1e-6}):
+        b = build_block({"type": "gain_drift", **spec}, FS)
+        assert np.array_equal(b.run(x), x)
+        assert all(b.step(float(v)) == float(v) for v in x[:500])
+
+
+def test_gain_drift_non_finite_input():
+    """Like the other catalog blocks: a NaN/inf sample passes through as it is (the Plant sanitises its
+    commands); it does not touch the other samples, and the clock keeps counting."""
+    spec = {"type": "gain_drift", "rate_per_s": 0.05}
+    x = np.full(10, 4.0)
+    x[3], x[6] = np.nan, np.inf
+    y = build_block(spec, FS).run(x)
+    assert np.isnan(y[3]) and y[6] == np.inf
+    ok = np.isfinite(x)
+    np.testing.assert_allclose(y[ok], 4.0 * _gain_formula(np.arange(10), 0.05)[ok], rtol=1e-14)
+    b = build_block(spec, FS)
+    ys = [b.step(float(v)) for v in x]
+    assert math.isnan(ys[3]) and ys[6] == math.inf and b.k == 10
+    np.testing.assert_allclose(np.array(ys)[ok], y[ok], rtol=1e-14)
+
+
+def _with_gain_drift(model, spec):
+    m = dict(model)
+    blocks = list(m["blocks"])
+    i = next(i for i, b in enumerate(blocks) if b["type"] == "mpi")
+    m["blocks"] = blocks[:i + 1] + [dict(spec)] + blocks[i + 1:]
+    return m
+
+
+def test_gain_drift_in_a_model_file_simulates_through_the_plant(tmp_path):
+    nominal = load_model("model_seed000_nominal.yaml")
+    spec = {"type": "gain_drift", "rate_per_s": 0.01}
+    m = _with_gain_drift(nominal, spec)
+    assert [b["type"] for b in m["blocks"]][:4] == ["amplifier", "pea_dynamics", "mpi", "gain_drift"]
+    # a model file with the block loads (and every block is built by its class on load)
+    dump_model(m, tmp_path / "gd.yaml")
+    loaded = load_model(tmp_path / "gd.yaml")
+    assert loaded["blocks"][3] == spec
+    n = int(FS)                                          # 1 s of a constant 6 V command
+    u = np.full(n, 6.0)
+    d_nom, _ = Plant(nominal).run(u)
+    for model in (m, loaded):
+        p = Plant(model)
+        d, U = p.run(u)
+        # d_1..d_n: the block's clock counted d_0 (initial_output) as its sample 0, so d_j is at k = j
+        np.testing.assert_allclose(d, d_nom * (1 + 0.01 * np.arange(1, n + 1) / FS), rtol=1e-12, atol=1e-15)
+        ss = n // 10                                     # the stage settled long before 0.1 s
+        assert d[ss] > 5.0
+        rel = (d[-1] - d[ss]) / d[ss]
+        assert abs(rel - 0.01 * (n - 1 - ss) / FS / (1 + 0.01 * (ss + 1) / FS)) < 1e-9    # 1 %/s relative
+        assert 0.0089 < rel < 0.0091
+        # step() gives the same readings as run()
+        q = Plant(model)
+        ds = np.array([q.step(float(v))[0] for v in u[:2000]])
+        np.testing.assert_allclose(ds, d[:2000], rtol=1e-12, atol=1e-15)
+
+
+def test_gain_drift_described():
+    class Dg:                                            # what describe() reads of the diagnosis: fs, n
+        fs, n = 10000.0, 35000
+    s = describe("gain_drift", {"type": "gain_drift", "rate_per_s": 0.0034}, Dg())
+    assert "stroke per volt changes by +1.2 % over the 3.5 s record (linear +0.34 %/s)" in s
+    s = describe("gain_drift", {"type": "gain_drift", "rate_per_s": 0.0034, "step": -0.005, "time_constant_s": 1.2}, Dg())
+    pct = 100 * (0.0034 * 3.5 - 0.005 * (1 - math.exp(-3.5 / 1.2)))
+    assert f"changes by {pct:+.2g} %" in s and "first-order -0.5 % with a 1.2 s time constant" in s
+    assert "drifting gain" in describe("gain_drift", {"step": 0.01}, None)
+    assert describe("gain_drift", {}, Dg()) == "The simulation leaves out gain drift."

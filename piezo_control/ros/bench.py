@@ -19,6 +19,7 @@ from piezo_control.core.scenario import load_scenario
 from piezo_control.ros.stress import add_arguments as stress_arguments, parse_period_reports, run as stress_run
 from piezo_control.tools.cli_util import ArgumentParser, positive
 from piezo_control.tools.diagnose.bench import EFFECT_NAMES, add_arguments as diagnose_arguments, main as diagnose_main
+from piezo_control.tools.independent import EFFECTS as INDEPENDENT_EFFECTS, STAGES as INDEPENDENT_STAGES
 from piezo_control.tools.diagnose.realdata import add_arguments as real_arguments, main as real_main
 from piezo_control.tools.outputs import OutputError, check_output_dir
 from piezo_control.tools.table3 import add_arguments as table3_arguments, main as table3_main
@@ -67,14 +68,25 @@ def _last_line(text: str) -> str:
     return lines[-1] if lines else "no output"
 
 
+def _check_names(ap, flag, text, known, what):
+    bad = [e for e in text.split(",") if e not in known]
+    if "" in bad:
+        ap.error(f"{flag} '{text}': an empty {what} name (give A,B with no spaces)")
+    if bad:
+        ap.error(f"{flag}: unknown {what}(s) {', '.join(map(repr, bad))} (known: {', '.join(known)})")
+
+
 def _check_diagnose_args(ap, a):
     """piezo-bench diagnose's arguments, before its pools start (a bad one was a worker's traceback)."""
+    independent = a.truth == "independent"
     if a.effects is not None:
-        bad = [e for e in a.effects.split(",") if e not in EFFECT_NAMES]
-        if "" in bad:
-            ap.error(f"--effects '{a.effects}': an empty effect name (give A,B with no spaces)")
-        if bad:
-            ap.error(f"--effects: unknown effect(s) {', '.join(map(repr, bad))} (known: {', '.join(EFFECT_NAMES)})")
+        # the independent stages have their own effects (tools/independent.py), named as the catalog names them
+        _check_names(ap, "--effects", a.effects, INDEPENDENT_EFFECTS if independent else EFFECT_NAMES,
+                     "independent-stage effect" if independent else "effect")
+    if a.stages is not None:
+        if not independent:
+            ap.error("--stages is for --truth independent (the catalog grid has one stage)")
+        _check_names(ap, "--stages", a.stages, tuple(INDEPENDENT_STAGES), "stage")
     for flag, v in (("--jobs", a.jobs), ("--sweep-seeds", a.sweep_seeds), ("--test-seeds", a.test_seeds),
                     ("--null-seeds", a.null_seeds)):
         if v is not None and v < 1:

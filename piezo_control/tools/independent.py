@@ -1006,8 +1006,7 @@ def sensor_tf(cutoff_hz, damping=0.8):
 #: the one-effect variants; where a catalog effect of ``piezo-diagnose`` covers the same physics, its name
 EFFECTS = ("creep", "time_delay", "sensor_lowpass", "thermal_drift", "gain_drift", "rate_dependent_hysteresis",
            "asymmetric_saturation", "electrostriction", "resonance", "slew_rate_limit")
-CATALOG_NAME = {e: e for e in EFFECTS}
-CATALOG_NAME["gain_drift"] = None          # not in the catalog: the diagnosis cannot name it
+CATALOG_NAME = {e: e for e in EFFECTS}   # every one is in the catalog (gain_drift since issue 11)
 
 
 def effect_spec(effect: str, level_db: float = 0.0) -> dict:

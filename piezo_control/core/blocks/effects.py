@@ -9,11 +9,12 @@ matters, and the diagnosis puts it where the physics acts:
   ``amplifier_dynamics``, ``slew_rate_limit``;
 * on the displacement, after ``mpi`` (signal in µm): ``time_delay`` (a whole-sample delay commutes with
   the rate-independent mpi, so it is the same anywhere in the chain), ``electrostriction``, ``asymmetric_saturation``,
-  ``rate_dependent_hysteresis``, ``creep`` (in ``piezo_control.core.blocks``), ``resonance``, ``thermal_drift``;
+  ``rate_dependent_hysteresis``, ``creep`` (in ``piezo_control.core.blocks``), ``resonance``, ``thermal_drift``,
+  ``gain_drift``;
 * last, before the ``sensor`` block: ``sensor_lowpass``.
 
 The effect names are the ``type`` names, and they are the names ``piezo-diagnose`` reports.
-``creep`` is the first-order-bank block of ``piezo_control.core.blocks``; the other nine are defined here.
+``creep`` is the first-order-bank block of ``piezo_control.core.blocks``; the other ten are defined here.
 """
 from __future__ import annotations
 
@@ -30,13 +31,14 @@ from piezo_control.core.blocks.standard import DigitalFilter
 
 EFFECT_NAMES = ("amplifier_dynamics", "time_delay", "sensor_lowpass", "creep", "thermal_drift",
                 "rate_dependent_hysteresis", "asymmetric_saturation", "electrostriction", "resonance",
-                "slew_rate_limit")
+                "slew_rate_limit", "gain_drift")
 
 #: where each effect sits: "voltage" (before the mpi), "displacement" (after it), "sensor" (last)
 EFFECT_STAGE = {"amplifier_dynamics": "voltage", "slew_rate_limit": "voltage", "time_delay": "displacement",
                 "electrostriction": "displacement", "asymmetric_saturation": "displacement",
                 "rate_dependent_hysteresis": "displacement", "creep": "displacement",
-                "resonance": "displacement", "thermal_drift": "displacement", "sensor_lowpass": "sensor"}
+                "resonance": "displacement", "thermal_drift": "displacement", "sensor_lowpass": "sensor",
+                "gain_drift": "displacement"}
 
 
 def _nyquist_check(name, f, fs):
@@ -265,6 +267,45 @@ class ThermalDrift(Block):
         k = self.k + np.arange(xs.size)
         self.k += xs.size
         return xs + self._drift(k)
+
+
+@register("gain_drift")
+class GainDrift(Block):
+    """The stack's sensitivity (stroke per volt) drifting as it warms: ``y = x (1 + a t + b (1 - exp(-t / tau)))``.
+
+    ``rate_per_s`` a [1/s] (|.| <= 0.1), the linear part, ``step`` b [-] (|.| <= 0.2), the amplitude of a
+    first-order change, and ``time_constant_s`` tau [s] (> 0, default 1): the piezoelectric coefficient
+    of PZT changes with temperature (of the order of 0.1 %/K), so a stack warming by its own dissipation
+    changes its stroke per volt by 1-2 % over a record.  It multiplies the displacement after ``mpi``
+    (0 µm at 0 V), so, unlike ``thermal_drift``, the drift scales with the displacement and is nil at
+    rest.  The clock is ``thermal_drift``'s: t counts the block's samples from reset (t = 0 at the first
+    sample, the reading before any command), and ``step`` and ``run`` advance the same clock.
+    """
+
+    def __init__(self, spec: dict, fs: float, seed: int = 0):
+        self.rate = _finite("rate_per_s", spec.get("rate_per_s", 0.0), -0.1, 0.1)
+        self.step_amplitude = _finite("step", spec.get("step", 0.0), -0.2, 0.2)
+        self.tau = _finite("time_constant_s", spec.get("time_constant_s", 1.0), 0, None, lo_open=True)
+        self.fs = float(fs)
+        self.reset()
+
+    def reset(self):
+        self.k = 0
+
+    def _gain(self, k):
+        t = k / self.fs
+        return 1.0 + self.rate * t + self.step_amplitude * (-np.expm1(-t / self.tau))
+
+    def step(self, x):
+        y = x * self._gain(self.k)
+        self.k += 1
+        return float(y) if is_scalar(x) else y
+
+    def run(self, xs):
+        xs = np.asarray(xs, dtype=float)
+        k = self.k + np.arange(xs.size)
+        self.k += xs.size
+        return xs * self._gain(k)
 
 
 @register("electrostriction")

@@ -23,6 +23,7 @@ import argparse
 import json
 import math
 import multiprocessing as mp
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -132,12 +133,14 @@ def attribution_score(r: dict) -> float | None:
     return len(f & tt) / len(f | tt)
 
 
-def _pool_map(cases, jobs):
-    if jobs <= 1:
-        return [run_case(c) for c in cases]
+def _pool_map(cases, jobs, fn=None):
+    """fn (default run_case) over the cases, in ``jobs`` forked processes (forked after the engine's import)."""
+    fn = fn or run_case
+    if jobs <= 1 or len(cases) <= 1:
+        return [fn(c) for c in cases]
     ctx = mp.get_context("fork")
-    with ctx.Pool(jobs) as pool:
-        return pool.map(run_case, cases, chunksize=1)
+    with ctx.Pool(min(jobs, len(cases))) as pool:
+        return pool.map(fn, cases, chunksize=1)
 
 
 def l50_from_sweep(levels, rates):
@@ -167,6 +170,10 @@ def timing_25k(seconds=10.0) -> dict:
 
 
 def main(a) -> int:
+    if getattr(a, "truth", "catalog") == "independent":
+        # imported here, still before its pools fork: the stages of tools/independent.py, identified first
+        from piezo_control.tools.diagnose import bench_independent
+        return bench_independent.main(a)
     t_all = time.perf_counter()
     quick = a.quick
     effects = [e for e in (a.effects.split(",") if a.effects else EFFECT_NAMES)]
@@ -262,8 +269,42 @@ def main(a) -> int:
         d.mkdir(parents=True, exist_ok=True)
         (d / "bench_diagnose.json").write_text(json.dumps(_clean({**out, "runs": res, "sweep_runs": res_sweep}), indent=1))
         (d / "bench_diagnose.md").write_text(text)
-        print(f"wrote {d}/bench_diagnose.json and bench_diagnose.md")
+        (d / "diagnose.json").write_text(json.dumps(_clean(catalog_json(out, res, res_sweep)), indent=1))
+        print(f"wrote {d}/bench_diagnose.json, bench_diagnose.md and diagnose.json")
     return 0
+
+
+def _case_json(r: dict) -> dict:
+    """One record in diagnose.json's common form (the keys both truths write first)."""
+    truth = r["truth"]
+    if not truth:
+        score = 0.0 if r["found"] else 1.0          # a null: 1 when nothing is reported
+    else:
+        score = attribution_score(r)
+    head = {"kind": r["kind"], "effect_true": "+".join(n for n, _ in truth) if truth else None,
+            "level_db": float(truth[0][1]) if len(truth) == 1 else None, "found": r["found"],
+            "ambiguous": r["ambiguous"], "score": score}
+    return {**head, **{k: v for k, v in r.items() if k not in head}}
+
+
+def catalog_json(out: dict, res, res_sweep) -> dict:
+    """diagnose.json for --truth catalog: the keys --truth independent writes, then the whole summary."""
+    fp = out["false_positives"]
+    return {"truth": "catalog", "cases": [_case_json(r) for r in res],
+            "null_false_positive_rate": fp.get("null", {}).get("false_positive_rate"),
+            "perturbed_false_positive_rate": fp.get("perturbed_null", {}).get("false_positive_rate"),
+            "attribution": out["attribution"]["6.0"]["attribution"], "wall_s": out.get("total_s"),
+            "commit": _commit(), **{k: v for k, v in out.items() if k not in ("attribution",)},
+            "attribution_by_offset": out["attribution"], "sweep_cases": [_case_json(r) for r in res_sweep]}
+
+
+def _commit():
+    try:
+        p = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
+                           cwd=Path(__file__).resolve().parent)
+        return (p.stdout.strip() or None) if p.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        return None
 
 
 def summarise(res, l50, effects) -> dict:
@@ -419,13 +460,19 @@ def format_summary(out, effects) -> str:
 
 
 def add_arguments(ap: argparse.ArgumentParser):
+    ap.add_argument("--truth", choices=("catalog", "independent"), default="catalog",
+                    help="catalog: records from the engine's own blocks (default); independent: the stages of "
+                         "tools/independent.py, identified with piezo-identify first")
     ap.add_argument("--quick", action="store_true", help="a reduced grid (~ minutes)")
-    ap.add_argument("--out", metavar="DIR", help="write bench_diagnose.json / .md here")
+    ap.add_argument("--out", metavar="DIR", help="write diagnose.json here (catalog: also bench_diagnose.json / .md; "
+                                                 "independent: diagnose.md)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
-    ap.add_argument("--effects", metavar="A,B", help="only these effects")
+    ap.add_argument("--effects", metavar="A,B", help="only these effects (catalog names, or the independent module's)")
+    ap.add_argument("--stages", metavar="A,B", help="--truth independent: only these stages (default all)")
     ap.add_argument("--sweep-seeds", type=int)
     ap.add_argument("--test-seeds", type=int)
-    ap.add_argument("--null-seeds", type=int)
+    ap.add_argument("--null-seeds", type=int, help="nulls (catalog: of each kind; independent: in all, rotated over the "
+                                                   "stages, and half as many perturbed)")
     ap.add_argument("--no-timing", action="store_true", help="skip the 10 s / 25 kHz timing run")
     return ap
 

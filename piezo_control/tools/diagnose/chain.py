@@ -15,6 +15,7 @@ The nominal model's own parameters that a fit may change (the "parameter error" 
 from __future__ import annotations
 
 import copy
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import signal
@@ -28,8 +29,27 @@ SENSOR_TYPES = ("sensor", "sensor_lowpass")
 NOMINAL_PARAMS = ("gain", "width", "cubic")
 #: order of the effect blocks within a stage (creep is also a nominal block type)
 STAGE_ORDER = {n: i for i, n in enumerate(("amplifier_dynamics", "slew_rate_limit", "time_delay", "electrostriction",
-                                           "asymmetric_saturation", "rate_dependent_hysteresis", "creep",
+                                           "gain_drift", "asymmetric_saturation", "rate_dependent_hysteresis", "creep",
                                            "resonance", "thermal_drift", "sensor_lowpass"))}
+
+
+@dataclass(frozen=True)
+class Shape:
+    """The mpi's own parameters, free in the diagnosis (issue 11: misspecification before physics): every
+    weight w_i and the polynomial coefficients c_j (Eqs. 3-6, x = sum_j c_j (H w)^j).  Hashable (tuples),
+    so a simulation can be cached on it.  ``theta`` arguments below take a Shape or the three factors."""
+
+    weights: tuple
+    poly: tuple            # ((order, c_j), ...) in the model's order
+
+    @classmethod
+    def of(cls, mpi) -> "Shape":
+        return cls(tuple(float(w) for w in mpi.weights), tuple((int(k), float(v)) for k, v in mpi.poly.items()))
+
+    def moved(self, dw, dpoly: dict) -> "Shape":
+        """This shape plus weight changes ``dw`` and polynomial changes {order: dc}."""
+        return Shape(tuple(float(a + b) for a, b in zip(self.weights, dw)),
+                     tuple((k, float(c + dpoly.get(k, 0.0))) for k, c in self.poly))
 
 
 def noiseless(model: dict) -> dict:
@@ -113,7 +133,9 @@ class Chain:
         return play_operators(V, self.mpi.thresholds)
 
     def mpi_out(self, H: np.ndarray, theta=None) -> np.ndarray:
-        """mpi output from operator outputs H with (gain, width, cubic) factors."""
+        """mpi output from operator outputs H with (gain, width, cubic) factors, or with a :class:`Shape`."""
+        if isinstance(theta, Shape):
+            return polynomial(theta.poly, H @ np.asarray(theta.weights))
         g, sw, s3 = (1.0, 1.0, 1.0) if theta is None else theta
         r = np.asarray(self.mpi.thresholds)
         w = np.asarray(self.mpi.weights, dtype=float).copy()
@@ -138,16 +160,21 @@ class Chain:
         if self.mpi is not None:
             if H is None:
                 H = self.operators(V)
-            key = (id(H), None if theta is None else tuple(theta), len(V))
+            key = (id(H), None if theta is None else (theta if isinstance(theta, Shape) else tuple(theta)), len(V))
             if self._xkey == key:
                 x = self._x
             else:
                 x = self.mpi_out(H[:len(V)], theta)
                 self._xkey, self._x, self._xH = key, x, H      # _xH keeps H alive (id stays unique)
         else:
-            x = V * (1.0 if theta is None else theta[0])
+            x = V * (1.0 if theta is None or isinstance(theta, Shape) else theta[0])
         x = self._run_specs(deff + self.post + seff + self.sensor, x, self.fs)
         return self.sign * x
+
+    def after_mpi(self, x: np.ndarray, effects=()) -> np.ndarray:
+        """The blocks after the mpi (the displacement and sensor effects, the model's own) on an mpi output x."""
+        _, deff, seff = self.split_effects(list(effects))
+        return self.sign * self._run_specs(deff + self.post + seff + self.sensor, x, self.fs)
 
     def base_operators(self, u, veff=()):
         W = self.voltage(u)
@@ -160,7 +187,12 @@ class Chain:
         m = copy.deepcopy(original)
         m.pop("_path", None)
         blocks = m["blocks"]
-        if theta is not None and self.mpi is not None and any(abs(t - 1) > 0 for t in theta):
+        if isinstance(theta, Shape) and self.mpi is not None:
+            i = next(i for i, b in enumerate(blocks) if b["type"] == "mpi")
+            keep = {k: v for k, v in blocks[i].items() if k not in ("thresholds", "weights", "poly")}
+            blocks[i] = {"type": "mpi", **keep,
+                         **MPIParams(list(self.mpi.thresholds), list(theta.weights), dict(theta.poly)).to_dict()}
+        elif theta is not None and self.mpi is not None and any(abs(t - 1) > 0 for t in theta):
             g, sw, s3 = theta
             r = np.asarray(self.mpi.thresholds)
             w = np.asarray(self.mpi.weights, dtype=float).copy()
@@ -200,4 +232,4 @@ def _plain(b):
     return out
 
 
-__all__ = ["Chain", "EFFECT_NAMES", "NOMINAL_PARAMS", "noiseless"]
+__all__ = ["Chain", "EFFECT_NAMES", "NOMINAL_PARAMS", "Shape", "noiseless"]

@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a second recording (same columns) held out whole; DATA is then fitted whole")
     g.add_argument("--skip", type=nonnegative, metavar="S", help="seconds skipped at the start (default: automatic)")
     g.add_argument("--max-effects", type=nonnegative_int, default=3, help="most effects added by forward selection (default 3)")
-    g.add_argument("--effects", metavar="A,B,..", help="only these catalog effects (default all ten)")
+    g.add_argument("--effects", metavar="A,B,..", help="only these catalog effects (default: all of them)")
     g.add_argument("--any-rate", action="store_true",
                    help="simulate the model at the record's rate even if it differs from the model's sample_rate_hz")
     g.add_argument("--no-figures", action="store_true")
@@ -122,9 +122,18 @@ def summary(rep: dict, out: Path) -> str:
     for f in rep["findings"]:
         amb = f" (ambiguous with {', '.join(f['ambiguous_with'])})" if f["ambiguous_with"] else ""
         L.append(f"  {f['effect']}{amb}: held-out RMSE {f['heldout_rmse_before'] * 1e3:.4g} -> "
-                 f"{f['heldout_rmse_after'] * 1e3:.4g} nm, p = {f['evidence']['p_value']:.3g}, "
-                 f"ΔBIC = {f['evidence']['delta_bic']:.4g}")
+                 f"{f['heldout_rmse_after'] * 1e3:.4g} nm, held-out t = {f['evidence']['heldout_t']:.4g} "
+                 f"(Holm p = {f['evidence']['p_holm']:.3g}), {100 * f['evidence']['structured_fraction_removed']:.3g} % of the "
+                 f"structured error removed")
         L.append(f"    {f['summary']}")
+    se = rep.get("nominal_shape_error") or {}
+    if se.get("detected"):
+        L.append(f"  nominal_shape_error: the nominal's own parameters refitted: held-out {se['heldout_rmse_before'] * 1e3:.4g} -> "
+                 f"{se['heldout_rmse_after'] * 1e3:.4g} nm (t = {se['t_statistic']:.4g})")
+    for w in rep.get("withdrawn") or []:
+        L.append(f"  withdrawn: {w['effect']} (the joint model does not beat the refitted nominal on held-out data)")
+    for w in rep.get("unidentifiable") or []:
+        L.append(f"  unidentifiable: {w['effect']}: {w['reason'][:160]}")
     pe = rep.get("parameter_error", {})
     if pe.get("detected"):
         p = pe["parameters"]

@@ -8,6 +8,16 @@ def _creep_pct(spec, t):
     return 100 * sum(g * (1 - math.exp(-t / tau)) for g, tau in zip(spec["gains"], spec["time_constants_s"]))
 
 
+def _record_s(dg):
+    """The simulated span [s] the effects' clocks run over (the record, and a held-out file if appended)."""
+    if dg is None:
+        return None
+    n = getattr(dg, "n", None)
+    if n is None and getattr(dg, "u", None) is not None:
+        n = len(dg.u)
+    return n / dg.fs if n else None
+
+
 def describe(effect: str, spec: dict, dg=None) -> str:
     s = spec
     try:
@@ -54,6 +64,22 @@ def describe(effect: str, spec: dict, dg=None) -> str:
             return (f"The simulation leaves out the amplifier's slew-rate limit: the stack voltage cannot change faster than "
                     f"{r:.4g} V/s (current limit / stack capacitance; e.g. {r * 1e-6 * 1e3:.3g} mA into 1 µF), so fast "
                     "commands arrive late and rounded.")
-    except (KeyError, TypeError, ZeroDivisionError):
+        if effect == "gain_drift":
+            a, b = float(s.get("rate_per_s", 0.0)), float(s.get("step", 0.0))
+            tau = float(s.get("time_constant_s", 1.0))
+            parts = [f"linear {100 * a:+.2g} %/s"] if a else []
+            if b:
+                parts.append(f"first-order {100 * b:+.2g} % with a {tau:.3g} s time constant")
+            if not parts:          # no block (or a null one): the generic sentence below
+                raise KeyError("rate_per_s")
+            detail = f" ({', '.join(parts)})"
+            T = _record_s(dg)
+            if T is None:
+                return (f"The simulation leaves out a drifting gain: the stroke per volt changes over time{detail}, "
+                        "so the error grows with the displacement.")
+            pct = 100 * (a * T + (b * -math.expm1(-T / tau) if b else 0.0))
+            return (f"The simulation leaves out a drifting gain: the stroke per volt changes by {pct:+.2g} % over the "
+                    f"{T:.3g} s record{detail} as the stack warms, so the error grows with the displacement.")
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
         pass
     return f"The simulation leaves out {effect.replace('_', ' ')}."

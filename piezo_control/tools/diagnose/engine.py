@@ -39,9 +39,12 @@ from scipy.optimize import least_squares
 from piezo_control.core.blocks.effects import EFFECT_NAMES, EFFECT_STAGE, _tustin_second_order
 from piezo_control.core.metrics import rms
 
+from piezo_control.tools.diagnose import evidence as E
 from piezo_control.tools.diagnose import stats as S
-from piezo_control.tools.diagnose.chain import Chain
+from piezo_control.core.models.prandtl_ishlinskii import polynomial
+from piezo_control.tools.diagnose.chain import Chain, Shape
 from piezo_control.tools.diagnose.describe import describe
+from piezo_control.tools.diagnose.shape import refit_dynamics
 
 
 class DiagnoseError(ValueError):
@@ -71,6 +74,8 @@ class Param:
     hi: float
     log: bool = False
     scale: float = 1.0
+    kind: str = "other"           # identifiability rule: "time_constant", "amplitude" or "other"
+    null: float | None = None     # the value at which the effect vanishes (its interval must exclude it)
 
     def to_z(self, v):
         return math.log10(v) if self.log else v / self.scale
@@ -108,6 +113,7 @@ class Fit:
     offset: float
     variant: Variant | None = None
     values: list | None = None
+    lsq: object = None            # the least_squares result (x, fun, jac) for the intervals
 
     @property
     def rss_fit(self):
@@ -122,7 +128,9 @@ class Fit:
         return rms(self.e_ho)
 
 
-THETA_BOUNDS = ((0.7, 1.3), (0.5, 1.5), (-1.0, 3.0))
+#: the held-out paired test's loss (evidence.paired_loss_test): absolute errors, lighter-tailed than squared ones
+#: where a model error sits in a few events; materiality is judged on mean squares (evidence.materiality)
+LOSS = "absolute"
 
 
 class State:
@@ -153,7 +161,7 @@ class State:
         e = dg.d - y
         c = self.coef(e)
         e_lin = e - self.J @ c
-        th = tuple(float(t + dc) for t, dc in zip(self.theta, c[1:])) if self.J.shape[1] > 1 else self.theta
+        th = self.dg.moved(self.theta, c[1:]) if self.J.shape[1] > 1 else self.theta
         k = (self.J.shape[1] - 1) + (variant.k if variant is not None else 0)
         return Fit(th, list(effects), k, e_lin[dg.fit_idx], dg.ho_rows(e_lin), y + (self.J[:, 1:] @ c[1:] if self.J.shape[1] > 1 else 0),
                    float(c[0]), variant, values)
@@ -173,6 +181,8 @@ class Diagnosis:
             self.chain = Chain(model, self.fs)
         except Exception as exc:      # a block that cannot run at this rate
             raise DiagnoseError(f"the model cannot run at the record's sample rate {self.fs:g} Hz ({exc})") from None
+        # the nominal's own parameters: the mpi's weights and polynomial (a model without an mpi: its gain only)
+        self.shape0 = Shape.of(self.chain.mpi) if self.chain.mpi is not None else (1.0, 1.0, 1.0)
         self.u = np.asarray(record.u, dtype=float)
         self.d = np.asarray(record.d, dtype=float)
         n = len(self.u)
@@ -307,48 +317,81 @@ class Diagnosis:
         return y if n is None else y[:n]
 
     def state(self, theta, effects, free_theta=True):
+        """The model at ``theta`` (a chain ``Shape``, or the three factors for a model without an mpi) with
+        its Jacobian J = [1, dy/dw_1 .. dy/dw_n, dy/dc_j (j >= 3)]: the offset and the mpi's own weights and
+        polynomial, free in every model compared (the blocks after the mpi applied to dx/dw_i = P'(p) H_i
+        and dx/dc_j = p^j; a finite difference through them, exact where they are linear)."""
         y = self._sim(theta, effects)
         cols = [np.ones(self.n)]
-        if free_theta and self.chain.mpi is not None:
-            for i, h in enumerate((1e-3, 1e-3, 1e-2)):
-                th = list(theta)
-                th[i] += h
-                cols.append((self._sim(tuple(th), effects) - y) / h)
+        if free_theta and self.chain.mpi is not None and isinstance(theta, Shape):
+            cols += self._shape_columns(theta, effects)
         J = np.column_stack(cols)
-        return State(self, tuple(theta), list(effects), y, J)
+        return State(self, theta, list(effects), y, J)
+
+    def _shape_columns(self, shape, effects) -> list:
+        Hs = self._H_for(effects)
+        w = np.asarray(shape.weights)
+        poly = dict(shape.poly)
+        per_piece = []
+        for H in Hs:
+            p = H @ w
+            x = polynomial(shape.poly, p)
+            dp = sum(o * c * p ** (o - 1) for o, c in poly.items())
+            base = self.chain.after_mpi(x, effects)
+            dirs = [dp * H[:, i] for i in range(H.shape[1])] + [p ** o for o in poly if o >= 3]
+            cols = []
+            for dx in dirs:
+                sc = float(np.max(np.abs(dx))) or 1.0
+                h = 1e-3 / sc
+                cols.append((self.chain.after_mpi(x + h * dx, effects) - base) / h)
+            per_piece.append(cols)
+        return [self._join([pc[j] for pc in per_piece]) for j in range(len(per_piece[0]))]
+
+    def moved(self, theta, dc):
+        """``theta`` moved by the projection's coefficients (weights, then the polynomial's orders >= 3)."""
+        if not isinstance(theta, Shape):
+            return theta
+        nw = len(theta.weights)
+        hi = [k for k, _ in theta.poly if k >= 3]
+        return theta.moved(dc[:nw], {k: float(v) for k, v in zip(hi, dc[nw:])})
 
     def _lsq(self, fun, z0, bounds, max_nfev=None):
         lo, hi = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
         z0 = np.clip(np.asarray(z0, dtype=float), lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo))
         try:
-            res = least_squares(fun, z0, bounds=(lo, hi), method="trf", x_scale=1.0, diff_step=1e-3,
-                                max_nfev=max_nfev or self.opts.max_nfev)
-            return res.x
-        except Exception:
-            return z0
+            return least_squares(fun, z0, bounds=(lo, hi), method="trf", x_scale=1.0, diff_step=1e-3,
+                                 max_nfev=max_nfev or self.opts.max_nfev)
+        except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+            return None
 
     def fit_m0(self) -> "State":
         """The nominal with its own parameters refitted: Gauss-Newton on the projection (3 steps)."""
-        return self.refine_theta((1.0, 1.0, 1.0), [])
+        return self.refine_theta(self.shape0, [])
 
     def refine_theta(self, theta, effects, steps=3) -> "State":
-        """Gauss-Newton on the nominal factors with the effects fixed; returns the state at the best theta."""
+        """Gauss-Newton on the nominal's own parameters with the effects fixed; the state at the best one."""
         st = self.state(theta, effects)
         best = st
-        best_rss = float(np.sum(best.base_fit().e_fit ** 2))
+        best_rss = self._rss_fit(st.y)
         for _ in range(steps):
             c = st.coef(self.d - st.y)
-            th = tuple(float(np.clip(t + dc, lo, hi)) for t, dc, (lo, hi) in zip(st.theta, c[1:], THETA_BOUNDS))
-            if max(abs(a - b) for a, b in zip(th, st.theta)) < 1e-7:
+            th = self.moved(st.theta, c[1:])
+            if not isinstance(th, Shape) or max(abs(v) for v in c[1:]) < 1e-12:
                 break
             st = self.state(th, effects)
-            rss = float(np.sum((self.d - st.y)[self.fit_idx] - np.mean((self.d - st.y)[self.fit_idx])) ** 2) if False else \
-                float(np.sum(((self.d - st.y)[self.fit_idx] - np.mean((self.d - st.y)[self.fit_idx])) ** 2))
-            if rss < best_rss * (1 + 1e-9):
+            rss = self._rss_fit(st.y)
+            if rss < best_rss * (1 - 1e-6):
+                gain = (best_rss - rss) / best_rss
                 best, best_rss = st, rss
+                if gain < 1e-4:
+                    break
             else:
                 break
         return best
+
+    def _rss_fit(self, y) -> float:
+        e = (self.d - y)[self.fit_idx]
+        return float(np.sum((e - e.mean()) ** 2))
 
     def fit_variant(self, st: "State", variant: "Variant", vals0) -> Fit:
         o = self.opts
@@ -377,11 +420,14 @@ class Diagnosis:
                 return np.full(b - a, 1e3)
             return proj(e)
 
-        z = self._lsq(fun, z0, bounds)
+        res = self._lsq(fun, z0, bounds)
+        z = res.x if res is not None else np.clip(z0, [b_[0] for b_ in bounds], [b_[1] for b_ in bounds])
         vals = [p.from_z(zz) for p, zz in zip(pv, z)]
         eff = st.effects + _as_list(variant.build(vals))
         y = self._sim(st.theta, eff, voltage_changes=voltage)
-        return st.fit_of(y, eff, variant, vals)
+        fit = st.fit_of(y, eff, variant, vals)
+        fit.lsq = res
+        return fit
 
     # --- candidates ---------------------------------------------------------------------------------
     def _features(self, base: Fit):
@@ -416,21 +462,23 @@ class Diagnosis:
             return (z - lo) > frac * (hi - lo) and (hi - z) > frac * (hi - lo)
 
         if "time_delay" in names:
-            p = Param("delay_s", "s", tau0, 1e-4 / fs, min(0.05, 0.2 * Tf), log=True)
+            p = Param("delay_s", "s", tau0, 1e-4 / fs, min(0.05, 0.2 * Tf), log=True, null=0.0)
             out.append(Variant("time_delay", [p], lambda v: {"type": "time_delay", "delay_s": float(v[0])},
                                lambda v, p=p: (ok_bounds(p, v[0]) and v[0] <= max(0.02, 10.0 / fs),
                                                "delay at a bound or above max(20 ms, 10 samples)")))
         if "sensor_lowpass" in names:
             for order in (1, 2):
                 f0 = (1.0 if order == 1 else math.sqrt(2)) / (2 * math.pi * tau0)
-                p = Param("cutoff_hz", "Hz", float(np.clip(f0, fmin * 1.1, flag * 0.9)), fmin, flag, log=True)
+                p = Param("cutoff_hz", "Hz", float(np.clip(f0, fmin * 1.1, flag * 0.9)), fmin, flag, log=True,
+                          null=math.inf)
                 out.append(Variant("sensor_lowpass", [p],
                                    lambda v, order=order: {"type": "sensor_lowpass", "cutoff_hz": float(v[0]), "order": order},
                                    lambda v, p=p: (ok_bounds(p, v[0]), "cutoff at a bound"), label=f"order {order}",
                                    fixed={"order": order}))
         if "amplifier_dynamics" in names:
             f0 = 1.4 / (2 * math.pi * tau0)
-            p1 = Param("natural_freq_hz", "Hz", float(np.clip(f0, fmin * 1.1, flag * 0.9)), fmin, flag, log=True)
+            p1 = Param("natural_freq_hz", "Hz", float(np.clip(f0, fmin * 1.1, flag * 0.9)), fmin, flag, log=True,
+                       null=math.inf)
             p2 = Param("damping", "-", 0.7, 0.2, 3.0)
             out.append(Variant("amplifier_dynamics", [p1, p2],
                                lambda v: {"type": "amplifier_dynamics", "natural_freq_hz": float(v[0]), "damping": float(v[1])},
@@ -439,11 +487,12 @@ class Diagnosis:
         # for a delay or a filter), which the stage's dynamics and the lag effects describe
         tau_lo = max(0.01, 5.0 / fs, Tf / 2000)
         if "creep" in names and Tf / 6 > 3 * tau_lo:
-            p_tau1 = Param("time_constant_1_s", "s", float(np.clip(Tf / 50, 2 * tau_lo, Tf / 12)), tau_lo, Tf / 6, log=True)
+            p_tau1 = Param("time_constant_1_s", "s", float(np.clip(Tf / 50, 2 * tau_lo, Tf / 12)), tau_lo, Tf / 6, log=True,
+                           kind="time_constant")
             # a time constant beyond half the fitted span is not identifiable as creep (drift-like)
-            p_tau2 = Param("time_constant_2_s", "s", Tf / 5, Tf / 40, Tf / 2, log=True)
-            ps = [Param("gain_1", "-", 0.003, 0.0, 0.2, scale=0.01), p_tau1,
-                  Param("gain_2", "-", 0.003, 0.0, 0.2, scale=0.01), p_tau2]
+            p_tau2 = Param("time_constant_2_s", "s", Tf / 5, Tf / 40, Tf / 2, log=True, kind="time_constant")
+            ps = [Param("gain_1", "-", 0.003, 0.0, 0.2, scale=0.01, null=0.0), p_tau1,
+                  Param("gain_2", "-", 0.003, 0.0, 0.2, scale=0.01, null=0.0), p_tau2]
 
             def build_creep(v):
                 return {"type": "creep", "gains": [max(0.0, float(v[0])), max(0.0, float(v[2]))],
@@ -459,20 +508,62 @@ class Diagnosis:
                                    "longer than half the fitted span, a drift as much as creep")
                 return True, ""
 
-            out.append(Variant("creep", ps, build_creep, creep_plausible))
+            out.append(Variant("creep", ps, build_creep, creep_plausible, label="two time constants"))
+            p_tau = Param("time_constant_s", "s", float(np.clip(Tf / 20, 2 * tau_lo, Tf / 3)), tau_lo, Tf / 2, log=True,
+                          kind="time_constant")
+            out.append(Variant("creep", [Param("gain", "-", 0.003, 0.0, 0.2, scale=0.01, null=0.0), p_tau],
+                               lambda v: {"type": "creep", "gains": [max(0.0, float(v[0]))], "time_constants_s": [float(v[1])]},
+                               lambda v, p=p_tau: ((0 < v[0] <= 0.15 and ok_bounds(p, v[1])),
+                                                   "creep gain zero or above 15 %, or its time constant at a bound"),
+                               label="one time constant"))
+            # the creep law of piezo stacks, logarithmic in time (Jung & Gweon 2000): a gain gamma per decade,
+            # as a bank of first-order lags one decade apart (equal gains) from tau_lo to the record's span
+            taus = [float(tau_lo * 10.0 ** j) for j in range(int(math.floor(math.log10(T / tau_lo))) + 1)]
+            if len(taus) >= 2:
+                out.append(Variant("creep", [Param("gain_per_decade", "-", 0.003, 0.0, 0.05, scale=0.01, null=0.0)],
+                                   lambda v, taus=taus: {"type": "creep", "gains": [max(0.0, float(v[0]))] * len(taus),
+                                                         "time_constants_s": taus},
+                                   lambda v, n=len(taus): (0 < v[0] * n <= 0.15, "creep gain zero or above 15 % in all"),
+                                   label="logarithmic", fixed={"time_constants_s": taus}))
         if "thermal_drift" in names:
-            ps = [Param("slope_um_per_s", "µm/s", 0.0, -1.0, 1.0, scale=1e-3),
-                  Param("warmup_um", "µm", 0.0, -20.0, 20.0, scale=1e-2),
-                  Param("warmup_time_constant_s", "s", T / 3, max(Tf / 20, 1e-3), 100 * T, log=True)]
-            out.append(Variant("thermal_drift", ps,
-                               lambda v: {"type": "thermal_drift", "slope_um_per_s": float(v[0]), "warmup_um": float(v[1]),
-                                          "warmup_time_constant_s": float(v[2])},
-                               lambda v: (abs(v[0]) < 0.99 and abs(v[1]) < 19.9, "drift at a bound")))
+            slope = lambda: Param("slope_um_per_s", "µm/s", 0.0, -1.0, 1.0, scale=1e-3, null=0.0)
+            warm = lambda: Param("warmup_um", "µm", 0.0, -20.0, 20.0, scale=1e-2, kind="amplitude", null=0.0)
+            tau_w = lambda: Param("warmup_time_constant_s", "s", T / 3, max(Tf / 20, 1e-3), 100 * T, log=True,
+                                  kind="time_constant")
+
+            def drift_spec(v, parts):
+                d = dict(zip(parts, v))
+                return {"type": "thermal_drift", "slope_um_per_s": float(d.get("slope_um_per_s", 0.0)),
+                        "warmup_um": float(d.get("warmup_um", 0.0)),
+                        "warmup_time_constant_s": float(d.get("warmup_time_constant_s", 60.0 * T))}
+
+            for label, ps in (("linear", [slope()]), ("warm-up", [warm(), tau_w()]), ("linear and warm-up", [slope(), warm(), tau_w()])):
+                parts = [p.name for p in ps]
+                out.append(Variant("thermal_drift", ps, lambda v, parts=parts: drift_spec(v, parts),
+                                   lambda v, parts=parts: (all(abs(x) < 0.99 * {"slope_um_per_s": 1.0, "warmup_um": 20.0}.get(n, math.inf)
+                                                               for x, n in zip(v, parts)), "drift at a bound"),
+                                   label=label))
+        if "gain_drift" in names:
+            rate = lambda: Param("rate_per_s", "1/s", 0.0, -0.1, 0.1, scale=1e-3, null=0.0)
+            stp = lambda: Param("step", "-", 0.0, -0.2, 0.2, scale=1e-2, null=0.0)
+            tau_g = lambda: Param("time_constant_s", "s", T / 3, max(Tf / 20, 1e-3), 100 * T, log=True, kind="time_constant")
+
+            def gd_spec(v, parts):
+                d = dict(zip(parts, v))
+                return {"type": "gain_drift", "rate_per_s": float(d.get("rate_per_s", 0.0)), "step": float(d.get("step", 0.0)),
+                        "time_constant_s": float(d.get("time_constant_s", 1.0))}
+
+            for label, ps in (("linear", [rate()]), ("first-order", [stp(), tau_g()])):
+                parts = [p.name for p in ps]
+                out.append(Variant("gain_drift", ps, lambda v, parts=parts: gd_spec(v, parts),
+                                   lambda v, parts=parts: (all(abs(x) < 0.99 * {"rate_per_s": 0.1, "step": 0.2}.get(n, math.inf)
+                                                               for x, n in zip(v, parts)), "gain drift at a bound"),
+                                   label=label))
         if "rate_dependent_hysteresis" in names:
-            pw = Param("weight", "-", 0.5, 0.01, 1.0)
+            pw = Param("weight", "-", 0.5, 0.01, 1.0, null=0.0)
             # at a small rate coefficient the operator is a lag of w*beta (h = x - beta v while it slides): the
             # bound reaches as low as the delay's, so that the lag family is compared on equal terms
-            pb = Param("rate_coeff_s", "s", min(2 * tau0, 0.02), 1e-4 / fs, 0.05, log=True)
+            pb = Param("rate_coeff_s", "s", min(2 * tau0, 0.02), 1e-4 / fs, 0.05, log=True, null=0.0)
             out.append(Variant("rate_dependent_hysteresis", [pw, pb],
                                lambda v: {"type": "rate_dependent_hysteresis", "weight": float(v[0]), "rate_coeff_s": float(v[1]),
                                           "threshold_um": 0.0},
@@ -496,7 +587,7 @@ class Diagnosis:
                                    "limits outside the operating range, or at a bound"),
                                fixed={"_xrange": (xmin, xmax)}))
         if "electrostriction" in names:
-            p = Param("coeff_per_um", "1/µm", 0.0, -0.05, 0.05, scale=1e-4)
+            p = Param("coeff_per_um", "1/µm", 0.0, -0.05, 0.05, scale=1e-4, null=0.0)
             out.append(Variant("electrostriction", [p], lambda v: {"type": "electrostriction", "coeff_per_um": float(v[0])},
                                lambda v: (abs(v[0]) < 0.049 and abs(v[0]) * max(abs(F["xmax"]), abs(F["xmin"])) < 0.1,
                                           "more than 10 % of the stroke: implausibly large")))
@@ -504,7 +595,7 @@ class Diagnosis:
             for fr in self._resonance_guesses(F):
                 pf = Param("freq_hz", "Hz", fr, max(fmin, 5.0), fmax, log=True)
                 pz = Param("damping", "-", 0.03, 1e-3, 0.3, log=True)
-                pg = Param("gain", "-", 0.1, 1e-4, 1.0, log=True)
+                pg = Param("gain", "-", 0.1, 1e-4, 1.0, log=True, null=0.0)
                 out.append(Variant("resonance", [pf, pz, pg],
                                    lambda v: {"type": "resonance", "freq_hz": float(v[0]), "damping": float(v[1]), "gain": float(v[2])},
                                    lambda v, pf=pf, pz=pz: (ok_bounds(pf, v[0]) and ok_bounds(pz, v[1]), "mode at a bound"),
@@ -513,7 +604,7 @@ class Diagnosis:
             V = self._voltage(base)
             vmax = float(np.max(np.abs(np.diff(V)))) * fs
             if vmax > 0:
-                p = Param("max_rate_v_per_s", "V/s", 0.7 * vmax, 0.02 * vmax, 1.05 * vmax, log=True)
+                p = Param("max_rate_v_per_s", "V/s", 0.7 * vmax, 0.02 * vmax, 1.05 * vmax, log=True, null=vmax)
                 out.append(Variant("slew_rate_limit", [p], lambda v: {"type": "slew_rate_limit", "max_rate_v_per_s": float(v[0])},
                                    lambda v, vmax=vmax: (v[0] < 0.98 * vmax and v[0] > 0.021 * vmax, "limit never reached or at a bound"),
                                    fixed={"input_max_rate_v_per_s": vmax}))
@@ -591,7 +682,7 @@ class Diagnosis:
         o = self.opts
         self._Hcache = {}
         fs = self.fs
-        nominal_st = self.state((1.0, 1.0, 1.0), [], free_theta=False)
+        nominal_st = self.state(self.shape0, [], free_theta=False)
         nominal = nominal_st.base_fit()
         ev = slice(self.k0, self.n)
         r_nom = np.concatenate([nominal.e_fit, self.heldout_padded(nominal.e_ho)])
@@ -633,37 +724,39 @@ class Diagnosis:
             report["timing_s"] = self.timing
             return report
 
-        # M0: the nominal's own parameters refitted
+        # misspecification before physics: the nominal's own full parameter set refitted and judged on the
+        # held-out rows; when it is material the refitted nominal is the base every effect must beat
         t0 = time.perf_counter()
-        st = self.fit_m0()
+        st, report["nominal_shape_error"] = self._shape_error(nominal, sigma)
         m0 = st.base_fit()
         self.timing["refit_s"] = time.perf_counter() - t0
         current = m0
         accepted = []           # (Fit, stats dict)
         rounds = []
+        unidentifiable = {}
+        steady = self._steady_mean()
         for rnd in range(o.max_effects):
             t0 = time.perf_counter()
-            cands = []
+            evals_all = []
             for var in self.variants(current, exclude=[a[1]["effect"] for a in accepted]):
                 v0 = self._initial_values(var, st)
-                fit = self.fit_variant(st, var, v0)
-                cands.append(fit)
-            # best variant per effect (by fit RSS)
+                evals_all.append(self._evidence(current, self.fit_variant(st, var, v0), sigma))
+            # one candidate per effect: its best variant whose parameters the record determines (lowest
+            # BIC), else its best fit (which then carries the reason it is refused)
             best_per = {}
-            for f in cands:
-                e = f.variant.effect
-                if e not in best_per or f.rss_fit < best_per[e].rss_fit:
-                    best_per[e] = f
-            evals = []
-            for e, f in best_per.items():
-                evals.append(self._evidence(current, f, sigma))
+            for x in evals_all:
+                e = x["effect"]
+                key = (not (x["plausible"] and x["identifiable"]), x["delta_bic"])
+                if e not in best_per or key < best_per[e][0]:
+                    best_per[e] = (key, x)
+            evals = [x for _, x in best_per.values()]
             if not evals:
                 break
-            adj = S.holm([x["p_value"] for x in evals])
+            adj = S.holm([x["heldout_p"] for x in evals])
             for x, pa in zip(evals, adj):
-                x["p_holm"] = pa
-                x["accepted"] = bool(pa < o.alpha and x["delta_bic"] < 0 and x["heldout_lr"] >= x["heldout_lr_threshold"]
-                                     and x["heldout_rmse_after"] < x["heldout_rmse_before"] and x["plausible"])
+                self._decide(x, pa)
+                if not x["identifiable"] and x["plausible"] and x["significant"] and x["material"]:
+                    unidentifiable.setdefault(x["effect"], x["identifiable_because"])
             rounds.append({"round": rnd + 1, "candidates": [_public(x) for x in evals], "time_s": time.perf_counter() - t0})
             ok = [x for x in evals if x["accepted"]]
             if not ok:
@@ -681,19 +774,26 @@ class Diagnosis:
                         break
                 if f is not x["_fit"]:
                     x2 = self._evidence(current, f, sigma)
-                    x2["p_holm"], x2["accepted"] = x["p_holm"], x["accepted"]
-                    ok[i] = x2
+                    self._decide(x2, x["p_holm"])
+                    if x2["accepted"]:
+                        ok[i] = x2
             ok.sort(key=lambda x: x["_fit"].rss_ho)
             best = ok[0]
             amb = []
             for x in ok[1:]:
-                z = S.heldout_lr(x["_fit"].e_ho, best["_fit"].e_ho)
+                lt = E.paired_loss_test(x["_fit"].e_ho, best["_fit"].e_ho, loss=LOSS)
                 # not told apart: the held-out data do not prefer the best significantly, or the fitted data
-                # prefer the other one strongly (BIC lower by > 10) -- the two sources of evidence disagree
-                if z < S.chi2_threshold(o.alpha, 1) or x["delta_bic"] < best["delta_bic"] - 10.0:
-                    amb.append((x["effect"], z))
+                # prefer the other one strongly (BIC lower by > 10) -- the two sources of evidence disagree;
+                # creep and drift under an excitation whose mean never changes look alike whatever the numbers
+                pair = {x["effect"], best["effect"]} <= {"creep", "thermal_drift"}
+                if not lt.significant(o.alpha) or x["delta_bic"] < best["delta_bic"] - 10.0 or (pair and steady):
+                    amb.append((x["effect"], lt))
             best["ambiguous_with"] = [a for a, _ in amb]
-            best["ambiguity_z"] = {a: z for a, z in amb}
+            best["ambiguity_test"] = {a: lt.text() for a, lt in amb}
+            if steady and any(a in ("creep", "thermal_drift") for a, _ in amb) and best["effect"] in ("creep", "thermal_drift"):
+                best["separating_excitation"] = ("the input's mean never changes after the start, so creep (which follows "
+                                                 "the input's history) and drift (which does not) look alike: a step of the "
+                                                 "mean, or a rest period at another level, would separate them")
             best["round"] = rnd + 1
             accepted.append((best["_fit"], best))
             st = self.refine_theta(best["_fit"].theta, best["_fit"].effects)
@@ -710,12 +810,32 @@ class Diagnosis:
             if jf.rss_fit < current.rss_fit:
                 st = self.refine_theta(jf.theta, jf.effects)
                 current = st.base_fit()
+                try:
+                    ivj = E.parameter_intervals(jf.lsq, [str(i) for i in range(joint.k)],
+                                                from_z=[p.from_z for p in joint.params]) if jf.lsq is not None else None
+                except ValueError:
+                    ivj = None
                 k = 0
                 for (f, x), v in zip(accepted, vs):
                     f.values = jf.values[k:k + v.k]
+                    ivs = {p.name: ivj[str(k + j)] for j, p in enumerate(v.params)} if ivj is not None else None
                     k += v.k
-                    x["parameters"] = _params(f)
+                    x["parameters"] = _params(f, ivs)
             self.timing["joint_refit_s"] = time.perf_counter() - t0
+        # the whole model must win: the effects together against the refitted nominal, on held-out data
+        report["joint_test"] = None
+        if accepted:
+            jd = E.decide(m0.e_ho, current.e_ho, sigma, o.alpha, loss=LOSS)
+            report["joint_test"] = {"accepted": jd.accepted, "decision": jd.text(), "t_statistic": jd.test.statistic,
+                                    "p_value": jd.test.p_value, "heldout_rmse_before": m0.rmse_ho,
+                                    "heldout_rmse_after": current.rmse_ho}
+            if not jd.accepted:
+                report["withdrawn"] = [{"effect": x["effect"], "reason": "the joint model of the effects does not beat the "
+                                        "refitted nominal on held-out data: " + jd.text()} for _, x in accepted]
+                accepted = []
+                current = m0
+        report["unidentifiable"] = [{"effect": e, "reason": r} for e, r in unidentifiable.items()
+                                    if e not in [x["effect"] for _, x in accepted]]
         self.timing["selection_s"] = sum(r["time_s"] for r in rounds)
         report["candidates"] = rounds
         # parameter error: the final model's nominal factors free vs fixed at 1
@@ -758,22 +878,155 @@ class Diagnosis:
         return report
 
     def _evidence(self, base: Fit, f: Fit, sigma) -> dict:
+        """Everything a candidate is decided on: the fitted part's F-test and BIC (effective N), the held-out
+        paired loss test (Diebold-Mariano, HAC) and materiality, plausibility and identifiability."""
         k_extra = f.variant.k
-        e_big = f.e_fit
-        n_eff = S.effective_n(e_big)
+        n_eff = S.effective_n(f.e_fit)
         k_total = 3 + 1 + sum(1 for _ in base.effects) + k_extra
         F, p = S.nested_f_test(base.rss_fit, f.rss_fit, k_extra, n_eff, k_total)
         daic, dbic = S.info_criteria(base.rss_fit, f.rss_fit, k_extra, n_eff)
-        z = S.paired_improvement(base.e_ho, f.e_ho)
-        g = S.heldout_lr(base.e_ho, f.e_ho)
+        lt = E.paired_loss_test(base.e_ho, f.e_ho, loss=LOSS)
+        mat = E.materiality(base.e_ho, f.e_ho, sigma)
         ok, why = f.variant.plausible(f.values) if f.variant.plausible else (True, "")
-        return {"effect": f.variant.effect, "variant": f.variant.label, "f_statistic": F, "p_value": p,
-                "delta_aic": daic, "delta_bic": dbic, "n_eff": n_eff, "k": k_extra, "heldout_z": z, "heldout_lr": g,
-                "heldout_lr_threshold": S.chi2_threshold(self.opts.alpha, k_extra),
+        ident, ident_why, iv = self._identify(f)
+        return {"effect": f.variant.effect, "variant": f.variant.label, "f_statistic": F, "fit_p_value": p,
+                "delta_aic": daic, "delta_bic": dbic, "n_eff": n_eff, "k": k_extra,
+                "heldout_t": lt.statistic, "heldout_p": lt.p_value, "heldout_test": lt.text(),
+                "material": mat.material, "materiality": mat.text(), "structured_fraction_removed": mat.fraction,
                 "fit_rmse_before": rms(base.e_fit), "fit_rmse_after": rms(f.e_fit),
                 "heldout_rmse_before": base.rmse_ho, "heldout_rmse_after": f.rmse_ho,
                 "plausible": bool(ok), "implausible_because": "" if ok else why,
-                "parameters": _params(f), "_fit": f}
+                "identifiable": ident, "identifiable_because": ident_why,
+                "parameters": _params(f, iv), "_fit": f, "_intervals": iv}
+
+    def _decide(self, x: dict, p_holm: float) -> None:
+        """Accept on exactly the printed numbers: the held-out test's Holm-adjusted p below alpha, the
+        improvement material, BIC lower on the fitted part, the parameters plausible and identified."""
+        a = self.opts.alpha
+        x["p_holm"] = float(E._sig(p_holm))
+        x["significant"] = bool(x["p_holm"] < a)
+        why = []
+        if not x["significant"]:
+            why.append(f"held-out test not significant (t = {x['heldout_t']:.4g}, Holm p = {x['p_holm']:.4g} >= {a:g})")
+        if not x["material"]:
+            why.append("not material (" + x["materiality"] + ")")
+        if not x["delta_bic"] < 0:
+            why.append(f"BIC does not fall on the fitted part (ΔBIC = {x['delta_bic']:.4g})")
+        if not x["plausible"]:
+            why.append("implausible: " + x["implausible_because"])
+        if not x["identifiable"]:
+            why.append(x["identifiable_because"])
+        x["accepted"] = not why
+        x["decision"] = ((f"accepted: held-out t = {x['heldout_t']:.4g}, Holm p = {x['p_holm']:.4g} < {a:g}; "
+                          f"{x['materiality']}; ΔBIC = {x['delta_bic']:.4g}; parameters identified") if not why
+                         else "refused: " + "; ".join(why))
+
+    def _identify(self, f: Fit):
+        """Confidence intervals from the least-squares Jacobian (effective-N corrected) and the rules of
+        ``evidence.identifiable``: time constants within [3/fs, the fitted span], amplitudes within the
+        stroke, and every interval excluding the effect's no-effect value."""
+        v = f.variant
+        res = f.lsq
+        if res is None or getattr(res, "jac", None) is None:
+            return False, "the fit failed: no interval", {}
+        try:
+            iv = E.parameter_intervals(res, [p.name for p in v.params], from_z=[p.from_z for p in v.params])
+        except ValueError as exc:
+            return False, f"no interval ({exc})", {}
+        parts = v.fixed.get("_parts", [v])
+        voltage = any(EFFECT_STAGE.get(q.effect) == "voltage" for q in parts)
+        n_rows = self.fit_idx.stop - self.fit_idx.start
+        if any(q.slow for q in parts) or voltage:
+            n_rows = min(n_rows, self.opts.slow_fit_samples)
+        span = n_rows / self.fs
+        stroke = float(np.ptp(f.d_sim[self.fit_idx])) or 1.0
+        reasons = []
+        for p, val in zip(v.params, f.values):
+            null = p.null
+            if null is not None and p.log:
+                # a log-scaled parameter never reaches 0 or inf: "not bounded away from the no-effect value"
+                # is an interval that reaches the end of the search range on that side
+                null = p.lo if null == 0.0 else (p.hi if math.isinf(null) else null)
+            ok, why = E.identifiable(p.name, val, iv[p.name], kind=p.kind, span_s=span, fs=self.fs, stroke=stroke,
+                                     null_value=null, unit=p.unit)
+            if not ok:
+                reasons.append(why)
+        return (not reasons), "; ".join(reasons), iv
+
+    def _shape_error(self, nominal: Fit, sigma):
+        """M0, the nominal with its own parameters refitted on the fitted rows: the mpi's weights and
+        polynomial (Gauss-Newton on the projection) and, where the lead blocks are second orders, their
+        natural frequencies and dampings (``shape.refit_dynamics``; adopted only when the held-out test
+        accepts them over M0 without them).  Judged against the untouched nominal on held-out data:
+        ``nominal_shape_error``.  Returns (M0's state, the report entry)."""
+        st = self.fit_m0()
+        m0 = st.base_fit()
+        dyn_out = {"adopted": False}
+        if self.chain.mpi is not None and self.heldout_rec is None:
+            rd = refit_dynamics(self.model, self.fs, self.u, self.d, self.fit_idx, window=min(20000, self.opts.slow_fit_samples))
+            if rd is not None:
+                model_d, dyn = rd
+                old = (self.chain, self._Hcache)
+                try:
+                    self.chain, self._Hcache = Chain(model_d, self.fs), {}
+                    st_d = self.fit_m0()
+                except (ValueError, KeyError):
+                    st_d = None
+                m0_d = st_d.base_fit() if st_d is not None else None
+                dd = E.decide(m0.e_ho, m0_d.e_ho, sigma, self.opts.alpha, loss=LOSS) if m0_d is not None else None
+                if dd is not None and dd.accepted and m0_d.rss_fit < m0.rss_fit:
+                    self.model = model_d
+                    st, m0 = st_d, m0_d
+                    dyn_out = {"adopted": True, "decision": dd.text(), "blocks": dyn}
+                else:
+                    self.chain, self._Hcache = old
+                    dyn_out = {"adopted": False, "blocks": dyn,
+                               "decision": dd.text() if dd is not None else "refused: the refitted dynamics do not run"}
+        dec = E.decide(nominal.e_ho, m0.e_ho, sigma, self.opts.alpha, loss=LOSS)
+        det = bool(dec.accepted and m0.rss_fit < nominal.rss_fit)
+        out = {"detected": det, "decision": dec.text(), "t_statistic": dec.test.statistic, "p_value": dec.test.p_value,
+               "fit_rmse_before": rms(nominal.e_fit), "fit_rmse_after": rms(m0.e_fit),
+               "heldout_rmse_before": nominal.rmse_ho, "heldout_rmse_after": m0.rmse_ho,
+               "dynamics": dyn_out, **self._shape_summary(m0.theta)}
+        return st, out
+
+    def _shape_summary(self, th) -> dict:
+        """A refitted shape against the nominal's: every weight's ratio, the polynomial, and the equivalent
+        (gain, hysteresis width, cubic) factors of the nominal parametrisation w = g [w_0, s w_(r>0)],
+        c_3' = s_3 c_3 / g^2 (least squares over the weights)."""
+        if not isinstance(th, Shape) or not isinstance(self.shape0, Shape):
+            return {}
+        w0, w = np.asarray(self.shape0.weights), np.asarray(th.weights)
+        r = np.asarray(self.chain.mpi.thresholds)
+        z = r == 0
+        g = float(np.dot(w[z], w0[z]) / np.dot(w0[z], w0[z])) if np.any(z) and np.dot(w0[z], w0[z]) > 0 else \
+            float(np.dot(w, w0) / np.dot(w0, w0))
+        nz = ~z
+        sw = float(np.dot(w[nz], w0[nz]) / (g * np.dot(w0[nz], w0[nz]))) if np.any(nz) and np.dot(w0[nz], w0[nz]) > 0 and g else 1.0
+        p0, p1 = dict(self.shape0.poly), dict(th.poly)
+        s3 = float(p1[3] * g * g / p0[3]) if 3 in p0 and p0[3] != 0 else 1.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(w0 != 0, w / np.where(w0 == 0, 1.0, w0), np.nan)
+        return {"equivalent_factors": {"gain": g, "hysteresis_width": sw, "cubic": s3},
+                "weights_ratio": [float(round(v, 4)) for v in ratio],
+                "poly_before": {int(k): float(v) for k, v in p0.items()}, "poly_after": {int(k): float(v) for k, v in p1.items()}}
+
+    def _join(self, ys):
+        """Piece outputs joined as ``_sim`` does (junction rows interpolated)."""
+        if len(ys) == 1:
+            return ys[0]
+        y1, y2 = ys
+        return np.concatenate([y1, np.linspace(y1[-1], y2[0], self.junction + 2)[1:-1], y2])
+
+    def _steady_mean(self) -> bool:
+        """Does the input's mean stay put after the start?  (Then creep and drift look alike.)  The mean over
+        each tenth of the record after the first, within 5 % of the input's span."""
+        u = self.u[self.k0:]
+        span = float(np.ptp(u))
+        if span <= 0 or len(u) < 20:
+            return True
+        m = np.array([c.mean() for c in np.array_split(u, 10)[1:]])
+        return bool(np.ptp(m) <= 0.05 * span)
 
     def _parameter_error(self, current: Fit, accepted, nominal: Fit, sigma) -> dict:
         o = self.opts
@@ -781,34 +1034,37 @@ class Diagnosis:
             # the accepted effects refitted (jointly) with the nominal factors fixed at 1
             vs = [f.variant for f, _ in accepted]
             vals = [v for f, _ in accepted for v in f.values]
-            fst = self.state((1.0, 1.0, 1.0), [], free_theta=False)
+            fst = self.state(self.shape0, [], free_theta=False)
             fixed = self.fit_variant(fst, vs[0] if len(vs) == 1 else _joint(vs), vals)
         else:
-            fixed = nominal
+            fixed = self.state(self.shape0, [], free_theta=False).base_fit()
         big = current
         n_eff = S.effective_n(big.e_fit)
         F, p = S.nested_f_test(fixed.rss_fit, big.rss_fit, 3, n_eff, 4 + big.k)
         daic, dbic = S.info_criteria(fixed.rss_fit, big.rss_fit, 3, n_eff)
-        z = S.paired_improvement(fixed.e_ho, big.e_ho)
-        g = S.heldout_lr(fixed.e_ho, big.e_ho)
-        th = big.theta
-        plausible = 0.71 <= th[0] <= 1.29 and 0.51 <= th[1] <= 1.49 and -0.95 <= th[2] <= 2.95     # not on a bound
-        # material: the refit must remove at least 10 % of the structured held-out error
-        ms_f, ms_b = fixed.rmse_ho**2, big.rmse_ho**2
-        material = (ms_f - ms_b) >= 0.1 * max(ms_f - sigma**2, 0.0)
-        det = bool(p < o.alpha and dbic < 0 and g >= S.chi2_threshold(o.alpha, 3) and big.rmse_ho < fixed.rmse_ho and plausible and material)
-        out = {"detected": det, "f_statistic": F, "p_value": p, "delta_aic": daic, "delta_bic": dbic, "heldout_z": z, "heldout_lr": g,
+        dec = E.decide(fixed.e_ho, big.e_ho, sigma, o.alpha, loss=LOSS)
+        summ = self._shape_summary(big.theta)
+        fac = summ.get("equivalent_factors", {"gain": 1.0, "hysteresis_width": 1.0, "cubic": 1.0})
+        th = (fac["gain"], fac["hysteresis_width"], fac["cubic"])
+        plausible = 0.71 <= th[0] <= 1.29 and 0.51 <= th[1] <= 1.49     # a gain or width error, not another model
+        det = bool(p < o.alpha and dbic < 0 and dec.accepted and plausible)
+        out = {"detected": det, "f_statistic": F, "fit_p_value": p, "delta_aic": daic, "delta_bic": dbic,
+               "heldout_t": dec.test.statistic, "heldout_p": dec.test.p_value, "decision": dec.text(),
+               "plausible": plausible,
                "heldout_rmse_before": fixed.rmse_ho, "heldout_rmse_after": big.rmse_ho,
                "parameters": {"gain_factor": {"value": th[0], "unit": "-"},
                               "hysteresis_width_factor": {"value": th[1], "unit": "-"},
                               "cubic_factor": {"value": th[2], "unit": "-"}},
+               **{k: v for k, v in summ.items() if k != "equivalent_factors"},
                "_fixed_fit": fixed if accepted else None}
         return out
 
     def _finding(self, fit: Fit, x: dict, final: Fit) -> dict:
         f = {"effect": x["effect"], "parameters": x["parameters"],
-             "evidence": {k: x[k] for k in ("f_statistic", "p_value", "p_holm", "delta_aic", "delta_bic", "n_eff", "k",
-                                             "heldout_lr", "heldout_lr_threshold", "heldout_z")},
+             "evidence": {k: x[k] for k in ("heldout_t", "heldout_p", "p_holm", "heldout_test", "materiality",
+                                             "structured_fraction_removed", "f_statistic", "fit_p_value", "delta_aic",
+                                             "delta_bic", "n_eff", "k", "decision")},
+             "separating_excitation": x.get("separating_excitation", ""), "ambiguity_test": x.get("ambiguity_test", {}),
              "heldout_rmse_before": x["heldout_rmse_before"], "heldout_rmse_after": x["heldout_rmse_after"],
              "fit_rmse_before": x["fit_rmse_before"], "fit_rmse_after": x["fit_rmse_after"],
              "ambiguous_with": x.get("ambiguous_with", []), "round": x.get("round", 1), "variant": x["variant"]}
@@ -838,10 +1094,14 @@ class Diagnosis:
                 "augmented_worse_than_nominal_on_heldout": worse}
 
 
-def _params(f: Fit) -> dict:
+def _params(f: Fit, intervals=None) -> dict:
+    """The fitted parameters with their units and, where known, 95 % intervals (from the fit they were decided on)."""
     out = {}
     for p, v in zip(f.variant.params, f.values):
         out[p.name] = {"value": float(v), "unit": p.unit}
+        if intervals and p.name in intervals:
+            iv = intervals[p.name]
+            out[p.name]["ci95"] = [float(iv.lo), float(iv.hi)]
     for k, v in f.variant.fixed.items():
         if k.startswith("_") or k == "input_max_rate_v_per_s":
             continue

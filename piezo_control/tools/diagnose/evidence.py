@@ -304,6 +304,7 @@ class LossTest:
     ar_sum: float = 0.0       # DM: sum of its coefficients (the recolouring is 1 / (1 - ar_sum)^2)
     n_boot: int = 0
     seed: int | None = None
+    loss: str = "squared"
 
     @property
     def rss_reduction(self) -> float:
@@ -323,8 +324,10 @@ class LossTest:
             how = f"{self.scheme} block bootstrap, {self.n_boot} replicates, seed {self.seed}"
             blk = f"block {self.block} samples ({self.block_rule})"
         agg = f", in units of {self.aggregate} samples" if self.aggregate > 1 else ""
-        return (f"held-out paired loss ({how}): t = {self.statistic:.4g}, one-sided p = {self.p_value:.4g}; "
-                f"mean e0²-e1² = {self.mean_diff:.4g} ± {self.se:.4g} per sample, {blk}{agg}; "
+        what = "|e0|-|e1|" if self.loss == "absolute" else "e0²-e1²"
+        return (f"held-out paired {'absolute' if self.loss == 'absolute' else 'squared'}-error test ({how}): "
+                f"t = {self.statistic:.4g}, one-sided p = {self.p_value:.4g}; "
+                f"mean {what} = {self.mean_diff:.4g} ± {self.se:.4g} per sample, {blk}{agg}; "
                 f"held-out RSS {-100.0 * self.rss_reduction:+.3g} % over {self.n_samples} samples")
 
 
@@ -390,10 +393,15 @@ def _bootstrap_means(sums, cnt, b_u, scheme, n_boot, rng) -> np.ndarray:
 def paired_loss_test(e_base, e_new, *, block: int | None = None, method: str = "dm",
                      scheme: str = "circular", aggregate: int | None = None, n_boot: int = 1000,
                      seed: int | None = 0, horizon: int = 1, prewhiten: bool | int = True,
-                     max_units: int = MAX_UNITS) -> LossTest:
-    """Is the new model's held-out squared error smaller on average?  Valid for correlated errors.
+                     max_units: int = MAX_UNITS, loss: str = "squared") -> LossTest:
+    """Is the new model's held-out error smaller on average?  Valid for correlated errors.
 
-    The loss differential d_t = e_base_t^2 - e_new_t^2 is tested for a positive mean (one-sided).
+    The loss differential d_t = L(e_base_t) - L(e_new_t) is tested for a positive mean (one-sided), with
+    L(e) = e^2 (``loss="squared"``, default) or L(e) = |e| (``loss="absolute"``).  The test is valid for
+    any loss [DM95]_; the absolute loss has lighter tails, which matters for a model error concentrated
+    in a few events (the spikes of a delayed step: 284 -> 17 nm held-out RMS gave t = 2.5 with the
+    squared loss, 19.9 with the absolute one), where the squared differential is dominated by a handful
+    of samples and its HAC variance by them.
 
     * ``method="dm"`` (default): Diebold-Mariano [DM95]_.  Var(d-bar) is the Newey-West long-run
       variance with the Bartlett kernel [NW87]_ divided by N, at the lag ``block`` or, by default, the
@@ -471,7 +479,12 @@ def paired_loss_test(e_base, e_new, *, block: int | None = None, method: str = "
         rule, the RSS of both, and ``text()``.
     """
     a_, b_ = _as_pair(e_base, e_new)
-    d = a_ * a_ - b_ * b_
+    if loss == "squared":
+        d = a_ * a_ - b_ * b_
+    elif loss == "absolute":
+        d = np.abs(a_) - np.abs(b_)
+    else:
+        raise ValueError(f"loss must be 'squared' or 'absolute', not {loss!r}")
     rss0, rss1 = float(a_ @ a_), float(b_ @ b_)
     n_all = d.size
     if method == "dm":
@@ -495,7 +508,8 @@ def paired_loss_test(e_base, e_new, *, block: int | None = None, method: str = "
             stat = 0.0 if dbar == 0 else math.copysign(math.inf, dbar)
         stat = _sig(stat)
         p = _sig(float(stats.t.sf(stat, df)))
-        return LossTest("dm", "", n, agg, dbar, se_u, stat, p, df, int(L * agg), rule, rss0, rss1, n_all, order, asum)
+        return LossTest("dm", "", n, agg, dbar, se_u, stat, p, df, int(L * agg), rule, rss0, rss1, n_all, order, asum,
+                        loss=loss)
     if method != "bootstrap":
         raise ValueError(f"method must be 'dm' or 'bootstrap', not {method!r}")
     if scheme not in ("circular", "stationary"):
@@ -520,7 +534,7 @@ def paired_loss_test(e_base, e_new, *, block: int | None = None, method: str = "
         stat = 0.0 if dbar == 0 else math.copysign(math.inf, dbar)
     p = (1.0 + float(np.count_nonzero(means - dbar >= dbar))) / (n_boot + 1.0)
     return LossTest("bootstrap", scheme, n_u, agg, dbar, se, _sig(stat), _sig(p), math.nan,
-                    int(b_u * agg), rule, rss0, rss1, n_all, 0, 0.0, int(n_boot), seed)
+                    int(b_u * agg), rule, rss0, rss1, n_all, 0, 0.0, int(n_boot), seed, loss)
 
 
 # --- materiality -------------------------------------------------------------------------------------
@@ -775,6 +789,14 @@ def _dense(J):
     return np.asarray(J, dtype=float)
 
 
+def _mapped(f, z: float) -> float:
+    """``f(z)``, an overflow (e.g. ``10**z`` at the end of a huge interval) as +-inf."""
+    try:
+        return float(f(z))
+    except OverflowError:
+        return math.inf if z > 0 else -math.inf
+
+
 def parameter_intervals(result, names: Sequence[str], level: float = 0.95, *, correction: str = "neff",
                         from_z: Sequence[Callable[[float], float] | None] | None = None,
                         lag: int | None = None, rcond: float | None = None) -> ParameterIntervals:
@@ -878,7 +900,7 @@ def parameter_intervals(result, names: Sequence[str], level: float = 0.95, *, co
             z, lo, hi = float(x[i]), float(x[i] - q * se[i]), float(x[i] + q * se[i])
             f = maps[i]
             if f is not None:
-                z, lo, hi = float(f(z)), float(f(lo)), float(f(hi))
+                z, lo, hi = _mapped(f, z), _mapped(f, lo), _mapped(f, hi)
                 lo, hi = min(lo, hi), max(lo, hi)
             out[nm] = Interval(z, lo, hi)
             ses[nm] = float(se[i])

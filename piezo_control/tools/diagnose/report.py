@@ -54,10 +54,13 @@ def markdown(rep: dict, source: str, model: str) -> str:
             ev = f["evidence"]
             red = 100 * (1 - f["heldout_rmse_after"] / f["heldout_rmse_before"]) if f["heldout_rmse_before"] > 0 else 0
             L.append(f"{i}. **{f['effect']}** — {f['summary']}")
-            L.append(f"   Evidence: F = {ev['f_statistic']:.4g} on {ev['k']} parameter(s), p = {ev['p_value']:.3g} "
-                     f"(Holm-corrected {ev['p_holm']:.3g}), ΔBIC = {ev['delta_bic']:.4g}, ΔAIC = {ev['delta_aic']:.4g}; "
-                     f"held-out RMSE {_nm(f['heldout_rmse_before'])} → {_nm(f['heldout_rmse_after'])} ({red:.0f} % lower, "
-                     f"paired z = {ev['heldout_z']:.3g}).")
+            L.append(f"   Decided on the held-out data: {ev['heldout_test']}; Holm-corrected over the round's candidates "
+                     f"p = {ev['p_holm']:.4g}. {ev['materiality'][0].upper() + ev['materiality'][1:]}. Held-out RMSE "
+                     f"{_nm(f['heldout_rmse_before'])} → {_nm(f['heldout_rmse_after'])} ({red:.0f} % lower).")
+            L.append(f"   On the fitted part: ΔBIC = {ev['delta_bic']:.4g}, ΔAIC = {ev['delta_aic']:.4g} (N_eff = {ev['n_eff']:.4g}, "
+                     f"{ev['k']} parameter(s); F = {ev['f_statistic']:.4g}, p = {ev['fit_p_value']:.3g}).")
+            if f.get("separating_excitation"):
+                L.append(f"   **Creep or drift:** {f['separating_excitation']}.")
             if f["ambiguous_with"]:
                 L.append(f"   **Ambiguous:** the data cannot tell it apart from {', '.join(f['ambiguous_with'])} "
                          "(held-out errors not significantly different, or the fitted and the held-out data prefer "
@@ -67,21 +70,44 @@ def markdown(rep: dict, source: str, model: str) -> str:
                     L.append(f"   All of these are a lag of about {tau * 1e3:.3g} ms at the frequencies this record "
                              "excites; to first order in the lag they change the output alike (−τ·dd/dt), so only a "
                              f"record with content near 1/(2πτ) ≈ {1 / (2 * math.pi * tau):.3g} Hz can tell them apart.")
-            ps = ", ".join(f"{k} = {v['value']:.4g} {v['unit']}".strip() for k, v in f["parameters"].items()
+            ps = ", ".join(_param_text(k, v) for k, v in f["parameters"].items()
                            if not isinstance(v["value"], (list, tuple)))
             L.append(f"   Parameters: {ps}.\n")
     elif rep["verdict"] == "mismatch":
-        L.append("No effect of the catalog passes the tests (held-out improvement, information criterion, "
-                 "plausibility, Holm-corrected F-test).\n")
+        L.append("No effect of the catalog passes the tests (a significant and material held-out improvement over the "
+                 "nominal with its own parameters refitted, a lower BIC, plausible and identifiable parameters).\n")
+    for w in rep.get("withdrawn") or []:
+        L.append(f"- Withdrawn: **{w['effect']}** — {w['reason']}")
+    for w in rep.get("unidentifiable") or []:
+        L.append(f"- Unidentifiable: **{w['effect']}** improves the held-out fit, but {w['reason']}.")
+    if rep.get("withdrawn") or rep.get("unidentifiable"):
+        L.append("")
+    se = rep.get("nominal_shape_error") or {}
+    if "decision" in se:
+        L.append("## The nominal's own parameters (before any effect)\n")
+        fac = se.get("equivalent_factors", {})
+        dyn = se.get("dynamics", {})
+        L.append(f"Refitting the nominal model's own parameters (every hysteresis weight, the polynomial, the offset"
+                 + (", the lead dynamics" if dyn.get("adopted") else "") + f") on the fitted part: held-out "
+                 f"{_nm(se['heldout_rmse_before'])} → {_nm(se['heldout_rmse_after'])}; "
+                 + ("**a shape or parameter error of the nominal**, not missing physics" if se["detected"] else "not material")
+                 + f" ({se['decision']})"
+                 + (f" Equivalent factors: gain x{fac['gain']:.4f}, hysteresis width x{fac['hysteresis_width']:.4f}." if fac else "")
+                 + " Every effect below was tested against this refitted nominal, with its parameters free.\n")
+        for b in dyn.get("blocks", []) if dyn.get("adopted") else []:
+            L.append(f"- {b['block']}: natural frequency {b['natural_freq_hz_before']:.4g} → {b['natural_freq_hz_after']:.4g} Hz, "
+                     f"damping {b['damping_before']:.3g} → {b['damping_after']:.3g}")
     pe = rep.get("parameter_error", {})
     if pe.get("detected"):
         p = pe["parameters"]
         L.append("## Parameter error\n")
-        L.append(f"Refitting the model's own parameters removes part of the mismatch (p = {pe['p_value']:.3g}, ΔBIC = "
-                 f"{pe['delta_bic']:.4g}; held-out {_nm(pe['heldout_rmse_before'])} → {_nm(pe['heldout_rmse_after'])}): "
-                 f"gain x{p['gain_factor']['value']:.4f}, hysteresis width x{p['hysteresis_width_factor']['value']:.4f}, "
-                 f"cubic coefficient x{p['cubic_factor']['value']:.4f}. This is a parameter error, not missing physics; "
-                 "the refitted values are in augmented.yaml.\n")
+        L.append(f"With the findings in the model, its own parameters refitted still remove part of the mismatch "
+                 f"({pe['decision']}; ΔBIC = {pe['delta_bic']:.4g}): gain x{p['gain_factor']['value']:.4f}, hysteresis width "
+                 f"x{p['hysteresis_width_factor']['value']:.4f} (equivalent factors of the refitted weights). This is a "
+                 "parameter error, not missing physics; the refitted weights and polynomial are in augmented.yaml.\n")
+    jt = rep.get("joint_test")
+    if jt:
+        L.append(f"The findings together against the refitted nominal on held-out data: {jt['decision']}\n")
     if rep["verdict"] == "mismatch":
         L.append("## Where the residual exceeds the noise\n")
         w = mm["time_windows"][:5]
@@ -123,6 +149,15 @@ def markdown(rep: dict, source: str, model: str) -> str:
              + (f" (first {s['skipped_s']:.3g} s skipped: unknown initial hysteresis state)" if s["skipped_s"] > 0 else "")
              + f"; run time {rep['timing_s'].get('total_s', 0):.2f} s.\n")
     return "\n".join(L)
+
+
+def _param_text(k, v) -> str:
+    u = f" {v['unit']}" if v.get("unit") and v["unit"] != "-" else ""
+    ci = v.get("ci95")
+    t = f"{k} = {v['value']:.4g}{u}"
+    if ci:
+        t += f" (95 % CI {ci[0]:.4g} to {ci[1]:.4g}{u})"
+    return t
 
 
 LAG_FAMILY = {"time_delay", "sensor_lowpass", "amplifier_dynamics", "rate_dependent_hysteresis"}
