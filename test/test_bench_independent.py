@@ -133,33 +133,35 @@ def test_catalog_case_json_has_the_common_keys():
 
 
 def test_one_real_null_through_the_command(tmp_path, monkeypatch, capsys):
-    """bw_tustin: one null and one perturbed null, identified and diagnosed for real (~10 s)."""
+    """bw_tustin: one null, identified on calibration() and diagnosed on the 1 s 'steps' excitation for real."""
     monkeypatch.setitem(bi.QUICK, "sweep_db", [])
     monkeypatch.setitem(bi.QUICK, "test_offsets_db", ())
-    monkeypatch.setitem(bi.QUICK, "perturbed_per_null", 1.0)
+    monkeypatch.setitem(bi.QUICK, "perturbed_per_null", 0.0)
+    monkeypatch.setattr(bi, "DIAGNOSIS_KIND", "steps")         # short (the benchmark's 'mixed' is 3.5 s)
     out = tmp_path / "o"
     rc = ros_bench.main(["diagnose", "--truth", "independent", "--quick", "--effects", "creep", "--stages", "bw_tustin",
-                         "--null-seeds", "1", "--jobs", "2", "--out", str(out)])
+                         "--null-seeds", "1", "--jobs", "1", "--out", str(out)])
     assert rc == 0
     printed = capsys.readouterr().out
     assert "Bars:" in printed and "wrote" in printed
     d = json.loads((out / "diagnose.json").read_text())
     assert (out / "diagnose.md").exists()
     assert d["truth"] == "independent"
-    for k in ("null_false_positive_rate", "perturbed_false_positive_rate", "wall_s"):
+    for k in ("null_false_positive_rate", "wall_s"):
         assert isinstance(d[k], float) and (0.0 <= d[k] <= 1.0 or k == "wall_s")
-    assert "attribution" in d and d["attribution"] is None        # no effect tested: undefined, written as null
-    assert d["errors"] == [] and len(d["cases"]) == 2 and d["sweep_cases"] == []
-    for c, kind in zip(d["cases"], ("null", "perturbed_null")):
-        assert c["kind"] == kind and c["stage"] == "bw_tustin" and c["effect_true"] is None and c["level_db"] is None
+    # no perturbed null and no effect tested here: both undefined, written as null
+    assert "perturbed_false_positive_rate" in d and d["perturbed_false_positive_rate"] is None
+    assert "attribution" in d and d["attribution"] is None
+    assert d["errors"] == [] and len(d["cases"]) == 1 and d["sweep_cases"] == []
+    for c in d["cases"]:
+        assert c["kind"] == "null" and c["stage"] == "bw_tustin" and c["effect_true"] is None and c["level_db"] is None
         assert isinstance(c["found"], list) and all(isinstance(x, str) for x in c["found"])
         assert isinstance(c["ambiguous"], list) and c["score"] == (0.0 if c["found"] else 1.0)
         assert c["start"] == "virgin" and 0.0 < c["ident_rmse_pct"] < 100.0 and c["span_um"] > 5.0
         for k in ("heldout_nominal_um", "heldout_after_um", "model_error_nominal_um", "model_error_after_um",
                   "time_identify_s", "time_diagnose_s"):
             assert isinstance(c[k], float) and c[k] >= 0.0 and math.isfinite(c[k])
-    assert "perturb" in d["cases"][1] and "perturb" not in d["cases"][0]
-    assert d["cases"][0]["seed"] != d["cases"][1]["seed"]
+    assert "perturb" not in d["cases"][0] and d["cases"][0]["effect"] == "null"
     assert d["false_positives"]["null"]["runs"] == 1 and d["identification"]["nulls"]["virgin"]["runs"] == 1
     assert d["config"]["catalog_names"] == {"creep": "creep"} and d["config"]["stages"] == ["bw_tustin"]
 

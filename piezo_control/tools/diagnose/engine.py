@@ -114,6 +114,7 @@ class Fit:
     variant: Variant | None = None
     values: list | None = None
     lsq: object = None            # the least_squares result (x, fun, jac) for the intervals
+    joint: tuple | None = None    # (joint Variant, values): a candidate fitted together with the accepted effects
 
     @property
     def rss_fit(self):
@@ -131,6 +132,11 @@ class Fit:
 #: the held-out paired test's loss (evidence.paired_loss_test): absolute errors, lighter-tailed than squared ones
 #: where a model error sits in a few events; materiality is judged on mean squares (evidence.materiality)
 LOSS = "absolute"
+#: the three factors' bounds, when they (not the whole shape) are the nominal's free parameters
+THETA_BOUNDS = ((0.7, 1.3), (0.5, 1.5), (-1.0, 3.0))
+#: and its variance: a circular block bootstrap (Politis-White block length) of the paired differences, the
+#: p-value the normal tail of d-bar / se (evidence.paired_loss_test documents size and power)
+TEST = {"loss": LOSS, "method": "bootstrap", "scheme": "circular", "n_boot": 500, "seed": 0, "reference": "normal"}
 
 
 class State:
@@ -183,6 +189,10 @@ class Diagnosis:
             raise DiagnoseError(f"the model cannot run at the record's sample rate {self.fs:g} Hz ({exc})") from None
         # the nominal's own parameters: the mpi's weights and polynomial (a model without an mpi: its gain only)
         self.shape0 = Shape.of(self.chain.mpi) if self.chain.mpi is not None else (1.0, 1.0, 1.0)
+        # which of them are free in the models compared: the whole shape, or (when the whole shape does not
+        # carry over to the held-out data) the three factors, or none -- chosen in _shape_error
+        self.theta0 = self.shape0
+        self.free = True
         self.u = np.asarray(record.u, dtype=float)
         self.d = np.asarray(record.d, dtype=float)
         n = len(self.u)
@@ -204,6 +214,10 @@ class Diagnosis:
             m, n, valid = self._append_heldout(heldout)
         self.fit_idx = slice(self.k0, m)
         self.ho_idx = slice(m, n)
+        # the pieces as simulated: the first after its pre-history (none until _prehistory estimates one)
+        self._ext = self._u_pieces
+        self._npre = 0
+        self.prehistory = {"estimated": False}
         self.ho_valid = valid
         self.n = n
         self.timing = {}
@@ -262,6 +276,63 @@ class Diagnosis:
         out[self.ho_valid] = e_ho
         return out
 
+    def _prehistory(self) -> dict:
+        """Estimate the record's initial hysteresis state by a documented pre-history, prepended to the
+        input and simulated (then dropped), instead of skipping a warm-up (issue 11).
+
+        Candidates, each 3 L samples (L = 50 ms), from the rest voltage u_r of the model's input range to
+        the record's first input u_0: ``virgin`` (a ramp u_r -> u_0); ``down from a`` (u_r -> a, hold,
+        a -> u_0: the input came down from a maximum a > u_0); ``up from b`` (u_r -> u_max -> b -> u_0: it
+        came up from a minimum b < u_0 after a full excursion), with a and b on 8-point grids of the input
+        range.  The nominal is simulated after each, over the first rows until the input has been near
+        both ends of its range (where every operator has forgotten its start; at least 0.1 s, at most the
+        fitted part), and the candidate with the lowest residual sum of squares (offset removed) is kept.
+        The clocks of the time-dependent blocks (drift, gain drift) start at the pre-history's start.
+        """
+        p = self.chain.plant
+        u = self._u_pieces[0]
+        fs = self.fs
+        L = max(10, int(round(0.05 * fs)))
+        lo, hi = float(p.u_min), float(p.u_max)
+        span = float(np.ptp(np.clip(u, lo, hi)))
+        u0 = float(np.clip(u[0], lo, hi))
+        ur = lo if np.isfinite(lo) else 0.0
+        top = hi if np.isfinite(hi) else float(np.max(u))
+        a_, b_ = self.fit_idx.start, self.fit_idx.stop
+
+        def ramp(x, y):
+            return np.linspace(x, y, L + 1)[1:]
+
+        cands = [("virgin", np.linspace(ur, u0, 3 * L + 1)[:-1] if u0 != ur else np.full(3 * L, ur))]
+        grid = np.linspace(ur, top, 10)[1:-1] if np.isfinite(top) else []
+        for a in grid:
+            if a > u0 + 0.02 * span:
+                cands.append((f"down from {a:.3g} V", np.concatenate([ramp(ur, a), np.full(L, a), ramp(a, u0)])[:3 * L]))
+        for b in grid:
+            if b < u0 - 0.02 * span:
+                cands.append((f"up from {b:.3g} V after a full excursion",
+                              np.concatenate([ramp(ur, top), ramp(top, b), ramp(b, u0)])[:3 * L]))
+        if self.chain.mpi is None:
+            return {"estimated": False, "reason": "no hysteresis block: nothing to estimate"}
+        # rows until the input has been near both ends of its range
+        hi_k = np.nonzero(u >= u.max() - 0.1 * span)[0]
+        lo_k = np.nonzero(u <= u.min() + 0.1 * span)[0]
+        k_w = int(max(hi_k[0], lo_k[0])) if hi_k.size and lo_k.size else b_
+        n_eval = int(min(b_, max(a_ + int(0.1 * fs), k_w + int(0.02 * fs))))
+        rss = []
+        for label, pre in cands:
+            ext = np.concatenate([pre, u])
+            y = self.chain.simulate(ext, self.theta0, [], n=len(pre) + n_eval)[len(pre):]
+            e = self.d[a_:n_eval] - y[a_:n_eval]
+            rss.append(float(np.sum((e - e.mean()) ** 2)))
+        i = int(np.argmin(rss))
+        label, pre = cands[i]
+        self._ext = (np.concatenate([pre, u]),) + tuple(self._u_pieces[1:])
+        self._npre = len(pre)
+        self._Hcache = {}
+        return {"estimated": True, "prehistory": label, "samples": len(pre), "evaluated_rows": n_eval - a_,
+                "rss_um2": rss[i], "rss_virgin_um2": rss[0], "candidates": len(cands)}
+
     def _skip(self) -> int:
         o = self.opts
         if o.skip_s is not None:
@@ -271,7 +342,7 @@ class Diagnosis:
                 raise DiagnoseError(f"{self.rec.source}: --skip {o.skip_s:g} s is past the end of the "
                                     f"{len(self.u) / self.fs:.4g} s record")
             return int(round(o.skip_s * self.fs))
-        return self._skip_of(self.u)
+        return 0          # the initial state is estimated instead (_prehistory)
 
     def _skip_of(self, u) -> int:
         span = float(np.ptp(u))
@@ -291,26 +362,30 @@ class Diagnosis:
     # rows get the same coefficients).  A candidate's least_squares then runs over its own parameters only.
 
     def _H_for(self, effects):
+        """Operator outputs per simulated piece (the first with its estimated pre-history, full length)."""
         veff = [e for e in effects if EFFECT_STAGE.get(e["type"]) == "voltage"]
         key = repr(veff)
         if key not in self._Hcache:
             if len(self._Hcache) > 4:
                 self._Hcache.clear()
-            self._Hcache[key] = tuple(self.chain.base_operators(u, veff) for u in self._u_pieces)
+            self._Hcache[key] = tuple(self.chain.base_operators(u, veff) for u in self._ext)
         return self._Hcache[key]
 
     def _sim(self, theta, effects, n=None, voltage_changes=False, chain=None):
-        """The model's output for the input; a held-out file is simulated from rest, as its own run (the
+        """The model's output for the input; the record is simulated after its estimated pre-history
+        (``_prehistory``; its samples dropped); a held-out file is simulated from rest, as its own run (the
         junction rows, never compared, are interpolated)."""
         chain = chain or self.chain
         Hs = None if (voltage_changes or chain is not self.chain) else self._H_for(effects)
-        pieces = self._u_pieces
+        pieces = self._ext
+        k = self._npre
         if len(pieces) == 1:
-            return chain.simulate(self.u, theta, effects, n=n, H=Hs[0] if Hs else None)
+            y = chain.simulate(pieces[0], theta, effects, n=None if n is None else n + k, H=Hs[0] if Hs else None)
+            return y[k:]
         u1, u2 = pieces
-        if n is not None and n <= len(u1):
-            return chain.simulate(u1, theta, effects, n=n, H=Hs[0] if Hs else None)
-        y1 = chain.simulate(u1, theta, effects, H=Hs[0] if Hs else None)
+        if n is not None and n <= len(u1) - k:
+            return chain.simulate(u1, theta, effects, n=n + k, H=Hs[0] if Hs else None)[k:]
+        y1 = chain.simulate(u1, theta, effects, H=Hs[0] if Hs else None)[k:]
         y2 = chain.simulate(u2, theta, effects, H=Hs[1] if Hs else None)
         yj = np.linspace(y1[-1], y2[0], self.junction + 2)[1:-1]
         y = np.concatenate([y1, yj, y2])
@@ -323,8 +398,15 @@ class Diagnosis:
         and dx/dc_j = p^j; a finite difference through them, exact where they are linear)."""
         y = self._sim(theta, effects)
         cols = [np.ones(self.n)]
+        free_theta = free_theta and self.free
         if free_theta and self.chain.mpi is not None and isinstance(theta, Shape):
             cols += self._shape_columns(theta, effects)
+        elif free_theta and self.chain.mpi is not None:
+            # the three factors (gain, hysteresis width, cubic): finite differences of the whole model
+            for i, h in enumerate((1e-3, 1e-3, 1e-2)):
+                th = list(theta)
+                th[i] += h
+                cols.append((self._sim(tuple(th), effects) - y) / h)
         J = np.column_stack(cols)
         return State(self, theta, list(effects), y, J)
 
@@ -333,24 +415,27 @@ class Diagnosis:
         w = np.asarray(shape.weights)
         poly = dict(shape.poly)
         per_piece = []
-        for H in Hs:
+        for j, H in enumerate(Hs):
             p = H @ w
             x = polynomial(shape.poly, p)
             dp = sum(o * c * p ** (o - 1) for o, c in poly.items())
             base = self.chain.after_mpi(x, effects)
             dirs = [dp * H[:, i] for i in range(H.shape[1])] + [p ** o for o in poly if o >= 3]
             cols = []
+            k = self._npre if j == 0 else 0          # the pre-history's samples are dropped
             for dx in dirs:
                 sc = float(np.max(np.abs(dx))) or 1.0
                 h = 1e-3 / sc
-                cols.append((self.chain.after_mpi(x + h * dx, effects) - base) / h)
+                cols.append(((self.chain.after_mpi(x + h * dx, effects) - base) / h)[k:])
             per_piece.append(cols)
-        return [self._join([pc[j] for pc in per_piece]) for j in range(len(per_piece[0]))]
+        return [self._join([pc[i] for pc in per_piece]) for i in range(len(per_piece[0]))]
 
     def moved(self, theta, dc):
         """``theta`` moved by the projection's coefficients (weights, then the polynomial's orders >= 3)."""
         if not isinstance(theta, Shape):
-            return theta
+            if self.chain.mpi is None or len(dc) != 3:
+                return theta
+            return tuple(float(np.clip(t + d, lo, hi)) for t, d, (lo, hi) in zip(theta, dc, THETA_BOUNDS))
         nw = len(theta.weights)
         hi = [k for k, _ in theta.poly if k >= 3]
         return theta.moved(dc[:nw], {k: float(v) for k, v in zip(hi, dc[nw:])})
@@ -366,7 +451,7 @@ class Diagnosis:
 
     def fit_m0(self) -> "State":
         """The nominal with its own parameters refitted: Gauss-Newton on the projection (3 steps)."""
-        return self.refine_theta(self.shape0, [])
+        return self.refine_theta(self.theta0, [])
 
     def refine_theta(self, theta, effects, steps=3) -> "State":
         """Gauss-Newton on the nominal's own parameters with the effects fixed; the state at the best one."""
@@ -376,7 +461,7 @@ class Diagnosis:
         for _ in range(steps):
             c = st.coef(self.d - st.y)
             th = self.moved(st.theta, c[1:])
-            if not isinstance(th, Shape) or max(abs(v) for v in c[1:]) < 1e-12:
+            if len(c) < 2 or max(abs(a - b) for a, b in zip(_flat(th), _flat(st.theta))) < 1e-12:
                 break
             st = self.state(th, effects)
             rss = self._rss_fit(st.y)
@@ -528,7 +613,9 @@ class Diagnosis:
         if "thermal_drift" in names:
             slope = lambda: Param("slope_um_per_s", "µm/s", 0.0, -1.0, 1.0, scale=1e-3, null=0.0)
             warm = lambda: Param("warmup_um", "µm", 0.0, -20.0, 20.0, scale=1e-2, kind="amplitude", null=0.0)
-            tau_w = lambda: Param("warmup_time_constant_s", "s", T / 3, max(Tf / 20, 1e-3), 100 * T, log=True,
+            # a thermal mass warms up in seconds or more (stack, sensor, mount): a faster "warm-up" would
+            # stand in for creep after the first rise of the input
+            tau_w = lambda: Param("warmup_time_constant_s", "s", max(T / 3, 1.0), max(Tf / 20, 0.5), 100 * T, log=True,
                                   kind="time_constant")
 
             def drift_spec(v, parts):
@@ -540,13 +627,18 @@ class Diagnosis:
             for label, ps in (("linear", [slope()]), ("warm-up", [warm(), tau_w()]), ("linear and warm-up", [slope(), warm(), tau_w()])):
                 parts = [p.name for p in ps]
                 out.append(Variant("thermal_drift", ps, lambda v, parts=parts: drift_spec(v, parts),
-                                   lambda v, parts=parts: (all(abs(x) < 0.99 * {"slope_um_per_s": 1.0, "warmup_um": 20.0}.get(n, math.inf)
-                                                               for x, n in zip(v, parts)), "drift at a bound"),
+                                   lambda v, parts=parts, ps=ps: (all(abs(x) < 0.99 * {"slope_um_per_s": 1.0, "warmup_um": 20.0}.get(n, math.inf)
+                                                                      for x, n in zip(v, parts))
+                                                                  and all(ok_bounds(p, x) for p, x in zip(ps, v) if p.kind == "time_constant"),
+                                                                  "drift at a bound"),
                                    label=label))
         if "gain_drift" in names:
             rate = lambda: Param("rate_per_s", "1/s", 0.0, -0.1, 0.1, scale=1e-3, null=0.0)
             stp = lambda: Param("step", "-", 0.0, -0.2, 0.2, scale=1e-2, null=0.0)
-            tau_g = lambda: Param("time_constant_s", "s", T / 3, max(Tf / 20, 1e-3), 100 * T, log=True, kind="time_constant")
+            # a thermal change of the stack's sensitivity is slow (seconds and more): a first-order change faster
+            # than half a second, or a tenth of the fitted span, would stand in for creep
+            tau_g = lambda: Param("time_constant_s", "s", max(T / 3, 1.0), max(Tf / 10, 0.5), 100 * T, log=True,
+                                  kind="time_constant")
 
             def gd_spec(v, parts):
                 d = dict(zip(parts, v))
@@ -556,8 +648,10 @@ class Diagnosis:
             for label, ps in (("linear", [rate()]), ("first-order", [stp(), tau_g()])):
                 parts = [p.name for p in ps]
                 out.append(Variant("gain_drift", ps, lambda v, parts=parts: gd_spec(v, parts),
-                                   lambda v, parts=parts: (all(abs(x) < 0.99 * {"rate_per_s": 0.1, "step": 0.2}.get(n, math.inf)
-                                                               for x, n in zip(v, parts)), "gain drift at a bound"),
+                                   lambda v, parts=parts, ps=ps: (all(abs(x) < 0.99 * {"rate_per_s": 0.1, "step": 0.2}.get(n, math.inf)
+                                                                      for x, n in zip(v, parts))
+                                                                  and all(ok_bounds(p, x) for p, x in zip(ps, v) if p.kind == "time_constant"),
+                                                                  "gain drift at a bound"),
                                    label=label))
         if "rate_dependent_hysteresis" in names:
             pw = Param("weight", "-", 0.5, 0.01, 1.0, null=0.0)
@@ -682,7 +776,9 @@ class Diagnosis:
         o = self.opts
         self._Hcache = {}
         fs = self.fs
-        nominal_st = self.state(self.shape0, [], free_theta=False)
+        if self.opts.skip_s is None:
+            self.prehistory = self._prehistory()
+        nominal_st = self.state(self.theta0, [], free_theta=False)
         nominal = nominal_st.base_fit()
         ev = slice(self.k0, self.n)
         r_nom = np.concatenate([nominal.e_fit, self.heldout_padded(nominal.e_ho)])
@@ -708,6 +804,7 @@ class Diagnosis:
                        "r_nom": np.concatenate([np.zeros(self.k0), r_nom]), "spec": spec, "sigma": sigma}
         report = {"verdict": "mismatch" if p_global < o.alpha else "consistent", "mismatch": mismatch,
                   "findings": [], "ambiguous": [], "parameter_error": {"detected": False}, "unexplained": None,
+                  "initial_state": self.prehistory,
                   "segments": {"fit_s": [self.fit_idx.start / fs, self.fit_idx.stop / fs],
                                "heldout_s": [self.ho_idx.start / fs, self.ho_idx.stop / fs], "skipped_s": self.k0 / fs,
                                **({"heldout_file": str(self.heldout_rec.source),
@@ -738,15 +835,18 @@ class Diagnosis:
         for rnd in range(o.max_effects):
             t0 = time.perf_counter()
             evals_all = []
+            st0 = self.state(current.theta, []) if accepted else None
             for var in self.variants(current, exclude=[a[1]["effect"] for a in accepted]):
                 v0 = self._initial_values(var, st)
-                evals_all.append(self._evidence(current, self.fit_variant(st, var, v0), sigma))
-            # one candidate per effect: its best variant whose parameters the record determines (lowest
-            # BIC), else its best fit (which then carries the reason it is refused)
+                evals_all.append(self._evidence(current, self._fit_candidate(st, st0, var, v0, accepted), sigma))
+            # one candidate per effect: of its variants whose parameters are plausible and determined, the
+            # lowest-BIC one that the held-out test (unadjusted) and materiality support, else the lowest-BIC
+            # one; else its best fit (which then carries the reason it is refused).  Holm runs over effects.
             best_per = {}
             for x in evals_all:
                 e = x["effect"]
-                key = (not (x["plausible"] and x["identifiable"]), x["delta_bic"])
+                held = x["heldout_p"] < o.alpha and x["material"]
+                key = (not (x["plausible"] and x["identifiable"]), not held, x["delta_bic"])
                 if e not in best_per or key < best_per[e][0]:
                     best_per[e] = (key, x)
             evals = [x for _, x in best_per.values()]
@@ -765,7 +865,7 @@ class Diagnosis:
             for i, x in enumerate(ok):
                 f = x["_fit"]
                 for _ in range(3):
-                    f2 = self.fit_variant(self.state(f.theta, f.effects[:-1]), f.variant, f.values)
+                    f2 = self._refit_candidate(f)
                     if not f2.rss_fit < f.rss_fit:
                         break
                     gain = (f.rss_fit - f2.rss_fit) / f.rss_fit
@@ -781,7 +881,7 @@ class Diagnosis:
             best = ok[0]
             amb = []
             for x in ok[1:]:
-                lt = E.paired_loss_test(x["_fit"].e_ho, best["_fit"].e_ho, loss=LOSS)
+                lt = E.paired_loss_test(x["_fit"].e_ho, best["_fit"].e_ho, **TEST)
                 # not told apart: the held-out data do not prefer the best significantly, or the fitted data
                 # prefer the other one strongly (BIC lower by > 10) -- the two sources of evidence disagree;
                 # creep and drift under an excitation whose mean never changes look alike whatever the numbers
@@ -795,6 +895,14 @@ class Diagnosis:
                                                  "the input's history) and drift (which does not) look alike: a step of the "
                                                  "mean, or a rest period at another level, would separate them")
             best["round"] = rnd + 1
+            if best["_fit"].joint is not None:
+                # the earlier effects were refitted with the new one: their values are the joint fit's
+                jv, jvals = best["_fit"].joint
+                k = 0
+                for fa, xa in accepted:
+                    fa.values = list(jvals[k:k + fa.variant.k])
+                    k += fa.variant.k
+                    xa["parameters"] = _params(fa)
             accepted.append((best["_fit"], best))
             st = self.refine_theta(best["_fit"].theta, best["_fit"].effects)
             current = st.base_fit()
@@ -807,25 +915,26 @@ class Diagnosis:
                 vals += list(f.values)
             joint = _joint(vs)
             jf = self.fit_variant(self.state(current.theta, []), joint, vals)
-            if jf.rss_fit < current.rss_fit:
+            names = [str(i) for i in range(joint.k)]
+            ok_j, why_j, ivj = self._identify(jf, names)
+            report["joint_refit"] = {"adopted": bool(jf.rss_fit < current.rss_fit and ok_j),
+                                     "reason": "" if ok_j else why_j}
+            if jf.rss_fit < current.rss_fit and ok_j:
+                # adopted only while every parameter stays determined (a joint fit can trade a slow creep for
+                # a drift's time constant beyond the record)
                 st = self.refine_theta(jf.theta, jf.effects)
                 current = st.base_fit()
-                try:
-                    ivj = E.parameter_intervals(jf.lsq, [str(i) for i in range(joint.k)],
-                                                from_z=[p.from_z for p in joint.params]) if jf.lsq is not None else None
-                except ValueError:
-                    ivj = None
                 k = 0
                 for (f, x), v in zip(accepted, vs):
                     f.values = jf.values[k:k + v.k]
-                    ivs = {p.name: ivj[str(k + j)] for j, p in enumerate(v.params)} if ivj is not None else None
+                    ivs = {p.name: ivj[str(k + j)] for j, p in enumerate(v.params)} if ivj else None
                     k += v.k
                     x["parameters"] = _params(f, ivs)
             self.timing["joint_refit_s"] = time.perf_counter() - t0
         # the whole model must win: the effects together against the refitted nominal, on held-out data
         report["joint_test"] = None
         if accepted:
-            jd = E.decide(m0.e_ho, current.e_ho, sigma, o.alpha, loss=LOSS)
+            jd = E.decide(m0.e_ho, current.e_ho, sigma, o.alpha, **TEST)
             report["joint_test"] = {"accepted": jd.accepted, "decision": jd.text(), "t_statistic": jd.test.statistic,
                                     "p_value": jd.test.p_value, "heldout_rmse_before": m0.rmse_ho,
                                     "heldout_rmse_after": current.rmse_ho}
@@ -877,6 +986,28 @@ class Diagnosis:
         report["timing_s"] = self.timing
         return report
 
+    def _fit_candidate(self, st, st0, var, v0, accepted) -> Fit:
+        """A candidate effect: alone on the current model (first round), or fitted together with the effects
+        accepted so far (their parameters free again: a greedy round must not keep an earlier effect that
+        stood in for this one), starting from their values."""
+        if not accepted:
+            return self.fit_variant(st, var, v0)
+        vs = [f.variant for f, _ in accepted] + [var]
+        vals = [v for f, _ in accepted for v in f.values] + list(v0)
+        return self._as_candidate(self.fit_variant(st0, _joint(vs), vals), var)
+
+    def _as_candidate(self, fj: Fit, var) -> Fit:
+        jv = fj.variant
+        return Fit(fj.theta, fj.effects, fj.k, fj.e_fit, fj.e_ho, fj.d_sim, fj.offset, var,
+                   list(fj.values[len(fj.values) - var.k:]), fj.lsq, (jv, list(fj.values)))
+
+    def _refit_candidate(self, f: Fit) -> Fit:
+        """The candidate refitted after re-linearising the nominal's parameters at its own fit."""
+        if f.joint is None:
+            return self.fit_variant(self.state(f.theta, f.effects[:-1]), f.variant, f.values)
+        jv, vals = f.joint
+        return self._as_candidate(self.fit_variant(self.state(f.theta, []), jv, vals), f.variant)
+
     def _evidence(self, base: Fit, f: Fit, sigma) -> dict:
         """Everything a candidate is decided on: the fitted part's F-test and BIC (effective N), the held-out
         paired loss test (Diebold-Mariano, HAC) and materiality, plausibility and identifiability."""
@@ -885,10 +1016,13 @@ class Diagnosis:
         k_total = 3 + 1 + sum(1 for _ in base.effects) + k_extra
         F, p = S.nested_f_test(base.rss_fit, f.rss_fit, k_extra, n_eff, k_total)
         daic, dbic = S.info_criteria(base.rss_fit, f.rss_fit, k_extra, n_eff)
-        lt = E.paired_loss_test(base.e_ho, f.e_ho, loss=LOSS)
+        lt = E.paired_loss_test(base.e_ho, f.e_ho, **TEST)
         mat = E.materiality(base.e_ho, f.e_ho, sigma)
         ok, why = f.variant.plausible(f.values) if f.variant.plausible else (True, "")
         ident, ident_why, iv = self._identify(f)
+        if f.joint is not None and iv:
+            off = f.joint[0].k - f.variant.k
+            iv = {p.name: iv[str(off + j)] for j, p in enumerate(f.variant.params)}
         return {"effect": f.variant.effect, "variant": f.variant.label, "f_statistic": F, "fit_p_value": p,
                 "delta_aic": daic, "delta_bic": dbic, "n_eff": n_eff, "k": k_extra,
                 "heldout_t": lt.statistic, "heldout_p": lt.p_value, "heldout_test": lt.text(),
@@ -921,16 +1055,19 @@ class Diagnosis:
                           f"{x['materiality']}; ΔBIC = {x['delta_bic']:.4g}; parameters identified") if not why
                          else "refused: " + "; ".join(why))
 
-    def _identify(self, f: Fit):
+    def _identify(self, f: Fit, names=None):
         """Confidence intervals from the least-squares Jacobian (effective-N corrected) and the rules of
         ``evidence.identifiable``: time constants within [3/fs, the fitted span], amplitudes within the
-        stroke, and every interval excluding the effect's no-effect value."""
-        v = f.variant
+        stroke, and every interval excluding the effect's no-effect value.  ``names``: the intervals' keys
+        (default the parameters' names; a joint fit passes unique ones)."""
+        v, values = (f.joint[0], f.joint[1]) if f.joint is not None else (f.variant, f.values)
         res = f.lsq
+        names = list(names) if names is not None else ([str(i) for i in range(v.k)] if f.joint is not None
+                                                        else [p.name for p in v.params])
         if res is None or getattr(res, "jac", None) is None:
             return False, "the fit failed: no interval", {}
         try:
-            iv = E.parameter_intervals(res, [p.name for p in v.params], from_z=[p.from_z for p in v.params])
+            iv = E.parameter_intervals(res, names, from_z=[p.from_z for p in v.params])
         except ValueError as exc:
             return False, f"no interval ({exc})", {}
         parts = v.fixed.get("_parts", [v])
@@ -941,13 +1078,13 @@ class Diagnosis:
         span = n_rows / self.fs
         stroke = float(np.ptp(f.d_sim[self.fit_idx])) or 1.0
         reasons = []
-        for p, val in zip(v.params, f.values):
+        for nm, p, val in zip(names, v.params, values):
             null = p.null
             if null is not None and p.log:
                 # a log-scaled parameter never reaches 0 or inf: "not bounded away from the no-effect value"
                 # is an interval that reaches the end of the search range on that side
                 null = p.lo if null == 0.0 else (p.hi if math.isinf(null) else null)
-            ok, why = E.identifiable(p.name, val, iv[p.name], kind=p.kind, span_s=span, fs=self.fs, stroke=stroke,
+            ok, why = E.identifiable(p.name, val, iv[nm], kind=p.kind, span_s=span, fs=self.fs, stroke=stroke,
                                      null_value=null, unit=p.unit)
             if not ok:
                 reasons.append(why)
@@ -958,12 +1095,31 @@ class Diagnosis:
         polynomial (Gauss-Newton on the projection) and, where the lead blocks are second orders, their
         natural frequencies and dampings (``shape.refit_dynamics``; adopted only when the held-out test
         accepts them over M0 without them).  Judged against the untouched nominal on held-out data:
-        ``nominal_shape_error``.  Returns (M0's state, the report entry)."""
+        ``nominal_shape_error``.  Returns (M0's state, the report entry).
+
+        The whole shape free can overfit the fitted part (a record whose fitted part does not cover the
+        held-out part's amplitudes: every weight is then extrapolated); a base worse on held-out data than
+        the nominal would make any effect look good.  So the parametrisation that stays free in every model
+        compared is the whole shape only if its M0 is not worse on the held-out rows than the three-factor
+        M0 (gain, hysteresis width, cubic coefficient), else the three factors (``parametrisation``)."""
         st = self.fit_m0()
         m0 = st.base_fit()
+        param = "shape"
+        if isinstance(self.theta0, Shape):
+            self.theta0 = (1.0, 1.0, 1.0)
+            st_f = self.fit_m0()
+            m0_f = st_f.base_fit()
+            if m0_f.rmse_ho < m0.rmse_ho:
+                st, m0, param = st_f, m0_f, "factors"
+            else:
+                self.theta0 = self.shape0
         dyn_out = {"adopted": False}
+        original = (self.model, self.chain, self._Hcache)
+        refit_ho = None
         if self.chain.mpi is not None and self.heldout_rec is None:
-            rd = refit_dynamics(self.model, self.fs, self.u, self.d, self.fit_idx, window=min(20000, self.opts.slow_fit_samples))
+            k = self._npre
+            rd = refit_dynamics(self.model, self.fs, self._ext[0], np.concatenate([np.zeros(k), self.d]),
+                                slice(self.fit_idx.start + k, self.fit_idx.stop + k), window=min(20000, self.opts.slow_fit_samples))
             if rd is not None:
                 model_d, dyn = rd
                 old = (self.chain, self._Hcache)
@@ -973,7 +1129,7 @@ class Diagnosis:
                 except (ValueError, KeyError):
                     st_d = None
                 m0_d = st_d.base_fit() if st_d is not None else None
-                dd = E.decide(m0.e_ho, m0_d.e_ho, sigma, self.opts.alpha, loss=LOSS) if m0_d is not None else None
+                dd = E.decide(m0.e_ho, m0_d.e_ho, sigma, self.opts.alpha, **TEST) if m0_d is not None else None
                 if dd is not None and dd.accepted and m0_d.rss_fit < m0.rss_fit:
                     self.model = model_d
                     st, m0 = st_d, m0_d
@@ -982,20 +1138,35 @@ class Diagnosis:
                     self.chain, self._Hcache = old
                     dyn_out = {"adopted": False, "blocks": dyn,
                                "decision": dd.text() if dd is not None else "refused: the refitted dynamics do not run"}
-        dec = E.decide(nominal.e_ho, m0.e_ho, sigma, self.opts.alpha, loss=LOSS)
+        if m0.rmse_ho > nominal.rmse_ho:
+            # nothing refitted carries over to the held-out rows: the nominal's parameters (and dynamics) stay
+            # as they are in every model compared
+            if dyn_out.get("adopted"):
+                self.model, self.chain, self._Hcache = original
+                dyn_out = {**dyn_out, "adopted": False, "decision": "not adopted: the refitted nominal is worse on the "
+                           "held-out data than the nominal as it is"}
+            self.free = False
+            self.theta0 = (1.0, 1.0, 1.0) if self.chain.mpi is not None else self.theta0
+            refit_ho = m0.rmse_ho
+            st = self.state(self.theta0, [])
+            m0, param = st.base_fit(), "fixed"
+        dec = E.decide(nominal.e_ho, m0.e_ho, sigma, self.opts.alpha, **TEST)
         det = bool(dec.accepted and m0.rss_fit < nominal.rss_fit)
         out = {"detected": det, "decision": dec.text(), "t_statistic": dec.test.statistic, "p_value": dec.test.p_value,
                "fit_rmse_before": rms(nominal.e_fit), "fit_rmse_after": rms(m0.e_fit),
                "heldout_rmse_before": nominal.rmse_ho, "heldout_rmse_after": m0.rmse_ho,
-               "dynamics": dyn_out, **self._shape_summary(m0.theta)}
+               "parametrisation": param, "dynamics": dyn_out, **self._shape_summary(m0.theta),
+               **({"refit_heldout_rmse_um": refit_ho} if refit_ho is not None else {})}
         return st, out
 
     def _shape_summary(self, th) -> dict:
         """A refitted shape against the nominal's: every weight's ratio, the polynomial, and the equivalent
         (gain, hysteresis width, cubic) factors of the nominal parametrisation w = g [w_0, s w_(r>0)],
         c_3' = s_3 c_3 / g^2 (least squares over the weights)."""
-        if not isinstance(th, Shape) or not isinstance(self.shape0, Shape):
+        if not isinstance(self.shape0, Shape):
             return {}
+        if not isinstance(th, Shape):
+            return {"equivalent_factors": {"gain": float(th[0]), "hysteresis_width": float(th[1]), "cubic": float(th[2])}}
         w0, w = np.asarray(self.shape0.weights), np.asarray(th.weights)
         r = np.asarray(self.chain.mpi.thresholds)
         z = r == 0
@@ -1034,15 +1205,15 @@ class Diagnosis:
             # the accepted effects refitted (jointly) with the nominal factors fixed at 1
             vs = [f.variant for f, _ in accepted]
             vals = [v for f, _ in accepted for v in f.values]
-            fst = self.state(self.shape0, [], free_theta=False)
+            fst = self.state(self.theta0, [], free_theta=False)
             fixed = self.fit_variant(fst, vs[0] if len(vs) == 1 else _joint(vs), vals)
         else:
-            fixed = self.state(self.shape0, [], free_theta=False).base_fit()
+            fixed = self.state(self.theta0, [], free_theta=False).base_fit()
         big = current
         n_eff = S.effective_n(big.e_fit)
         F, p = S.nested_f_test(fixed.rss_fit, big.rss_fit, 3, n_eff, 4 + big.k)
         daic, dbic = S.info_criteria(fixed.rss_fit, big.rss_fit, 3, n_eff)
-        dec = E.decide(fixed.e_ho, big.e_ho, sigma, o.alpha, loss=LOSS)
+        dec = E.decide(fixed.e_ho, big.e_ho, sigma, o.alpha, **TEST)
         summ = self._shape_summary(big.theta)
         fac = summ.get("equivalent_factors", {"gain": 1.0, "hysteresis_width": 1.0, "cubic": 1.0})
         th = (fac["gain"], fac["hysteresis_width"], fac["cubic"])
@@ -1092,6 +1263,10 @@ class Diagnosis:
                 "structured_fraction_of_nominal": (struct / struct0) if struct0 > 0 else 0.0,
                 "ljung_box_p": p, "white": bool(p >= self.opts.alpha),
                 "augmented_worse_than_nominal_on_heldout": worse}
+
+
+def _flat(theta) -> tuple:
+    return tuple(theta.weights) + tuple(c for _, c in theta.poly) if isinstance(theta, Shape) else tuple(theta)
 
 
 def _params(f: Fit, intervals=None) -> dict:

@@ -321,7 +321,7 @@ class LossTest:
             how = f"Diebold-Mariano, HAC, HLN, t_{self.df:.0f}"
             blk = f"Bartlett lag {self.block} samples ({self.block_rule})"
         else:
-            how = f"{self.scheme} block bootstrap, {self.n_boot} replicates, seed {self.seed}"
+            how = f"{self.scheme} block bootstrap standard error, {self.n_boot} replicates, seed {self.seed}"
             blk = f"block {self.block} samples ({self.block_rule})"
         agg = f", in units of {self.aggregate} samples" if self.aggregate > 1 else ""
         what = "|e0|-|e1|" if self.loss == "absolute" else "e0²-e1²"
@@ -393,7 +393,7 @@ def _bootstrap_means(sums, cnt, b_u, scheme, n_boot, rng) -> np.ndarray:
 def paired_loss_test(e_base, e_new, *, block: int | None = None, method: str = "dm",
                      scheme: str = "circular", aggregate: int | None = None, n_boot: int = 1000,
                      seed: int | None = 0, horizon: int = 1, prewhiten: bool | int = True,
-                     max_units: int = MAX_UNITS, loss: str = "squared") -> LossTest:
+                     max_units: int = MAX_UNITS, loss: str = "squared", reference: str = "percentile") -> LossTest:
     """Is the new model's held-out error smaller on average?  Valid for correlated errors.
 
     The loss differential d_t = L(e_base_t) - L(e_new_t) is tested for a positive mean (one-sided), with
@@ -445,7 +445,14 @@ def paired_loss_test(e_base, e_new, *, block: int | None = None, method: str = "
       standard deviation, statistic = d-bar / se, p = (1 + #{m* - d-bar >= d-bar}) / (n_boot + 1), so
       never below 1/(n_boot + 1): with Holm over m candidates at level alpha use n_boot >= 20 m / alpha,
       or the DM test.  Its size degrades sooner than prewhitened DM's for very persistent losses (the
-      block length is capped at 3 sqrt(N); table above), so DM is the default.
+      block length is capped at 3 sqrt(N); table above), so DM is the default.  With
+      ``reference="normal"`` the p-value is the normal tail of d-bar / se (the block-bootstrap standard
+      error; no floor at 1/(n_boot + 1), so it can be Holm-corrected over many candidates).
+
+    Power.  The AR(AIC) prewhitening that keeps DM's size for very persistent losses costs power where a
+    true improvement is itself slow: a creep error after steps (tau 0.1 s, 1 s held out, 8.6 -> 4.0 nm
+    held-out RMS) gave t = 2.1 (AR(49), sum a = 0.979: the long-run variance recoloured by ~2300), the
+    circular block bootstrap's standard error t = 4.9, Bartlett without prewhitening t = 8.9.
 
     Parameters
     ----------
@@ -532,7 +539,12 @@ def paired_loss_test(e_base, e_new, *, block: int | None = None, method: str = "
         stat = dbar / se
     else:
         stat = 0.0 if dbar == 0 else math.copysign(math.inf, dbar)
-    p = (1.0 + float(np.count_nonzero(means - dbar >= dbar))) / (n_boot + 1.0)
+    if reference == "normal":
+        p = float(stats.norm.sf(stat)) if math.isfinite(stat) else (0.0 if stat > 0 else 1.0)
+    elif reference == "percentile":
+        p = (1.0 + float(np.count_nonzero(means - dbar >= dbar))) / (n_boot + 1.0)
+    else:
+        raise ValueError(f"reference must be 'percentile' or 'normal', not {reference!r}")
     return LossTest("bootstrap", scheme, n_u, agg, dbar, se, _sig(stat), _sig(p), math.nan,
                     int(b_u * agg), rule, rss0, rss1, n_all, 0, 0.0, int(n_boot), seed, loss)
 
