@@ -33,7 +33,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import signal
+from scipy import linalg, signal
 from scipy.optimize import least_squares
 
 from piezo_control.core.blocks.effects import EFFECT_NAMES, EFFECT_STAGE, _tustin_second_order
@@ -63,6 +63,7 @@ class Options:
     slow_fit_samples: int = 40000        # fit window of the per-sample-loop candidates
     max_nfev: int = 40
     min_samples: int = 400
+    max_fit_rows: int = 25000            # a candidate's least squares sees every s-th fitted row beyond this
 
 
 @dataclass
@@ -132,6 +133,10 @@ class Fit:
 #: the held-out paired test's loss (evidence.paired_loss_test): absolute errors, lighter-tailed than squared ones
 #: where a model error sits in a few events; materiality is judged on mean squares (evidence.materiality)
 LOSS = "absolute"
+#: effects on slow time scales: they stand in for one another (a creep tail or a warm-up), so a new one is fitted
+#: with the accepted ones free again, on the whole fitted span; the others are fitted on the first
+#: ``Options.slow_fit_samples`` fitted rows
+SLOW_EFFECTS = frozenset({"creep", "thermal_drift", "gain_drift"})
 #: the three factors' bounds, when they (not the whole shape) are the nominal's free parameters
 THETA_BOUNDS = ((0.7, 1.3), (0.5, 1.5), (-1.0, 3.0))
 #: and its variance: a circular block bootstrap (Politis-White block length) of the paired differences, the
@@ -140,27 +145,35 @@ TEST = {"loss": LOSS, "method": "bootstrap", "scheme": "circular", "n_boot": 500
 
 
 class State:
-    """A model (nominal factors theta, effect blocks) with its simulation y and the Jacobian J of the
-    nominal factors and the offset; residuals are profiled over J on the fitted rows."""
+    """A model (the nominal's free parameters theta, effect blocks) with its simulation y and the Jacobian
+    J of those parameters and the offset; residuals are profiled over J on the fitted rows.
+
+    Columns the fitted rows do not determine (an operator whose threshold the input never reaches is
+    constant there, the same as the offset; two operators that move alike) are dropped by a pivoted QR
+    (relative diagonal below 1e-9 after the offset); their coefficients are 0."""
 
     def __init__(self, dg, theta, effects, y, J):
         self.dg, self.theta, self.effects, self.y, self.J = dg, theta, effects, y, J
         self._proj = {}
         f = dg.fit_idx
-        self.Q, self.R = np.linalg.qr(J[f])
+        self.keep = _independent_columns(J[f])
+        self.Q, self.R = np.linalg.qr(J[f][:, self.keep])
 
     def projector(self, sl):
-        key = (sl.start, sl.stop)
+        key = (sl.start, sl.stop, sl.step)
         if key not in self._proj:
-            Q, _ = np.linalg.qr(self.J[sl])
+            keep = _independent_columns(self.J[sl])
+            Q, _ = np.linalg.qr(self.J[sl][:, keep])
             self._proj[key] = Q
         Q = self._proj[key]
         return lambda e: e - Q @ (Q.T @ e)
 
     def coef(self, e_full):
+        """The least-squares coefficients of J on the fitted rows, full length (0 for a dropped column)."""
         f = self.dg.fit_idx
-        return np.linalg.solve(self.R, self.Q.T @ e_full[f]) if self.R.shape[0] == self.R.shape[1] else \
-            np.linalg.lstsq(self.J[f], e_full[f], rcond=None)[0]
+        c = np.zeros(self.J.shape[1])
+        c[self.keep] = np.linalg.solve(self.R, self.Q.T @ e_full[f])
+        return c
 
     def fit_of(self, y, effects, variant=None, values=None) -> "Fit":
         dg = self.dg
@@ -168,12 +181,33 @@ class State:
         c = self.coef(e)
         e_lin = e - self.J @ c
         th = self.dg.moved(self.theta, c[1:]) if self.J.shape[1] > 1 else self.theta
-        k = (self.J.shape[1] - 1) + (variant.k if variant is not None else 0)
+        k = (len(self.keep) - 1) + (variant.k if variant is not None else 0)
         return Fit(th, list(effects), k, e_lin[dg.fit_idx], dg.ho_rows(e_lin), y + (self.J[:, 1:] @ c[1:] if self.J.shape[1] > 1 else 0),
                    float(c[0]), variant, values)
 
     def base_fit(self) -> "Fit":
         return self.fit_of(self.y, self.effects)
+
+
+def _independent_columns(A: np.ndarray, tol: float = 1e-9) -> list:
+    """Indices of columns of A that are linearly independent: column 0 (the offset) always, then those a
+    pivoted QR of the rest (projected off column 0, each normalised) finds above ``tol`` relative."""
+    if A.shape[1] <= 1:
+        return list(range(A.shape[1]))
+    a0 = A[:, :1]
+    q0 = a0 / (np.linalg.norm(a0) or 1.0)
+    B = A[:, 1:] - q0 @ (q0.T @ A[:, 1:])
+    nb = np.linalg.norm(B, axis=0)
+    na = np.linalg.norm(A[:, 1:], axis=0)
+    ok = nb > tol * np.maximum(na, 1e-300)
+    idx = np.nonzero(ok)[0]
+    if idx.size == 0:
+        return [0]
+    Bn = B[:, idx] / nb[idx]
+    _, R, piv = linalg.qr(Bn, mode="economic", pivoting=True)
+    d = np.abs(np.diag(R))
+    r = int(np.count_nonzero(d > tol * d[0])) if d.size else 0
+    return [0] + sorted(int(1 + idx[i]) for i in piv[:r])
 
 
 class Diagnosis:
@@ -474,6 +508,13 @@ class Diagnosis:
                 break
         return best
 
+    def _rows(self, a: int, b: int) -> slice:
+        """The fitted rows a candidate's least squares sees: all of [a, b), or every s-th of them when there
+        are more than ``max_fit_rows`` (the simulation still runs on every sample; the held-out evidence and
+        the final fit use every row)."""
+        s = max(1, -(-(b - a) // max(1, int(self.opts.max_fit_rows))))
+        return slice(a, b, s)
+
     def _rss_fit(self, y) -> float:
         e = (self.d - y)[self.fit_idx]
         return float(np.sum((e - e.mean()) ** 2))
@@ -483,13 +524,15 @@ class Diagnosis:
         a, b = self.fit_idx.start, self.fit_idx.stop
         parts = variant.fixed.get("_parts", [variant])
         voltage = any(EFFECT_STAGE.get(v.effect) == "voltage" for v in parts)
-        if any(v.slow for v in parts) or voltage:
+        if any(v.slow for v in parts) or voltage or not any(v.effect in SLOW_EFFECTS for v in parts):
             b = min(b, a + o.slow_fit_samples)
-        proj = st.projector(slice(a, b))
+        rows = self._rows(a, b)
+        proj = st.projector(rows)
         pv = variant.params
         z0 = [p.to_z(v) for p, v in zip(pv, vals0)]
         bounds = [p.zbounds() for p in pv]
-        dd = self.d[a:b]
+        dd = self.d[rows]
+        m_rows = len(dd)
         x_cache = None
         if not voltage:
             x_cache = st.theta
@@ -499,10 +542,10 @@ class Diagnosis:
             try:
                 ds = self._sim(st.theta, st.effects + _as_list(variant.build(vals)), n=b, voltage_changes=voltage)
             except (ValueError, FloatingPointError):
-                return np.full(b - a, 1e3)
-            e = dd - ds[a:b]
+                return np.full(m_rows, 1e3)
+            e = dd - ds[rows]
             if not np.all(np.isfinite(e)):
-                return np.full(b - a, 1e3)
+                return np.full(m_rows, 1e3)
             return proj(e)
 
         res = self._lsq(fun, z0, bounds)
@@ -755,16 +798,17 @@ class Diagnosis:
         best, bv = None, math.inf
         a, b = self.fit_idx.start, self.fit_idx.stop
         voltage = EFFECT_STAGE[var.effect] == "voltage"
-        if var.slow or voltage:
+        if var.slow or voltage or var.effect not in SLOW_EFFECTS:
             b = min(b, a + self.opts.slow_fit_samples)
-        proj = st.projector(slice(a, b))
+        rows = self._rows(a, b)
+        proj = st.projector(rows)
         for vals in grid:
             vals = [float(np.clip(v, p.lo * (1 + 1e-6) if p.lo > 0 else p.lo + 1e-9, p.hi * (1 - 1e-6))) for v, p in zip(vals, var.params)]
             try:
                 ds = self._sim(st.theta, st.effects + [var.build(vals)], n=b, voltage_changes=voltage)
             except ValueError:
                 continue
-            e = proj(self.d[a:b] - ds[a:b])
+            e = proj(self.d[rows] - ds[rows])
             v = float(np.mean(e**2))
             if v < bv:
                 best, bv = vals, v
@@ -882,24 +926,27 @@ class Diagnosis:
             amb = []
             for x in ok[1:]:
                 lt = E.paired_loss_test(x["_fit"].e_ho, best["_fit"].e_ho, **TEST)
-                # not told apart: the held-out data do not prefer the best significantly, or the fitted data
-                # prefer the other one strongly (BIC lower by > 10) -- the two sources of evidence disagree;
-                # creep and drift under an excitation whose mean never changes look alike whatever the numbers
+                mt = E.materiality(x["_fit"].e_ho, best["_fit"].e_ho, sigma)
+                # not told apart: the held-out data do not prefer the best significantly or materially (with
+                # 10^5 samples a 0.02 % difference is significant), or the fitted data prefer the other one
+                # strongly (BIC lower by > 10) -- the two sources of evidence disagree; creep and drift under
+                # an excitation whose mean never changes look alike whatever the numbers
                 pair = {x["effect"], best["effect"]} <= {"creep", "thermal_drift"}
-                if not lt.significant(o.alpha) or x["delta_bic"] < best["delta_bic"] - 10.0 or (pair and steady):
-                    amb.append((x["effect"], lt))
-            best["ambiguous_with"] = [a for a, _ in amb]
-            best["ambiguity_test"] = {a: lt.text() for a, lt in amb}
-            if steady and any(a in ("creep", "thermal_drift") for a, _ in amb) and best["effect"] in ("creep", "thermal_drift"):
+                if (not lt.significant(o.alpha) or not mt.material or x["delta_bic"] < best["delta_bic"] - 10.0
+                        or (pair and steady)):
+                    amb.append((x["effect"], lt, mt))
+            best["ambiguous_with"] = [a for a, _, _ in amb]
+            best["ambiguity_test"] = {a: lt.text() + "; " + mt.text() for a, lt, mt in amb}
+            if steady and any(a[0] in ("creep", "thermal_drift") for a in amb) and best["effect"] in ("creep", "thermal_drift"):
                 best["separating_excitation"] = ("the input's mean never changes after the start, so creep (which follows "
                                                  "the input's history) and drift (which does not) look alike: a step of the "
                                                  "mean, or a rest period at another level, would separate them")
             best["round"] = rnd + 1
             if best["_fit"].joint is not None:
-                # the earlier effects were refitted with the new one: their values are the joint fit's
+                # the earlier slow effects were refitted with the new one: their values are the joint fit's
                 jv, jvals = best["_fit"].joint
                 k = 0
-                for fa, xa in accepted:
+                for fa, xa in [(f, x) for f, x in accepted if f.variant.effect in SLOW_EFFECTS]:
                     fa.values = list(jvals[k:k + fa.variant.k])
                     k += fa.variant.k
                     xa["parameters"] = _params(fa)
@@ -990,11 +1037,16 @@ class Diagnosis:
         """A candidate effect: alone on the current model (first round), or fitted together with the effects
         accepted so far (their parameters free again: a greedy round must not keep an earlier effect that
         stood in for this one), starting from their values."""
-        if not accepted:
+        slow = [(f, x) for f, x in accepted if f.variant.effect in SLOW_EFFECTS]
+        if not accepted or var.effect not in SLOW_EFFECTS or not slow:
             return self.fit_variant(st, var, v0)
-        vs = [f.variant for f, _ in accepted] + [var]
-        vals = [v for f, _ in accepted for v in f.values] + list(v0)
-        return self._as_candidate(self.fit_variant(st0, _joint(vs), vals), var)
+        # the slow effects (creep, drift, gain drift) stand in for one another: a slow candidate is fitted
+        # with the slow ones accepted so far free again; the fast ones stay as accepted
+        fast = [e for f, x in accepted if f.variant.effect not in SLOW_EFFECTS for e in _as_list(f.variant.build(f.values))]
+        st_fast = self.state(st.theta, fast) if fast else st0
+        vs = [f.variant for f, _ in slow] + [var]
+        vals = [v for f, _ in slow for v in f.values] + list(v0)
+        return self._as_candidate(self.fit_variant(st_fast, _joint(vs), vals), var)
 
     def _as_candidate(self, fj: Fit, var) -> Fit:
         jv = fj.variant
@@ -1006,7 +1058,8 @@ class Diagnosis:
         if f.joint is None:
             return self.fit_variant(self.state(f.theta, f.effects[:-1]), f.variant, f.values)
         jv, vals = f.joint
-        return self._as_candidate(self.fit_variant(self.state(f.theta, []), jv, vals), f.variant)
+        fixed = f.effects[:len(f.effects) - len(_as_list(jv.build(vals)))]
+        return self._as_candidate(self.fit_variant(self.state(f.theta, fixed), jv, vals), f.variant)
 
     def _evidence(self, base: Fit, f: Fit, sigma) -> dict:
         """Everything a candidate is decided on: the fitted part's F-test and BIC (effective N), the held-out
@@ -1073,7 +1126,7 @@ class Diagnosis:
         parts = v.fixed.get("_parts", [v])
         voltage = any(EFFECT_STAGE.get(q.effect) == "voltage" for q in parts)
         n_rows = self.fit_idx.stop - self.fit_idx.start
-        if any(q.slow for q in parts) or voltage:
+        if any(q.slow for q in parts) or voltage or not any(q.effect in SLOW_EFFECTS for q in parts):
             n_rows = min(n_rows, self.opts.slow_fit_samples)
         span = n_rows / self.fs
         stroke = float(np.ptp(f.d_sim[self.fit_idx])) or 1.0
