@@ -130,6 +130,15 @@ def test_catalog_case_json_has_the_common_keys():
     n = catalog_bench._case_json({"kind": "null", "effect": "null", "truth": [], "seed": 5000, "found": ["creep"],
                                   "top": "creep", "ambiguous": [], "ambiguous_all": []})
     assert (n["effect_true"], n["level_db"], n["score"]) == (None, None, 0.0)
+    out = {"false_positives": {"null": {"false_positive_rate": 0.0}, "perturbed_null": {"false_positive_rate": 0.25}},
+           "attribution": {"6.0": {"attribution": 0.9}}, "total_s": 3.0, "cases": 2}
+    d = catalog_bench.catalog_json(out, [r], [])
+    assert list(d)[:6] == ["truth", "cases", "null_false_positive_rate", "perturbed_false_positive_rate", "attribution",
+                           "wall_s"]
+    assert d["truth"] == "catalog" and d["cases"][0]["effect_true"] == "creep" and d["cases_run"] == 2
+    assert (d["null_false_positive_rate"], d["perturbed_false_positive_rate"], d["attribution"], d["wall_s"]) == \
+        (0.0, 0.25, 0.9, 3.0)
+    assert d["attribution_by_offset"] == out["attribution"] and d["sweep_cases"] == []
 
 
 def test_one_real_null_through_the_command(tmp_path, monkeypatch, capsys):

@@ -101,7 +101,7 @@ def test_non_rest_start_state_is_estimated(nominal):
     rep, _, dg = diagnose(rec, nominal)
     st = rep["initial_state"]
     assert st["estimated"] and st["prehistory"].startswith("down from")
-    assert st["rss_um2"] < 0.2 * st["rss_virgin_um2"]
+    assert st["rss_um2"] < 0.2 * st["rss_rest_um2"]
     assert rep["segments"]["skipped_s"] == 0.0
     assert rep["findings"] == []
     # from the first sample on, the residual is at the noise

@@ -13,8 +13,10 @@ recording's input u, open loop from rest, and prints the prediction RMSE against
 sensor offset: ``--offset fit`` (default) adds the least-squares constant (a sensor's offset is not a
 property of the model), ``model`` the offset identified with the model
 (``identification.output_offset_um``), ``none`` nothing; a model identified with ``output_sign -1``
-is negated.  ``--skip S`` leaves the first S seconds out of the RMSE (the hysteresis state at the
-start of a real record is unknown).
+is negated.  The hysteresis state at the start of a real record is unknown: ``--initial-state estimate``
+(default) prepends the pre-history that fits the first samples best (``core.prehistory``, the estimate
+piezo-diagnose uses), ``rest`` simulates from rest; ``--skip S`` leaves the first S seconds out of the
+RMSE as well.
 """
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ from piezo_control.core.engine import run_scenario
 from piezo_control.core.metrics import rmse
 from piezo_control.core.modelfile import ModelFileError, load_model
 from piezo_control.core.plant import Plant
+from piezo_control.core.prehistory import estimate as estimate_prehistory
 from piezo_control.core.scenario import scenario_from_cli
 from piezo_control.tools.bag import BagError, write_recording
 from piezo_control.tools.cli_util import error_line, ArgumentParser, nonnegative, positive
@@ -73,9 +76,22 @@ def cmd_predict(a) -> int:
         span = float(np.ptp(rec.d[k0:]))
         if span == 0.0:
             raise DataError(f"{a.data}: the output is constant after --skip {a.skip:g} s: nothing to compare")
-        d0, _ = plant.initial_output()
-        d_model, _ = plant.run(rec.u[:-1])
-        d_pred = sign * np.concatenate([[d0], d_model])
+        def simulate(u_ext, n=None):
+            pl = Plant(model, sample_rate_hz=rec.fs)
+            d0, _ = pl.initial_output()
+            n = len(u_ext) if n is None else int(n)
+            d_model, _ = pl.run(u_ext[:n - 1])
+            return sign * np.concatenate([[d0], d_model])
+
+        prefix = np.zeros(0)
+        state = "from rest"
+        if a.initial_state == "estimate":
+            lo, hi = float(plant.u_min), float(plant.u_max)
+            ph = estimate_prehistory(simulate, rec.u, rec.d, rec.fs, lo if np.isfinite(lo) else 0.0,
+                                     hi if np.isfinite(hi) else float(np.max(rec.u)), start=k0)
+            prefix = ph.prefix
+            state = f"initial state estimated: {ph.label}"
+        d_pred = simulate(np.concatenate([prefix, rec.u]))[len(prefix):]
         if a.offset == "fit":
             offset = float(np.mean(rec.d[k0:] - d_pred[k0:]))
         elif a.offset == "model":
@@ -93,7 +109,7 @@ def cmd_predict(a) -> int:
         return _error(exc)
     how = {"fit": f"offset {offset:+.5g} µm fitted", "model": f"model's offset {offset:+.5g} µm", "none": "no offset"}[a.offset]
     print(f"prediction RMSE: {err:.6g} µm ({100 * err / span:.3g} % of the {span:.4g} µm span; {rec.n - k0} samples"
-          f"{f' from {a.skip:g} s' if k0 else ''}; {how})")
+          f"{f' from {a.skip:g} s' if k0 else ''}; {how}; {state})")
     if clamped:
         print(f"note: {clamped} input samples outside the model's input range were clamped", file=sys.stderr)
     if a.out:
@@ -116,6 +132,8 @@ def main(argv=None) -> int:
     p.add_argument("--offset", choices=["fit", "model", "none"], default="fit",
                    help="sensor offset added to the prediction (default: least-squares fit)")
     p.add_argument("--skip", type=nonnegative, default=0.0, metavar="S", help="seconds left out of the RMSE")
+    p.add_argument("--initial-state", choices=["estimate", "rest"], default="estimate",
+                   help="the hysteresis state at the record's start: estimated from its first samples (default), or rest")
     add_column_options(p)
     a = ap.parse_args(argv)
     if a.cmd == "predict":

@@ -71,6 +71,9 @@ def effect_spec(name: str, s: float, fs: float = FS) -> list:
         return [{"type": "electrostriction", "coeff_per_um": min(0.05, 2e-4 * s)}]
     if name == "resonance":
         return [{"type": "resonance", "freq_hz": 900.0, "damping": 0.03, "gain": min(1.0, 0.01 * s)}]
+    if name == "gain_drift":
+        # the stroke per volt growing by 1 % over the 2 s record at s = 1 (a warming stack)
+        return [{"type": "gain_drift", "rate_per_s": min(0.1, 0.005 * s)}]
     if name == "slew_rate_limit":
         vdot = 132.0 * fs            # the fastest the excitations' steps drive the stack voltage (V/s, measured)
         return [{"type": "slew_rate_limit", "max_rate_v_per_s": vdot / (1.0 + s)}]
@@ -290,15 +293,17 @@ def _case_json(r: dict) -> dict:
 def catalog_json(out: dict, res, res_sweep) -> dict:
     """diagnose.json for --truth catalog: the keys --truth independent writes, then the whole summary."""
     fp = out["false_positives"]
-    return {"truth": "catalog", "cases": [_case_json(r) for r in res],
+    head = {"truth": "catalog", "cases": [_case_json(r) for r in res],
             "null_false_positive_rate": fp.get("null", {}).get("false_positive_rate"),
             "perturbed_false_positive_rate": fp.get("perturbed_null", {}).get("false_positive_rate"),
-            "attribution": out["attribution"]["6.0"]["attribution"], "wall_s": out.get("total_s"),
-            "commit": _commit(), **{k: v for k, v in out.items() if k not in ("attribution",)},
-            "attribution_by_offset": out["attribution"], "sweep_cases": [_case_json(r) for r in res_sweep]}
+            "attribution": out["attribution"]["6.0"]["attribution"], "wall_s": out.get("total_s"), "commit": commit_hash()}
+    rest = {("cases_run" if k == "cases" else "attribution_by_offset" if k == "attribution" else k): v
+            for k, v in out.items()}
+    return {**head, **rest, "sweep_cases": [_case_json(r) for r in res_sweep]}
 
 
-def _commit():
+def commit_hash() -> str | None:
+    """``git rev-parse --short HEAD`` of the package's checkout, or None outside one."""
     try:
         p = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
                            cwd=Path(__file__).resolve().parent)

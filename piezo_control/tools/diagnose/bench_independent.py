@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import copy
 import json
-import subprocess
 import time
 import traceback
 from collections import Counter
@@ -52,7 +51,7 @@ import numpy as np
 from piezo_control.core.blocks.effects import EFFECT_NAMES
 from piezo_control.core.metrics import rmse
 from piezo_control.tools import independent as ind
-from piezo_control.tools.diagnose.bench import _pool_map, attribution_score, l50_from_sweep
+from piezo_control.tools.diagnose.bench import _pool_map, attribution_score, commit_hash, l50_from_sweep
 # imported with this module, so before the worker pools fork (bench._pool_map): every case runs the same code
 from piezo_control.tools.diagnose.engine import Options, diagnose
 from piezo_control.tools.diagnose.report import _clean
@@ -66,14 +65,15 @@ MID_HISTORY = ("bw_prehistory",)  # stages whose records start mid-history (the 
 IDENT_BAR_PCT = 1.0               # issue 11: a different excitation predicted within 1 % of the span RMSE
 
 # The grids: sweep levels [dB], seeds per sweep level and per test level, nulls in all (rotated over the
-# stages) and perturbed nulls.  Sized from the measured case time (simulation + identification +
-# diagnosis of a 3.5 s record at 25 kHz, with the engine of ce7d369): median 12 s, mean 16.5 s a case with
-# two cases at a time on two cores, i.e. 8.9 s of wall time a case with --jobs 2.  Default: <= 80 + 10
-# sweep cases, 40 tests, 60 + 15 nulls, ~205 cases, ~30 min; --quick: 20 + 10 + 5 + 2 cases, ~5 min.
+# stages), perturbed nulls per null, seeds of the refinement level.  Sized from the measured wall time
+# of a case with --jobs 2 (simulation + identification + diagnosis of the 3.5 s record at 25 kHz;
+# 15 cases, 10 effects at 0 dB and 5 nulls): 8.9 s with the engine of ce7d369, 17 s with that of b4ad83d
+# on a machine loaded by other work (per case 11-120 s, the diagnosis 80-95 % of it).  Default: <= 60 + 10
+# sweep cases, 40 tests, 60 + 10 nulls, <= 180 cases: 27 min at 8.9 s a case; --quick: 20 + 10 + 5 + 2.
 QUICK = {"sweep_db": [-6.0, 6.0], "sweep_seeds": 1, "test_seeds": 1, "null_seeds": 5, "perturbed_per_null": 0.4,
-         "refine": False, "test_offsets_db": (6.0,)}
-DEFAULT = {"sweep_db": [-24.0, -12.0, 0.0, 12.0], "sweep_seeds": 2, "test_seeds": 2, "null_seeds": 60,
-           "perturbed_per_null": 0.25, "refine": True, "test_offsets_db": (0.0, 6.0)}
+         "refine_seeds": 0, "test_offsets_db": (6.0,)}
+DEFAULT = {"sweep_db": [-18.0, -6.0, 6.0], "sweep_seeds": 2, "test_seeds": 2, "null_seeds": 60,
+           "perturbed_per_null": 1.0 / 6.0, "refine_seeds": 1, "test_offsets_db": (0.0, 6.0)}
 TEST_OFFSETS_DB = (0.0, 6.0)      # the offsets summarised (a quick run tests only +6 dB)
 
 
@@ -473,15 +473,6 @@ def format_summary(out) -> str:
     return "\n".join(L)
 
 
-def commit_hash() -> str | None:
-    try:
-        p = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
-                           cwd=Path(__file__).resolve().parent)
-        return p.stdout.strip() or None if p.returncode == 0 else None
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
 def write_outputs(d, out: dict, text: str) -> None:
     d = Path(d)
     d.mkdir(parents=True, exist_ok=True)
@@ -506,8 +497,9 @@ def main(a) -> int:
           f"{'/'.join(f'{o:+g}' for o in grid['test_offsets_db'])} dB x {n_test}, "
           f"{n_null} nulls + {n_pert} perturbed; {jobs} process(es)", flush=True)
     res_sweep = _pool_map(sweep_cases(effects, stages, levels, n_sweep), jobs, run_case)
-    if grid["refine"] and len(levels) > 1:
-        res_sweep += _pool_map(refine_cases(res_sweep, effects, stages, n_sweep, levels[1] - levels[0]), jobs, run_case)
+    if grid["refine_seeds"] and len(levels) > 1:
+        res_sweep += _pool_map(refine_cases(res_sweep, effects, stages, min(n_sweep, grid["refine_seeds"]),
+                                            levels[1] - levels[0]), jobs, run_case)
     l50 = l50_of(res_sweep, effects)
     for e in effects:
         v = l50[e]
@@ -523,7 +515,8 @@ def main(a) -> int:
     out["config"] = {"fs_hz": ind.FS_DEFAULT, "structure": STRUCTURE, "diagnosis_excitation": DIAGNOSIS_KIND,
                      "stages": stages, "effects": effects, "sweep_db": levels, "sweep_seeds": n_sweep,
                      "test_seeds": n_test, "test_offsets_db": list(grid["test_offsets_db"]), "null_seeds": n_null,
-                     "perturbed_seeds": n_pert, "quick": bool(a.quick), "jobs": jobs,
+                     "perturbed_seeds": n_pert, "refine_seeds": grid["refine_seeds"], "quick": bool(a.quick),
+                     "jobs": jobs,
                      "detection": "the truth named (a finding or in an ambiguity group)",
                      "catalog_names": {e: catalog_name(e) for e in effects}}
     out["cases"] = [public_case(r) for r in res]

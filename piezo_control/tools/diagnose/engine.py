@@ -42,6 +42,7 @@ from piezo_control.core.metrics import rms
 from piezo_control.tools.diagnose import evidence as E
 from piezo_control.tools.diagnose import stats as S
 from piezo_control.core.models.prandtl_ishlinskii import polynomial
+from piezo_control.core.prehistory import estimate as estimate_prehistory
 from piezo_control.tools.diagnose.chain import Chain, Shape
 from piezo_control.tools.diagnose.describe import describe
 from piezo_control.tools.diagnose.shape import refit_dynamics
@@ -156,13 +157,13 @@ class State:
         self.dg, self.theta, self.effects, self.y, self.J = dg, theta, effects, y, J
         self._proj = {}
         f = dg.fit_idx
-        self.keep = _independent_columns(J[f])
+        self.keep = _independent_columns(J[dg._rows(f.start, f.stop)])
         self.Q, self.R = np.linalg.qr(J[f][:, self.keep])
 
     def projector(self, sl):
         key = (sl.start, sl.stop, sl.step)
         if key not in self._proj:
-            keep = _independent_columns(self.J[sl])
+            keep = _independent_columns(self.J[slice(sl.start, sl.stop, max(sl.step or 1, -(-(sl.stop - sl.start) // 25000)))])
             Q, _ = np.linalg.qr(self.J[sl][:, keep])
             self._proj[key] = Q
         Q = self._proj[key]
@@ -311,61 +312,24 @@ class Diagnosis:
         return out
 
     def _prehistory(self) -> dict:
-        """Estimate the record's initial hysteresis state by a documented pre-history, prepended to the
-        input and simulated (then dropped), instead of skipping a warm-up (issue 11).
-
-        Candidates, each 3 L samples (L = 50 ms), from the rest voltage u_r of the model's input range to
-        the record's first input u_0: ``virgin`` (a ramp u_r -> u_0); ``down from a`` (u_r -> a, hold,
-        a -> u_0: the input came down from a maximum a > u_0); ``up from b`` (u_r -> u_max -> b -> u_0: it
-        came up from a minimum b < u_0 after a full excursion), with a and b on 8-point grids of the input
-        range.  The nominal is simulated after each, over the first rows until the input has been near
-        both ends of its range (where every operator has forgotten its start; at least 0.1 s, at most the
-        fitted part), and the candidate with the lowest residual sum of squares (offset removed) is kept.
-        The clocks of the time-dependent blocks (drift, gain drift) start at the pre-history's start.
-        """
-        p = self.chain.plant
-        u = self._u_pieces[0]
-        fs = self.fs
-        L = max(10, int(round(0.05 * fs)))
-        lo, hi = float(p.u_min), float(p.u_max)
-        span = float(np.ptp(np.clip(u, lo, hi)))
-        u0 = float(np.clip(u[0], lo, hi))
-        ur = lo if np.isfinite(lo) else 0.0
-        top = hi if np.isfinite(hi) else float(np.max(u))
-        a_, b_ = self.fit_idx.start, self.fit_idx.stop
-
-        def ramp(x, y):
-            return np.linspace(x, y, L + 1)[1:]
-
-        cands = [("virgin", np.linspace(ur, u0, 3 * L + 1)[:-1] if u0 != ur else np.full(3 * L, ur))]
-        grid = np.linspace(ur, top, 10)[1:-1] if np.isfinite(top) else []
-        for a in grid:
-            if a > u0 + 0.02 * span:
-                cands.append((f"down from {a:.3g} V", np.concatenate([ramp(ur, a), np.full(L, a), ramp(a, u0)])[:3 * L]))
-        for b in grid:
-            if b < u0 - 0.02 * span:
-                cands.append((f"up from {b:.3g} V after a full excursion",
-                              np.concatenate([ramp(ur, top), ramp(top, b), ramp(b, u0)])[:3 * L]))
+        """Estimate the record's initial hysteresis state by a documented pre-history
+        (``core.prehistory``: virgin, came down from a maximum, came up from a minimum), prepended to the
+        input and simulated, then dropped -- instead of skipping a warm-up (issue 11).  The nominal is
+        compared over the first fitted rows; the clocks of the time-dependent blocks (drift, gain drift)
+        start at the pre-history's start."""
         if self.chain.mpi is None:
             return {"estimated": False, "reason": "no hysteresis block: nothing to estimate"}
-        # rows until the input has been near both ends of its range
-        hi_k = np.nonzero(u >= u.max() - 0.1 * span)[0]
-        lo_k = np.nonzero(u <= u.min() + 0.1 * span)[0]
-        k_w = int(max(hi_k[0], lo_k[0])) if hi_k.size and lo_k.size else b_
-        n_eval = int(min(b_, max(a_ + int(0.1 * fs), k_w + int(0.02 * fs))))
-        rss = []
-        for label, pre in cands:
-            ext = np.concatenate([pre, u])
-            y = self.chain.simulate(ext, self.theta0, [], n=len(pre) + n_eval)[len(pre):]
-            e = self.d[a_:n_eval] - y[a_:n_eval]
-            rss.append(float(np.sum((e - e.mean()) ** 2)))
-        i = int(np.argmin(rss))
-        label, pre = cands[i]
-        self._ext = (np.concatenate([pre, u]),) + tuple(self._u_pieces[1:])
-        self._npre = len(pre)
+        p = self.chain.plant
+        u = self._u_pieces[0]
+        lo, hi = float(p.u_min), float(p.u_max)
+        u_rest = lo if np.isfinite(lo) else 0.0
+        u_top = hi if np.isfinite(hi) else float(np.max(u))
+        ph = estimate_prehistory(lambda ue, n: self.chain.simulate(ue, self.theta0, [], n=n), u, self.d, self.fs,
+                                 u_rest, u_top, start=self.fit_idx.start, stop=self.fit_idx.stop)
+        self._ext = (np.concatenate([ph.prefix, u]),) + tuple(self._u_pieces[1:])
+        self._npre = len(ph.prefix)
         self._Hcache = {}
-        return {"estimated": True, "prehistory": label, "samples": len(pre), "evaluated_rows": n_eval - a_,
-                "rss_um2": rss[i], "rss_virgin_um2": rss[0], "candidates": len(cands)}
+        return ph.as_dict()
 
     def _skip(self) -> int:
         o = self.opts
@@ -905,17 +869,13 @@ class Diagnosis:
             ok = [x for x in evals if x["accepted"]]
             if not ok:
                 break
-            # polish the accepted ones: re-linearise the nominal factors at the candidate's own fit
+            # polish the accepted ones: re-linearise the nominal's parameters at the candidate's own fit (once:
+            # the weights enter linearly, so the projection's linearisation is close already)
             for i, x in enumerate(ok):
                 f = x["_fit"]
-                for _ in range(3):
-                    f2 = self._refit_candidate(f)
-                    if not f2.rss_fit < f.rss_fit:
-                        break
-                    gain = (f.rss_fit - f2.rss_fit) / f.rss_fit
+                f2 = self._refit_candidate(f)
+                if f2.rss_fit < f.rss_fit:
                     f = f2
-                    if gain < 0.01:
-                        break
                 if f is not x["_fit"]:
                     x2 = self._evidence(current, f, sigma)
                     self._decide(x2, x["p_holm"])

@@ -45,6 +45,7 @@ from piezo_control.core.metrics import rmse
 from piezo_control.core.modelfile import FORMAT, check_model
 from piezo_control.core.models.linear import SecondOrder
 from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI, odd_poly
+from piezo_control.core.prehistory import estimate as estimate_prehistory
 from piezo_control.tools.identification.data import DataError, Record
 from piezo_control.tools.identification.linear_fit import (b1_of, dominant_pole_hz, fit_percent, fit_second_order, simulate,
                          static_block)
@@ -297,9 +298,16 @@ def identify(records: list[Record], opts: Options) -> tuple[dict, dict]:
         check_model(model, "identified model")
         lin = [amp_block] + ([g_pea] if g_pea is not None else [])
         per = {"slow": ([], []), "sweep": ([], [])}
+        initial_states = []
         for r, sp in zip(records, splits):
-            W = simulate(lin, fs, r.u)
-            dh = sign * (ModifiedPI(fwd).run(W) + c0)
+            def model_out(u_ext, n=None, lin=lin, fwd=fwd):
+                u_ext = u_ext if n is None else u_ext[:n]
+                return sign * (ModifiedPI(fwd).run(simulate(lin, fs, u_ext)) + c0)
+
+            # the record's initial hysteresis state, estimated as piezo-diagnose and piezo-sim predict do
+            ph = estimate_prehistory(model_out, r.u, r.d, fs, lo_u, hi_u)
+            initial_states.append(ph.label)
+            dh = model_out(np.concatenate([ph.prefix, r.u]))[len(ph.prefix):]
             for key, seg in (("slow", sp.slow), ("sweep", sp.sweep)):
                 if seg is None:
                     continue
@@ -337,6 +345,7 @@ def identify(records: list[Record], opts: Options) -> tuple[dict, dict]:
                                                     "rmse_v": rep_w["rmse"], "identifiable": rep_w["identifiable"],
                                                     "fit_s": rep_w["fit_s"]},
         "model_fit": figures,
+        "initial_states": initial_states,
         "output_offset_um": float(sign * c0),
         "output_sign": int(sign),
         "amplifier_gain_assumed": k1_assumed,
