@@ -886,17 +886,21 @@ class Diagnosis:
             amb = []
             for x in ok[1:]:
                 lt = E.paired_loss_test(x["_fit"].e_ho, best["_fit"].e_ho, **TEST)
-                mt = E.materiality(x["_fit"].e_ho, best["_fit"].e_ho, sigma)
-                # not told apart: the held-out data do not prefer the best significantly or materially (with
-                # 10^5 samples a 0.02 % difference is significant), or the fitted data prefer the other one
-                # strongly (BIC lower by > 10) -- the two sources of evidence disagree; creep and drift under
-                # an excitation whose mean never changes look alike whatever the numbers
+                # the two models' held-out predictions differ by less than half the noise floor (rms): with
+                # 10^5 samples even that is "significant", but no record of this noise could tell them apart
+                diff = rms(x["_fit"].e_ho - best["_fit"].e_ho)
+                same = diff < E.MIN_NOISE_RATIO * sigma
+                # not told apart: the held-out data do not prefer the best significantly, or the two predict
+                # the same, or the fitted data prefer the other one strongly (BIC lower by > 10) -- the two
+                # sources of evidence disagree; creep and drift under an excitation whose mean never changes
+                # look alike whatever the numbers
                 pair = {x["effect"], best["effect"]} <= {"creep", "thermal_drift"}
-                if (not lt.significant(o.alpha) or not mt.material or x["delta_bic"] < best["delta_bic"] - 10.0
+                if (not lt.significant(o.alpha) or same or x["delta_bic"] < best["delta_bic"] - 10.0
                         or (pair and steady)):
-                    amb.append((x["effect"], lt, mt))
+                    amb.append((x["effect"], lt, diff))
             best["ambiguous_with"] = [a for a, _, _ in amb]
-            best["ambiguity_test"] = {a: lt.text() + "; " + mt.text() for a, lt, mt in amb}
+            best["ambiguity_test"] = {a: f"{lt.text()}; held-out predictions differ by {diff * 1e3:.3g} nm rms "
+                                         f"(noise floor {sigma * 1e3:.3g} nm)" for a, lt, diff in amb}
             if steady and any(a[0] in ("creep", "thermal_drift") for a in amb) and best["effect"] in ("creep", "thermal_drift"):
                 best["separating_excitation"] = ("the input's mean never changes after the start, so creep (which follows "
                                                  "the input's history) and drift (which does not) look alike: a step of the "
