@@ -22,8 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import multiprocessing as mp
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -33,6 +31,8 @@ import numpy as np
 from piezo_control.core.blocks.effects import EFFECT_NAMES
 from piezo_control.core.metrics import rmse
 from piezo_control.core.modelfile import load_model
+from piezo_control.tools.diagnose import bench_independent
+from piezo_control.tools.diagnose.bench_common import attribution_score, commit_hash, l50_from_sweep, pool_map
 from piezo_control.tools.diagnose.chain import Chain
 # imported with this module, so before the worker pools fork: every record of a run uses the same code
 from piezo_control.tools.diagnose.engine import Options, diagnose
@@ -118,47 +118,6 @@ def run_case(case: dict) -> dict:
             "p_global": rep["mismatch"]["global_test"]["p_value"]}
 
 
-def attribution_score(r: dict) -> float | None:
-    """Among detections: 1 right, 0.5 an ambiguous group that holds the truth, 0 wrong; None if nothing found."""
-    truth = [n for n, _ in r["truth"]]
-    if not r["found"]:
-        return None
-    if len(truth) == 1:
-        t = truth[0]
-        if r["ambiguous"]:
-            return 0.5 if t in r["ambiguous"] else 0.0
-        return 1.0 if r["top"] == t else 0.0
-    # several effects: share of the truth found, minus wrong extras (Jaccard)
-    f = set(r["found"])
-    for g in r["ambiguous_all"]:
-        f |= set(g)
-    tt = set(truth)
-    return len(f & tt) / len(f | tt)
-
-
-def _pool_map(cases, jobs, fn=None):
-    """fn (default run_case) over the cases, in ``jobs`` forked processes (forked after the engine's import)."""
-    fn = fn or run_case
-    if jobs <= 1 or len(cases) <= 1:
-        return [fn(c) for c in cases]
-    ctx = mp.get_context("fork")
-    with ctx.Pool(min(jobs, len(cases))) as pool:
-        return pool.map(fn, cases, chunksize=1)
-
-
-def l50_from_sweep(levels, rates):
-    """dB where detection first reaches 50 % (linear interpolation on the monotone envelope)."""
-    r = np.maximum.accumulate(np.asarray(rates, dtype=float))
-    lv = np.asarray(levels, dtype=float)
-    if r[0] >= 0.5:
-        return float(lv[0])
-    if r[-1] < 0.5:
-        return float(lv[-1])
-    i = int(np.argmax(r >= 0.5))
-    a, b = r[i - 1], r[i]
-    return float(lv[i - 1] + (0.5 - a) / max(b - a, 1e-9) * (lv[i] - lv[i - 1]))
-
-
 def timing_25k(seconds=10.0) -> dict:
     fs = 25000.0
     m = _nominal(fs)
@@ -174,8 +133,6 @@ def timing_25k(seconds=10.0) -> dict:
 
 def main(a) -> int:
     if getattr(a, "truth", "catalog") == "independent":
-        # imported here, still before its pools fork: the stages of tools/independent.py, identified first
-        from piezo_control.tools.diagnose import bench_independent
         return bench_independent.main(a)
     t_all = time.perf_counter()
     quick = a.quick
@@ -191,7 +148,7 @@ def main(a) -> int:
     # 1. sweep: a coarse grid, then the midpoint of the bracket where detection crosses 50 %
     cases = [{"kind": "sweep", "effect": e, "db": db, "truth": [(e, db)], "seed": 100 + s}
              for e in effects for db in sweep_db for s in range(n_sweep)]
-    res_sweep = _pool_map(cases, jobs)
+    res_sweep = pool_map(cases, jobs, run_case)
     step = sweep_db[1] - sweep_db[0]
 
     def rates_of(e):
@@ -208,7 +165,7 @@ def main(a) -> int:
                           for s in range(n_sweep)]
         if not lower:
             break
-        res_sweep += _pool_map(lower, jobs)
+        res_sweep += pool_map(lower, jobs, run_case)
     refine = []
     for e in effects:
         lv, rt = rates_of(e)
@@ -218,7 +175,7 @@ def main(a) -> int:
             for db in (lv[i - 1] + step / 3, lv[i - 1] + 2 * step / 3):
                 refine += [{"kind": "sweep", "effect": e, "db": round(db, 2), "truth": [(e, round(db, 2))], "seed": 200 + s}
                            for s in range(n_sweep)]
-    res_sweep += _pool_map(refine, jobs)
+    res_sweep += pool_map(refine, jobs, run_case)
     l50 = {}
     for e in effects:
         lv, rt = rates_of(e)
@@ -257,7 +214,7 @@ def main(a) -> int:
         for p in pairs:
             if all(x in effects for x in p):
                 cases.append({"kind": "pair", "effect": "+".join(p), "truth": [(x, L(x)) for x in p], "seed": 8000 + s})
-    res = _pool_map(cases, jobs)
+    res = pool_map(cases, jobs, run_case)
     out = summarise(res, l50, effects)
     if not a.no_timing:
         out["timing_25k_10s"] = timing_25k(10.0)
@@ -300,16 +257,6 @@ def catalog_json(out: dict, res, res_sweep) -> dict:
     rest = {("cases_run" if k == "cases" else "attribution_by_offset" if k == "attribution" else k): v
             for k, v in out.items()}
     return {**head, **rest, "sweep_cases": [_case_json(r) for r in res_sweep]}
-
-
-def commit_hash() -> str | None:
-    """``git rev-parse --short HEAD`` of the package's checkout, or None outside one."""
-    try:
-        p = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
-                           cwd=Path(__file__).resolve().parent)
-        return (p.stdout.strip() or None) if p.returncode == 0 else None
-    except (OSError, subprocess.SubprocessError):
-        return None
 
 
 def summarise(res, l50, effects) -> dict:

@@ -23,11 +23,11 @@ Grid (stages rotated over the seeds, so every level of an effect sees the same s
 
 * sweep: each effect on a dB grid (re its 0 dB size, ``independent.effect_spec``); detection = the
   truth named (a finding or inside an ambiguity group) -- not "any effect reported", which on a
-  misspecified nominal fires on the nulls too; L50 interpolated (``bench.l50_from_sweep``) after one
+  misspecified nominal fires on the nulls too; L50 interpolated (``bench_common.l50_from_sweep``) after one
   more level in the middle of the bracket (or one step below the grid if its lowest level is already
   at >= 50 %); an effect never named at 50 % gets the grid's top as L50, marked "not reached";
 * tests at L50 and L50 + 6 dB on other seeds (``--quick``: + 6 dB only): confusion, recall, attribution at L50 + 6 dB
-  (``bench.attribution_score``: 1 right, 0.5 an ambiguity group holding the truth);
+  (``bench_common.attribution_score``: 1 right, 0.5 an ambiguity group holding the truth);
 * nulls: every stage without an effect; perturbed nulls: the identified model's mpi gain (poly c1) and
   its hysteretic weights (thresholds > 0) multiplied by 1 +- 5-10 % (seeded) before the diagnosis.
   False positive = any entry of ``report["findings"]`` (parameter_error / a nominal-shape refit is not
@@ -51,8 +51,8 @@ import numpy as np
 from piezo_control.core.blocks.effects import EFFECT_NAMES
 from piezo_control.core.metrics import rmse
 from piezo_control.tools import independent as ind
-from piezo_control.tools.diagnose.bench import _pool_map, attribution_score, commit_hash, l50_from_sweep
-# imported with this module, so before the worker pools fork (bench._pool_map): every case runs the same code
+from piezo_control.tools.diagnose.bench_common import attribution_score, commit_hash, l50_from_sweep, pool_map
+# imported with this module, so before the worker pools fork (bench_common.pool_map): every case runs the same code
 from piezo_control.tools.diagnose.engine import Options, diagnose
 from piezo_control.tools.diagnose.report import _clean
 from piezo_control.tools.identification.data import Record
@@ -117,7 +117,7 @@ def _named(found, ambiguous_all, e) -> float:
 def score_case(r: dict) -> dict:
     """The scores of one case from its findings: ``truth`` (bench.py's form), ``score`` and ``named``.
 
-    An effect case scores ``bench.attribution_score`` (None when nothing was found); a null scores 1 when
+    An effect case scores ``bench_common.attribution_score`` (None when nothing was found); a null scores 1 when
     nothing was found and 0 otherwise."""
     truth = [(r["effect_true"], r["level_db"])] if r.get("effect_true") else []
     out = {"truth": truth}
@@ -496,9 +496,9 @@ def main(a) -> int:
           f"{ind.FS_DEFAULT:g} Hz; sweep {levels} dB x {n_sweep} seeds, tests at L50 "
           f"{'/'.join(f'{o:+g}' for o in grid['test_offsets_db'])} dB x {n_test}, "
           f"{n_null} nulls + {n_pert} perturbed; {jobs} process(es)", flush=True)
-    res_sweep = _pool_map(sweep_cases(effects, stages, levels, n_sweep), jobs, run_case)
+    res_sweep = pool_map(sweep_cases(effects, stages, levels, n_sweep), jobs, run_case)
     if grid["refine_seeds"] and len(levels) > 1:
-        res_sweep += _pool_map(refine_cases(res_sweep, effects, stages, min(n_sweep, grid["refine_seeds"]),
+        res_sweep += pool_map(refine_cases(res_sweep, effects, stages, min(n_sweep, grid["refine_seeds"]),
                                             levels[1] - levels[0]), jobs, run_case)
     l50 = l50_of(res_sweep, effects)
     for e in effects:
@@ -506,7 +506,7 @@ def main(a) -> int:
         print(f"  sweep {e:26s} named " + " ".join(f"{float(db):+.0f}:{x:.2f}" for db, x in v["rates"].items())
               + f"  -> L50 {v['l50_db']:+.1f} dB{'' if v['reached'] else ' (not reached)'}", flush=True)
     cases = evaluation_cases(effects, stages, l50, n_test, grid["test_offsets_db"]) + null_cases(stages, n_null, n_pert)
-    res = _pool_map(cases, jobs, run_case)
+    res = pool_map(cases, jobs, run_case)
     # the figures are over the tests and the nulls; the sweep's cases feed L50, the case times and the failures
     out = {"truth": "independent", **summarise(res, l50, effects, sweep=res_sweep)}
     out["bars"] = bars(out)

@@ -1,30 +1,26 @@
 """The diagnosis: where the simulation and a recording differ, which physics is missing, and its fit.
 
-Procedure (each step's statistics in piezo_control.tools.diagnose.stats):
+Procedure (docs/diagnose.md "How it decides" has the reasons and numbers; statistics in
+``tools.diagnose.stats`` and ``tools.diagnose.evidence``):
 
-1. Replay the recorded input through the nominal model (``Chain``, the plant's own blocks, no noise),
-   residual r = d - d_sim (output offset a nuisance parameter).  Noise floor from the residual's
-   spectrum above 0.3 fs.
-2. Global test, "anything missing?": Ljung–Box whiteness of r and the cross-correlation of r with the
-   input, both prewhitened by the input's AR model (valid for coloured inputs); Bonferroni over the two.
-   Not rejected at ``alpha``: verdict "consistent", nothing else is fitted.
-3. Localisation: time windows, frequency bands and operating ranges (nominal displacement level x
-   direction) where r exceeds the noise (chi-square bounds, Bonferroni over windows/bins).
-4. The record is split: the first part is fitted, the rest is held out (with the benchmark's records,
-   a different excitation).  M0 = the nominal with its own parameters refitted (gain, hysteresis width,
-   cubic coefficient; scipy least_squares).
-5. Greedy forward selection over the catalog: each candidate effect is fitted as a nested extension of
-   the current model (its parameters and the nominal's, bounded least_squares from initial guesses read
-   off the residual).  Accepted when (a) the nested F-test, Holm–Bonferroni-corrected over the round's
-   candidates, rejects at alpha, (b) BIC falls, (c) the held-out error falls significantly: the
-   held-out likelihood ratio N_eff ln(RSS0/RSS1) (no parameter is fitted there) exceeds the chi2_k
-   (1 - alpha) quantile, and (d) the parameters are physically plausible (not on a bound, within the
-   catalog's ranges).  The best accepted candidate (lowest held-out error) is added; accepted
-   candidates that the best does not beat on held-out data (likelihood ratio below chi2_1(1 - alpha))
-   are reported as ambiguous with it.  Up to ``max_effects`` rounds.
-6. Parameter error: the final model with the nominal parameters free against the same with them fixed
-   (effects refitted): significant and held-out-better -> ``parameter_error`` with the refitted values.
-7. Unexplained: the structured residual that remains on held-out data, its whiteness.
+1. Replay the recorded input through the nominal model (``Chain``, the plant's own blocks, no noise)
+   after the record's estimated pre-history (``core.prehistory``: its initial hysteresis state);
+   residual r = d - d_sim (output offset a nuisance parameter); noise floor sigma.
+2. Global test ("anything missing?"): Ljung-Box and the input cross-correlation, prewhitened;
+   not rejected at ``alpha`` -> "consistent".
+3. Localisation: time windows, frequency bands, operating ranges above the noise.
+4. Split: the first part fitted, the rest (or a second file) held out.
+5. Misspecification before physics: M0 = the nominal's own parameters refitted (every mpi weight and
+   the polynomial -- a chain ``Shape`` projected out of every model compared -- or the three factors,
+   or none, whichever does not lose on held-out data; second-order lead dynamics by
+   ``shape.refit_dynamics``); M0 against the nominal is ``nominal_shape_error``.
+6. Forward selection over the catalog against M0: a candidate (its best variant) is accepted only on
+   a Holm-corrected held-out paired test of absolute errors (block-bootstrap standard error), a
+   material improvement, a lower BIC, plausible and identifiable parameters (Jacobian intervals);
+   ambiguous when the held-out data cannot tell it from another; slow effects refitted together.
+7. The joint model of the accepted effects must beat M0 on held-out data, or the findings are withdrawn.
+8. Parameter error: the final model with the nominal's parameters free vs fixed.
+9. Unexplained: the structured residual that remains on held-out data, its whiteness.
 """
 from __future__ import annotations
 
@@ -497,9 +493,6 @@ class Diagnosis:
         bounds = [p.zbounds() for p in pv]
         dd = self.d[rows]
         m_rows = len(dd)
-        x_cache = None
-        if not voltage:
-            x_cache = st.theta
 
         def fun(z):
             vals = [p.from_z(zz) for p, zz in zip(pv, z)]

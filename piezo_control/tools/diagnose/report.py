@@ -87,7 +87,7 @@ def markdown(rep: dict, source: str, model: str) -> str:
         L.append("## The nominal's own parameters (before any effect)\n")
         fac = se.get("equivalent_factors", {})
         dyn = se.get("dynamics", {})
-        L.append(f"Refitting the nominal model's own parameters (every hysteresis weight, the polynomial, the offset"
+        L.append("Refitting the nominal model's own parameters (every hysteresis weight, the polynomial, the offset"
                  + (", the lead dynamics" if dyn.get("adopted") else "") + f") on the fitted part: held-out "
                  f"{_nm(se['heldout_rmse_before'])} → {_nm(se['heldout_rmse_after'])}; "
                  + ("**a shape or parameter error of the nominal**, not missing physics" if se["detected"] else "not material")

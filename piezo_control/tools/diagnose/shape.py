@@ -1,23 +1,13 @@
-"""Misspecification before physics: the nominal model's own full parameter set, refitted.
+"""Misspecification before physics: the lead dynamics of the nominal, refitted (issue 11).
 
-A residual that the nominal model's *own* structure removes -- its hysteresis weights, its polynomial,
-its output offset and the natural frequency and damping of its linear dynamics (what ``piezo-identify``
-fits) -- is a parameter or shape error of the nominal, not missing physics (issue 11).  So before any
-catalog effect is tried, the diagnosis refits that set on the fitted rows and judges it on the held-out
-rows; effects are then tested against the refitted nominal.
-
-Method (variable projection, numpy/scipy only):
-
-* The mpi output is x = sum_j c_j p^j with p = H w (``prandtl_ishlinskii`` Eqs. 3-6: H the play
-  operators of the voltage, w the weights, c_j the odd polynomial).  c_1 is kept (it and a common scale
-  of w are one parameter); w and c_j (j >= 3) are fitted by Gauss-Newton: the columns are the blocks
-  after the mpi (linear in the nominal: creep, sensor, linear dynamics) applied to dx/dw_i = P'(p) H_i and
-  dx/dc_j = p^j, plus a column of ones (the offset).  Each step is a linear least-squares solve; a step
-  is kept only if it lowers the fitted RSS.
-* The lead linear blocks (``amplifier``, ``pea_dynamics``) of second order: natural frequency and damping
-  are fitted by ``scipy.optimize.least_squares`` over log factors, with the weights solved inside
-  (projected) on a window of the fitted rows (at most ``window`` samples), then the weights once more on
-  all fitted rows.
+The diagnosis frees the nominal's own parameters in every model it compares: the mpi's weights and
+polynomial enter almost linearly and are profiled out by a projection in ``engine.State`` (a chain
+``Shape``).  The natural frequency and damping of the lead linear blocks (``amplifier``,
+``pea_dynamics`` written as k wn^2 / (s^2 + 2 zeta wn s + wn^2)) do not, so they are refitted here, once,
+before any effect is tried: ``scipy.optimize.least_squares`` over log factors of wn and zeta, with the
+weights and the higher polynomial coefficients solved inside by Gauss-Newton (``_Weights``: the blocks
+after the mpi applied to dx/dw_i = P'(p) H_i and dx/dc_j = p^j, Eqs. 3-6, plus an offset column), on a
+window of the fitted rows.  The engine adopts the result only when the held-out test accepts it.
 """
 from __future__ import annotations
 

@@ -101,20 +101,11 @@ def info_criteria(rss0: float, rss1: float, k_extra: int, n_eff: float) -> tuple
     return float(ll + 2 * k_extra), float(ll + k_extra * math.log(max(n_eff, 2.0)))
 
 
-def paired_improvement(e0: np.ndarray, e1: np.ndarray) -> float:
-    """z of the mean reduction in squared error from e0 to e1 (held-out; effective-N corrected)."""
-    d = e0**2 - e1**2
-    n_eff = effective_n(d, 50)
-    sd = float(np.std(d))
-    if sd == 0:
-        return 0.0 if np.mean(d) == 0 else math.copysign(math.inf, np.mean(d))
-    return float(np.mean(d) / (sd / math.sqrt(n_eff)))
-
-
 def heldout_lr(e0: np.ndarray, e1: np.ndarray) -> float:
     """Held-out likelihood ratio of model 1 over model 0, N_eff ln(RSS0 / RSS1), N_eff from model 1's
-    residual (Bartlett); nothing is fitted on these rows, so under "model 1 adds nothing" it is <= 0 on
-    average."""
+    residual (Bartlett).  The rule before issue 11, kept for the comparison in test_evidence (it rejects
+    45 % of the time on AR(1) phi = 0.95 errors at a nominal 1 %); the diagnosis decides with
+    ``evidence.paired_loss_test`` and ``evidence.materiality``."""
     r0, r1 = float(np.sum(e0**2)), float(np.sum(e1**2))
     if r1 <= 0 or r0 <= 0:
         return 0.0

@@ -1,0 +1,61 @@
+"""What the two diagnosis benchmarks share (``bench`` for the catalog truth, ``bench_independent`` for
+the independent stages): the attribution score, the 50 % point of a sweep, the process pool and the
+commit the figures ran at."""
+from __future__ import annotations
+
+import multiprocessing as mp
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+
+def attribution_score(r: dict) -> float | None:
+    """Among detections: 1 right, 0.5 an ambiguous group that holds the truth, 0 wrong; None if nothing found."""
+    truth = [n for n, _ in r["truth"]]
+    if not r["found"]:
+        return None
+    if len(truth) == 1:
+        t = truth[0]
+        if r["ambiguous"]:
+            return 0.5 if t in r["ambiguous"] else 0.0
+        return 1.0 if r["top"] == t else 0.0
+    # several effects: share of the truth found, minus wrong extras (Jaccard)
+    f = set(r["found"])
+    for g in r["ambiguous_all"]:
+        f |= set(g)
+    tt = set(truth)
+    return len(f & tt) / len(f | tt)
+
+
+def pool_map(cases, jobs, fn):
+    """``fn`` over the cases, in ``jobs`` forked processes (forked after the engine's import, so that every
+    case runs the same code)."""
+    if jobs <= 1 or len(cases) <= 1:
+        return [fn(c) for c in cases]
+    ctx = mp.get_context("fork")
+    with ctx.Pool(min(jobs, len(cases))) as pool:
+        return pool.map(fn, cases, chunksize=1)
+
+
+def l50_from_sweep(levels, rates):
+    """dB where detection first reaches 50 % (linear interpolation on the monotone envelope)."""
+    r = np.maximum.accumulate(np.asarray(rates, dtype=float))
+    lv = np.asarray(levels, dtype=float)
+    if r[0] >= 0.5:
+        return float(lv[0])
+    if r[-1] < 0.5:
+        return float(lv[-1])
+    i = int(np.argmax(r >= 0.5))
+    a, b = r[i - 1], r[i]
+    return float(lv[i - 1] + (0.5 - a) / max(b - a, 1e-9) * (lv[i] - lv[i - 1]))
+
+
+def commit_hash() -> str | None:
+    """``git rev-parse --short HEAD`` of the package's checkout, or None outside one."""
+    try:
+        p = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
+                           cwd=Path(__file__).resolve().parent)
+        return (p.stdout.strip() or None) if p.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        return None
