@@ -182,6 +182,9 @@ def test_one_real_null_through_the_command(tmp_path, monkeypatch, capsys):
     (["--stages", "bw_tustin"], "--stages is for --truth independent"),
     (["--truth", "nope"], "invalid choice"),
     (["--truth", "independent", "--null-seeds", "0"], "--null-seeds must be >= 1"),
+    (["--calibration", "null"], "--calibration is for --truth independent"),
+    (["--truth", "independent", "--sweep-db", "6,-6"], "--sweep-db must be increasing"),
+    (["--truth", "independent", "--sweep-db", "0,nan"], "--sweep-db must be increasing"),
 ])
 def test_bad_arguments_are_one_line(args, says, capsys, tmp_path):
     with pytest.raises(SystemExit) as e:

@@ -6,6 +6,8 @@ on the offline engine's objects, the same code the nodes run).
 """
 from __future__ import annotations
 
+import math
+
 import re
 import subprocess
 import sys
@@ -87,6 +89,16 @@ def _check_diagnose_args(ap, a):
         if not independent:
             ap.error("--stages is for --truth independent (the catalog grid has one stage)")
         _check_names(ap, "--stages", a.stages, tuple(INDEPENDENT_STAGES), "stage")
+    for flag in ("--calibration", "--sweep-db"):
+        if getattr(a, flag[2:].replace("-", "_"), None) is not None and not independent:
+            ap.error(f"{flag} is for --truth independent")
+    if getattr(a, "sweep_db", None) is not None:
+        try:
+            lv = [float(x) for x in a.sweep_db.split(",")]
+        except ValueError:
+            lv = []
+        if not lv or not all(math.isfinite(x) for x in lv) or lv != sorted(set(lv)):
+            ap.error(f"--sweep-db must be increasing finite levels in dB separated by commas, got {a.sweep_db!r}")
     for flag, v in (("--jobs", a.jobs), ("--sweep-seeds", a.sweep_seeds), ("--test-seeds", a.test_seeds),
                     ("--null-seeds", a.null_seeds)):
         if v is not None and v < 1:

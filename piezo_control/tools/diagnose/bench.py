@@ -426,6 +426,9 @@ def add_arguments(ap: argparse.ArgumentParser):
     ap.add_argument("--null-seeds", type=int, help="nulls (catalog: of each kind; independent: in all, rotated over the "
                                                    "stages, and half as many perturbed)")
     ap.add_argument("--no-timing", action="store_true", help="skip the 10 s / 25 kHz timing run")
+    ap.add_argument("--calibration", choices=("with-effect", "null"),
+                    help="--truth independent: identify on the stage with its effect (default) or before it appeared")
+    ap.add_argument("--sweep-db", metavar="L1,L2,..", help="--truth independent: the sweep's levels in dB")
     return ap
 
 

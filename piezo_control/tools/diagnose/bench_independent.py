@@ -145,12 +145,19 @@ def run_case(case: dict) -> dict:
     return out
 
 
+#: the calibration record: "with-effect" (the stage as it is, the effect included: identification absorbs what
+#: the nominal structure can describe) or "null" (the stage before the effect appeared: identified clean, then
+#: changed).  Set by main() before the pools fork.
+CALIBRATION = "with-effect"
+
+
 def _run_case(case: dict, times: dict) -> dict:
     s = int(case["seed"])
     sp = ind.stage(case["stage"], case.get("effect_independent"), case.get("level_db") or 0.0)
     fs = float(sp.fs)
     t0 = time.perf_counter()
-    cal = ind.simulate(sp, ind.calibration(fs), seed=s)
+    sp_cal = ind.null_stage(case["stage"]) if CALIBRATION == "null" else sp
+    cal = ind.simulate(sp_cal, ind.calibration(fs), seed=s)
     u = ind.diagnosis_excitation(fs, DIAGNOSIS_KIND, seed=s)
     sim = ind.simulate(sp, u, seed=s + NOISE_SEED_OFFSET)
     times["time_sim_s"] = time.perf_counter() - t0
@@ -481,8 +488,12 @@ def write_outputs(d, out: dict, text: str) -> None:
 
 
 def main(a) -> int:
+    global CALIBRATION
     t_all = time.perf_counter()
     grid = dict(QUICK if a.quick else DEFAULT)
+    CALIBRATION = getattr(a, "calibration", None) or "with-effect"
+    if getattr(a, "sweep_db", None):
+        grid["sweep_db"] = [float(x) for x in a.sweep_db.split(",")]
     effects = a.effects.split(",") if a.effects else list(ind.EFFECTS)
     stages = a.stages.split(",") if getattr(a, "stages", None) else list(ind.STAGES)
     n_sweep = a.sweep_seeds or grid["sweep_seeds"]
@@ -495,7 +506,7 @@ def main(a) -> int:
           f"({', '.join(stages)}); identify ({STRUCTURE}) on calibration(), diagnose '{DIAGNOSIS_KIND}' at "
           f"{ind.FS_DEFAULT:g} Hz; sweep {levels} dB x {n_sweep} seeds, tests at L50 "
           f"{'/'.join(f'{o:+g}' for o in grid['test_offsets_db'])} dB x {n_test}, "
-          f"{n_null} nulls + {n_pert} perturbed; {jobs} process(es)", flush=True)
+          f"{n_null} nulls + {n_pert} perturbed; calibration {CALIBRATION}; {jobs} process(es)", flush=True)
     res_sweep = pool_map(sweep_cases(effects, stages, levels, n_sweep), jobs, run_case)
     if grid["refine_seeds"] and len(levels) > 1:
         res_sweep += pool_map(refine_cases(res_sweep, effects, stages, min(n_sweep, grid["refine_seeds"]),
@@ -515,6 +526,7 @@ def main(a) -> int:
     out["config"] = {"fs_hz": ind.FS_DEFAULT, "structure": STRUCTURE, "diagnosis_excitation": DIAGNOSIS_KIND,
                      "stages": stages, "effects": effects, "sweep_db": levels, "sweep_seeds": n_sweep,
                      "test_seeds": n_test, "test_offsets_db": list(grid["test_offsets_db"]), "null_seeds": n_null,
+                     "calibration": CALIBRATION,
                      "perturbed_seeds": n_pert, "refine_seeds": grid["refine_seeds"], "quick": bool(a.quick),
                      "jobs": jobs,
                      "detection": "the truth named (a finding or in an ambiguity group)",
