@@ -364,7 +364,7 @@ def bars(out) -> dict:
     }
     if "timing_25k_10s" in out:
         t = out["timing_25k_10s"]["creep"]["time_s"]
-        b["<= 20 s for 10 s at 25 kHz"] = (t <= 20.0, f"{t:.1f} s")
+        b["<= 10 s for 10 s at 25 kHz (issue 11)"] = (t <= 10.0, f"{t:.1f} s")
     return {k: {"met": bool(v[0]), "measured": v[1]} for k, v in b.items()}
 
 

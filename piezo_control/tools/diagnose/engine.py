@@ -688,7 +688,11 @@ class Diagnosis:
         if "resonance" in names:
             for fr in self._resonance_guesses(F):
                 pf = Param("freq_hz", "Hz", fr, max(fmin, 5.0), fmax, log=True)
-                pz = Param("damping", "-", 0.03, 1e-3, 0.3, log=True)
+                # a mechanical resonance the stage rings with is lightly damped (zeta ~ 0.005-0.05): a "mode" at
+                # zeta >= 0.1 is a broad misfit of the nominal's dynamics (on the independent stop-Preisach null,
+                # whose two sections the identified single one cannot follow: 3.9 kHz, zeta 0.12, 31 % of the
+                # motion), so the search stops there and a fit at the bound is refused as implausible
+                pz = Param("damping", "-", 0.03, 1e-3, 0.1, log=True)
                 pg = Param("gain", "-", 0.1, 1e-4, 1.0, log=True, null=0.0)
                 out.append(Variant("resonance", [pf, pz, pg],
                                    lambda v: {"type": "resonance", "freq_hz": float(v[0]), "damping": float(v[1]), "gain": float(v[2])},

@@ -63,8 +63,9 @@ def markdown(rep: dict, source: str, model: str) -> str:
                 L.append(f"   **Creep or drift:** {f['separating_excitation']}.")
             if f["ambiguous_with"]:
                 L.append(f"   **Ambiguous:** the data cannot tell it apart from {', '.join(f['ambiguous_with'])} "
-                         "(held-out errors not significantly different, or the fitted and the held-out data prefer "
-                         "different ones); the model file keeps the best one.")
+                         "(held-out errors not significantly different, or held-out predictions within half the noise "
+                         "floor of each other, or the fitted and the held-out data prefer different ones); the model "
+                         "file keeps the best one.")
                 tau = lag_of(f)
                 if tau is not None and set([f["effect"], *f["ambiguous_with"]]) <= LAG_FAMILY:
                     L.append(f"   All of these are a lag of about {tau * 1e3:.3g} ms at the frequencies this record "
@@ -97,6 +98,8 @@ def markdown(rep: dict, source: str, model: str) -> str:
         for b in dyn.get("blocks", []) if dyn.get("adopted") else []:
             L.append(f"- {b['block']}: natural frequency {b['natural_freq_hz_before']:.4g} → {b['natural_freq_hz_after']:.4g} Hz, "
                      f"damping {b['damping_before']:.3g} → {b['damping_after']:.3g}")
+        if dyn.get("adopted"):
+            L.append("")
     pe = rep.get("parameter_error", {})
     if pe.get("detected"):
         p = pe["parameters"]
