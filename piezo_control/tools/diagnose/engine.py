@@ -1271,7 +1271,7 @@ class Diagnosis:
         # each finding was tested against the model before it (with the nominal parameters refitted); the
         # augmented model as a whole must also beat the untouched nominal on held-out data, or the fitted
         # and the held-out data disagree (other operating conditions) and the report says so
-        worse = bool(final is not nominal and ms > ms0)
+        worse = bool(final is not nominal and ms > ms0 * (1 + 1e-6))      # not a rounding difference
         return {"heldout_rmse_um": math.sqrt(ms), "heldout_rmse_nominal_um": math.sqrt(ms0), "noise_floor_um": sigma,
                 "structured_rms_um": math.sqrt(struct),
                 "structured_fraction_of_nominal": (struct / struct0) if struct0 > 0 else 0.0,
