@@ -50,6 +50,10 @@ def clock_bytes(t_ns: int) -> bytes:
     return _CDR_LE + _TIME.pack(sec, nsec)
 
 
+#: how long every replayed topic must have kept its readers before the first message
+MATCH_SETTLE_S = 1.0
+
+
 class ReplayNode(Node):
     """Publishes ``stream`` (piezo_control.ros.replay.Stream) at ``rate`` x the recorded pace."""
 
@@ -98,7 +102,10 @@ class ReplayNode(Node):
             return False
         if self._matched_at is None:           # give the DDS endpoints a moment to finish matching
             self._matched_at = time.monotonic()
-        return time.monotonic() - self._matched_at >= 0.3
+        # the writer sees the reader before the reader has matched the writer: a reliable sample sent in
+        # between is dropped by the reader (a volatile reader gets no history).  0.3 s was too short with
+        # two test suites on two cores (a recorder got messages 41.. of 500 on one topic), so 1 s
+        return time.monotonic() - self._matched_at >= MATCH_SETTLE_S
 
     def tick(self):
         if self.done.done():
