@@ -232,8 +232,28 @@ class TimeDelay(Block):
         return y
 
 
+class _Clocked(Block):
+    """A block whose output depends on the time since reset: t counts its samples from reset (t = 0 at
+    the first sample, the reading before any command); ``step`` and ``run`` advance the same clock.
+    Subclasses give ``_apply(x, k)`` for sample index (or index array) k."""
+
+    def reset(self):
+        self.k = 0
+
+    def step(self, x):
+        y = self._apply(x, self.k)
+        self.k += 1
+        return float(y) if is_scalar(x) else y
+
+    def run(self, xs):
+        xs = np.asarray(xs, dtype=float)
+        k = self.k + np.arange(xs.size)
+        self.k += xs.size
+        return self._apply(xs, k)
+
+
 @register("thermal_drift")
-class ThermalDrift(Block):
+class ThermalDrift(_Clocked):
     """Slow drift of the reading with temperature: ``y = x + slope t + A (1 - exp(-t / tau))``.
 
     ``slope_um_per_s`` [µm/s] (|.| <= 1), ``warmup_um`` A [µm] (|.| <= 20) and
@@ -250,27 +270,16 @@ class ThermalDrift(Block):
         self.fs = float(fs)
         self.reset()
 
-    def reset(self):
-        self.k = 0
-
     def _drift(self, k):
         t = k / self.fs
         return self.slope * t + self.warmup * (-np.expm1(-t / self.tau))
 
-    def step(self, x):
-        y = x + self._drift(self.k)
-        self.k += 1
-        return float(y) if is_scalar(x) else y
-
-    def run(self, xs):
-        xs = np.asarray(xs, dtype=float)
-        k = self.k + np.arange(xs.size)
-        self.k += xs.size
-        return xs + self._drift(k)
+    def _apply(self, x, k):
+        return x + self._drift(k)
 
 
 @register("gain_drift")
-class GainDrift(Block):
+class GainDrift(_Clocked):
     """The stack's sensitivity (stroke per volt) drifting as it warms: ``y = x (1 + a t + b (1 - exp(-t / tau)))``.
 
     ``rate_per_s`` a [1/s] (|.| <= 0.1), the linear part, ``step`` b [-] (|.| <= 0.2), the amplitude of a
@@ -289,23 +298,12 @@ class GainDrift(Block):
         self.fs = float(fs)
         self.reset()
 
-    def reset(self):
-        self.k = 0
-
     def _gain(self, k):
         t = k / self.fs
         return 1.0 + self.rate * t + self.step_amplitude * (-np.expm1(-t / self.tau))
 
-    def step(self, x):
-        y = x * self._gain(self.k)
-        self.k += 1
-        return float(y) if is_scalar(x) else y
-
-    def run(self, xs):
-        xs = np.asarray(xs, dtype=float)
-        k = self.k + np.arange(xs.size)
-        self.k += xs.size
-        return xs * self._gain(k)
+    def _apply(self, x, k):
+        return x * self._gain(k)
 
 
 @register("electrostriction")
