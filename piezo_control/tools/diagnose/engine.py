@@ -618,20 +618,10 @@ class Diagnosis:
             tau_w = lambda: Param("warmup_time_constant_s", "s", max(T / 3, 1.0), max(Tf / 20, 0.5), 100 * T, log=True,
                                   kind="time_constant")
 
-            def drift_spec(v, parts):
-                d = dict(zip(parts, v))
-                return {"type": "thermal_drift", "slope_um_per_s": float(d.get("slope_um_per_s", 0.0)),
-                        "warmup_um": float(d.get("warmup_um", 0.0)),
-                        "warmup_time_constant_s": float(d.get("warmup_time_constant_s", 60.0 * T))}
-
-            for label, ps in (("linear", [slope()]), ("warm-up", [warm(), tau_w()]), ("linear and warm-up", [slope(), warm(), tau_w()])):
-                parts = [p.name for p in ps]
-                out.append(Variant("thermal_drift", ps, lambda v, parts=parts: drift_spec(v, parts),
-                                   lambda v, parts=parts, ps=ps: (all(abs(x) < 0.99 * {"slope_um_per_s": 1.0, "warmup_um": 20.0}.get(n, math.inf)
-                                                                      for x, n in zip(v, parts))
-                                                                  and all(ok_bounds(p, x) for p, x in zip(ps, v) if p.kind == "time_constant"),
-                                                                  "drift at a bound"),
-                                   label=label))
+            out += _drift_variants("thermal_drift", (("linear", [slope()]), ("warm-up", [warm(), tau_w()]),
+                                                     ("linear and warm-up", [slope(), warm(), tau_w()])),
+                                   {"slope_um_per_s": 0.0, "warmup_um": 0.0, "warmup_time_constant_s": 60.0 * T},
+                                   {"slope_um_per_s": 1.0, "warmup_um": 20.0}, "drift at a bound", ok_bounds)
         if "gain_drift" in names:
             rate = lambda: Param("rate_per_s", "1/s", 0.0, -0.1, 0.1, scale=1e-3, null=0.0)
             stp = lambda: Param("step", "-", 0.0, -0.2, 0.2, scale=1e-2, null=0.0)
@@ -640,19 +630,9 @@ class Diagnosis:
             tau_g = lambda: Param("time_constant_s", "s", max(T / 3, 1.0), max(Tf / 10, 0.5), 100 * T, log=True,
                                   kind="time_constant")
 
-            def gd_spec(v, parts):
-                d = dict(zip(parts, v))
-                return {"type": "gain_drift", "rate_per_s": float(d.get("rate_per_s", 0.0)), "step": float(d.get("step", 0.0)),
-                        "time_constant_s": float(d.get("time_constant_s", 1.0))}
-
-            for label, ps in (("linear", [rate()]), ("first-order", [stp(), tau_g()])):
-                parts = [p.name for p in ps]
-                out.append(Variant("gain_drift", ps, lambda v, parts=parts: gd_spec(v, parts),
-                                   lambda v, parts=parts, ps=ps: (all(abs(x) < 0.99 * {"rate_per_s": 0.1, "step": 0.2}.get(n, math.inf)
-                                                                      for x, n in zip(v, parts))
-                                                                  and all(ok_bounds(p, x) for p, x in zip(ps, v) if p.kind == "time_constant"),
-                                                                  "gain drift at a bound"),
-                                   label=label))
+            out += _drift_variants("gain_drift", (("linear", [rate()]), ("first-order", [stp(), tau_g()])),
+                                   {"rate_per_s": 0.0, "step": 0.0, "time_constant_s": 1.0},
+                                   {"rate_per_s": 0.1, "step": 0.2}, "gain drift at a bound", ok_bounds)
         if "rate_dependent_hysteresis" in names:
             pw = Param("weight", "-", 0.5, 0.01, 1.0, null=0.0)
             # at a small rate coefficient the operator is a lag of w*beta (h = x - beta v while it slides): the
@@ -1277,6 +1257,25 @@ class Diagnosis:
                 "structured_fraction_of_nominal": (struct / struct0) if struct0 > 0 else 0.0,
                 "ljung_box_p": p, "white": bool(p >= self.opts.alpha),
                 "augmented_worse_than_nominal_on_heldout": worse}
+
+
+def _drift_variants(effect: str, choices, defaults: dict, limits: dict, why: str, ok_bounds) -> list:
+    """The variants of a drift-like effect: each a subset of its parameters free (the others at
+    ``defaults``); plausible while every amplitude stays below 99 % of its ``limits`` entry and every time
+    constant off its search bounds."""
+    out = []
+    for label, ps in choices:
+        parts = [p.name for p in ps]
+
+        def build(v, parts=parts):
+            return {"type": effect, **{k: float(x) for k, x in {**defaults, **dict(zip(parts, v))}.items()}}
+
+        def plausible(v, parts=parts, ps=ps):
+            return (all(abs(x) < 0.99 * limits.get(n, math.inf) for x, n in zip(v, parts))
+                    and all(ok_bounds(p, x) for p, x in zip(ps, v) if p.kind == "time_constant"), why)
+
+        out.append(Variant(effect, ps, build, plausible, label=label))
+    return out
 
 
 def _flat(theta) -> tuple:
