@@ -22,11 +22,12 @@ from pathlib import Path
 
 from piezo_control.core.blocks.effects import EFFECT_NAMES
 from piezo_control.core.modelfile import ModelFileError, dump_model, load_model
-from piezo_control.tools.cli_util import ArgumentParser, nonnegative, nonnegative_int, positive
+from piezo_control.tools.cli_util import ArgumentParser, nonnegative, nonnegative_int, positive, positive_int
 from piezo_control.tools.diagnose.engine import DiagnoseError, Options, diagnose
 from piezo_control.tools.diagnose.report import figures, markdown, write_json
 from piezo_control.tools.identification.data import Columns, DataError, load_record
 from piezo_control.tools.outputs import check_output_dir, output_dir
+from piezo_control.tools.parallel import usable_cores
 
 OUTPUTS = ("report.json", "report.md", "residual.png", "spectrum.png", "heldout.png", "augmented.yaml")
 
@@ -53,6 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--effects", metavar="A,B,..", help="only these catalog effects (default: all of them)")
     g.add_argument("--any-rate", action="store_true",
                    help="simulate the model at the record's rate even if it differs from the model's sample_rate_hz")
+    g.add_argument("--jobs", type=positive_int, default=None, metavar="N",
+                   help="processes the candidate effects are fitted in (default: the usable cores, "
+                        f"{usable_cores()} here); the results do not depend on it")
     g.add_argument("--no-figures", action="store_true")
     ap.add_argument("--quiet", action="store_true")
     return ap
@@ -86,7 +90,7 @@ def run(a) -> int:
         if a.heldout:
             held = load_record(a.heldout, cols)           # its rate is checked by the diagnosis
         opts = Options(alpha=a.alpha, heldout_fraction=a.heldout_fraction, skip_s=a.skip, max_effects=a.max_effects,
-                       effects=effects)
+                       effects=effects, jobs=a.jobs or usable_cores())
         rep, aug, dg = diagnose(rec, model, opts, heldout=held)
         rep["data"] = {"source": str(a.data), "samples": rec.n, "fs_hz": rec.fs, "columns": rec.columns}
         if held is not None:
@@ -126,6 +130,9 @@ def summary(rep: dict, out: Path) -> str:
                  f"(Holm p = {f['evidence']['p_holm']:.3g}), {100 * f['evidence']['structured_fraction_removed']:.3g} % of the "
                  f"structured error removed")
         L.append(f"    {f['summary']}")
+        for g in f.get("also", []):
+            L.append(f"    with {g['effect']} in the same model (this record cannot tell {f['effect']} from {g['effect']}): "
+                     f"{g['summary']}")
     se = rep.get("nominal_shape_error") or {}
     if se.get("detected"):
         L.append(f"  nominal_shape_error: the nominal's own parameters refitted: held-out {se['heldout_rmse_before'] * 1e3:.4g} -> "

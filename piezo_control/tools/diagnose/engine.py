@@ -24,8 +24,10 @@ Procedure (docs/diagnose.md "How it decides" has the reasons and numbers; statis
 """
 from __future__ import annotations
 
+import itertools
 import math
 import time
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,6 +44,7 @@ from piezo_control.core.prehistory import estimate as estimate_prehistory
 from piezo_control.tools.diagnose.chain import Chain, Shape
 from piezo_control.tools.diagnose.describe import describe
 from piezo_control.tools.diagnose.shape import refit_dynamics
+from piezo_control.tools.parallel import fork_map
 
 
 class DiagnoseError(ValueError):
@@ -61,6 +64,7 @@ class Options:
     max_nfev: int = 40
     min_samples: int = 400
     max_fit_rows: int = 25000            # a candidate's least squares sees every s-th fitted row beyond this
+    jobs: int = 1                        # processes the candidates of a round are fitted in (tools.parallel)
 
 
 @dataclass
@@ -95,9 +99,29 @@ class Variant:
     slow: bool = False
     fixed: dict = field(default_factory=dict)
 
+    def __post_init__(self):
+        self._id = next(_VARIANT_IDS)
+        _VARIANTS[self._id] = self
+
+    def __reduce__(self):
+        # a variant holds closures (build, plausible): it travels between the processes of one diagnosis
+        # (forked after the variants were made, ``_map``) as its id, a joint one as its parts
+        if "_parts" in self.fixed:
+            return (_joint, (list(self.fixed["_parts"]),))
+        return (_variant, (self._id,))
+
     @property
     def k(self):
         return len(self.params)
+
+
+#: the live variants by id (their pickled form, see Variant.__reduce__)
+_VARIANTS: "weakref.WeakValueDictionary[int, Variant]" = weakref.WeakValueDictionary()
+_VARIANT_IDS = itertools.count()
+
+
+def _variant(i: int) -> "Variant":
+    return _VARIANTS[i]
 
 
 @dataclass
@@ -134,6 +158,11 @@ LOSS = "absolute"
 #: with the accepted ones free again, on the whole fitted span; the others are fitted on the first
 #: ``Options.slow_fit_samples`` fitted rows
 SLOW_EFFECTS = frozenset({"creep", "thermal_drift", "gain_drift"})
+#: effects that are, at the frequencies most records excite, one lag (report.md names the frequency that
+#: would separate them)
+LAG_FAMILY = frozenset({"time_delay", "sensor_lowpass", "amplifier_dynamics", "rate_dependent_hysteresis"})
+#: the pair a record whose input mean never changes cannot separate
+CREEP_OR_DRIFT = frozenset({"creep", "thermal_drift"})
 #: the three factors' bounds, when they (not the whole shape) are the nominal's free parameters
 THETA_BOUNDS = ((0.7, 1.3), (0.5, 1.5), (-1.0, 3.0))
 #: and its variance: a circular block bootstrap (Politis-White block length) of the paired differences, the
@@ -154,7 +183,7 @@ class State:
         self._proj = {}
         f = dg.fit_idx
         self.keep = _independent_columns(J[dg._rows(f.start, f.stop)])
-        self.Q, self.R = np.linalg.qr(J[f][:, self.keep])
+        self.Q, self.R = linalg.qr(J[f, self.keep], mode="economic", overwrite_a=True, check_finite=False)
 
     def projector(self, sl):
         key = (sl.start, sl.stop, sl.step)
@@ -184,6 +213,12 @@ class State:
 
     def base_fit(self) -> "Fit":
         return self.fit_of(self.y, self.effects)
+
+
+def _predicted_gain(rss, e_lin) -> float:
+    """The relative gain a Gauss-Newton step predicts: (rss - |e_lin|^2) / rss, e_lin the linearised residual
+    on the fitted rows (the offset is a column of J: e_lin has zero mean)."""
+    return (rss - float(np.dot(e_lin, e_lin))) / rss if rss > 0 else 0.0
 
 
 def _independent_columns(A: np.ndarray, tol: float = 1e-9) -> list:
@@ -252,6 +287,8 @@ class Diagnosis:
         self.ho_valid = valid
         self.n = n
         self.timing = {}
+        self._st_fast = {}
+        self._Hcache = {}
 
     def _append_heldout(self, rec):
         """A second recording as the held-out data: the whole first record is fitted; the second follows
@@ -391,38 +428,58 @@ class Diagnosis:
         polynomial, free in every model compared (the blocks after the mpi applied to dx/dw_i = P'(p) H_i
         and dx/dc_j = p^j; a finite difference through them, exact where they are linear)."""
         y = self._sim(theta, effects)
-        cols = [np.ones(self.n)]
         free_theta = free_theta and self.free
         if free_theta and self.chain.mpi is not None and isinstance(theta, Shape):
-            cols += self._shape_columns(theta, effects)
-        elif free_theta and self.chain.mpi is not None:
-            # the three factors (gain, hysteresis width, cubic): finite differences of the whole model
-            for i, h in enumerate((1e-3, 1e-3, 1e-2)):
-                th = list(theta)
-                th[i] += h
-                cols.append((self._sim(tuple(th), effects) - y) / h)
-        J = np.column_stack(cols)
+            J = self._shape_columns(theta, effects)
+        else:
+            cols = [np.ones(self.n)]
+            if free_theta and self.chain.mpi is not None:
+                # the three factors (gain, hysteresis width, cubic): finite differences of the whole model
+                for i, h in enumerate((1e-3, 1e-3, 1e-2)):
+                    th = list(theta)
+                    th[i] += h
+                    cols.append((self._sim(tuple(th), effects) - y) / h)
+            J = np.column_stack(cols)
         return State(self, theta, list(effects), y, J)
 
-    def _shape_columns(self, shape, effects) -> list:
+    def _shape_columns(self, shape, effects) -> np.ndarray:
+        """J = [1, dy/dw_i, dy/dc_j] (Fortran order, full length).  With no block after the mpi (no
+        displacement or sensor effect, no post block of the model's own) dy/dx is the chain's sign and the
+        columns are exact; otherwise a forward difference through the blocks after the mpi."""
         Hs = self._H_for(effects)
         w = np.asarray(shape.weights)
         poly = dict(shape.poly)
-        per_piece = []
+        hi = [o for o in poly if o >= 3]
+        _, deff, seff = self.chain.split_effects(list(effects))
+        direct = not (deff or seff or self.chain.post or self.chain.sensor)
+        m = 1 + len(w) + len(hi)
+        J = np.empty((self.n, m), order="F")
+        J[:, 0] = 1.0
+        pos = 0                                   # first row of the current piece in J
         for j, H in enumerate(Hs):
             p = H @ w
-            x = polynomial(shape.poly, p)
             dp = sum(o * c * p ** (o - 1) for o, c in poly.items())
-            base = self.chain.after_mpi(x, effects)
-            dirs = [dp * H[:, i] for i in range(H.shape[1])] + [p ** o for o in poly if o >= 3]
-            cols = []
             k = self._npre if j == 0 else 0          # the pre-history's samples are dropped
-            for dx in dirs:
-                sc = float(np.max(np.abs(dx))) or 1.0
-                h = 1e-3 / sc
-                cols.append(((self.chain.after_mpi(x + h * dx, effects) - base) / h)[k:])
-            per_piece.append(cols)
-        return [self._join([pc[i] for pc in per_piece]) for i in range(len(per_piece[0]))]
+            rows = slice(pos, pos + len(p) - k)
+            if not direct:
+                x = polynomial(shape.poly, p)
+                base = self.chain.after_mpi(x, effects)
+            for i in range(m - 1):
+                dx = dp * H[:, i] if i < len(w) else p ** hi[i - len(w)]
+                if direct:
+                    J[rows, 1 + i] = self.chain.sign * dx[k:]
+                else:
+                    h = 1e-3 / (float(np.max(np.abs(dx))) or 1.0)
+                    J[rows, 1 + i] = ((self.chain.after_mpi(x + h * dx, effects) - base) / h)[k:]
+            if j == 0 and len(Hs) > 1:
+                pos = rows.stop + self.junction
+            else:
+                pos = rows.stop
+        if len(Hs) > 1:                             # the junction rows interpolated, as ``_join`` does
+            a, b = len(Hs[0]) - self._npre, len(Hs[0]) - self._npre + self.junction
+            for c in range(1, m):
+                J[a:b, c] = np.linspace(J[a - 1, c], J[b, c], self.junction + 2)[1:-1]
+        return J
 
     def moved(self, theta, dc):
         """``theta`` moved by the projection's coefficients (weights, then the polynomial's orders >= 3)."""
@@ -452,10 +509,17 @@ class Diagnosis:
         st = self.state(theta, effects)
         best = st
         best_rss = self._rss_fit(st.y)
+        f = self.fit_idx
         for _ in range(steps):
-            c = st.coef(self.d - st.y)
+            e = self.d - st.y
+            c = st.coef(e)
             th = self.moved(st.theta, c[1:])
             if len(c) < 2 or max(abs(a - b) for a, b in zip(_flat(th), _flat(st.theta))) < 1e-12:
+                break
+            # the step's predicted gain (the linearised residual's): below 1e-4 of the rss, the step is not
+            # worth a new state (the same rule as for a taken step below)
+            e_lin = e[f] - st.J[f] @ c
+            if _predicted_gain(best_rss, e_lin) < 1e-4:
                 break
             st = self.state(th, effects)
             rss = self._rss_fit(st.y)
@@ -821,9 +885,23 @@ class Diagnosis:
             t0 = time.perf_counter()
             evals_all = []
             st0 = self.state(current.theta, []) if accepted else None
-            for var in self.variants(current, exclude=[a[1]["effect"] for a in accepted]):
-                v0 = self._initial_values(var, st)
-                evals_all.append(self._evidence(current, self._fit_candidate(st, st0, var, v0, accepted), sigma))
+            self._st_fast = {}
+            cands = self.variants(current, exclude=[a[1]["effect"] for a in accepted])
+
+            def one(i, st=st, st0=st0, current=current, accepted=accepted):
+                var = cands[i]
+                x = self._evidence(current, self._fit_candidate(st, st0, var, self._initial_values(var, st), accepted), sigma)
+                # a candidate that may be accepted (every rule but Holm's holds unadjusted) is polished here, in
+                # its own process: the nominal's parameters re-linearised at its own fit (once: the weights
+                # enter linearly, so the projection's linearisation is close already); decided after Holm
+                if (x["heldout_p"] < o.alpha and x["material"] and x["delta_bic"] < 0 and x["plausible"]
+                        and x["identifiable"]):
+                    f2 = self._refit_candidate(x["_fit"])
+                    if f2.rss_fit < x["_fit"].rss_fit:
+                        x["_polished"] = self._evidence(current, f2, sigma)
+                return x
+
+            evals_all = self._map(one, len(cands))
             # one candidate per effect: of its variants whose parameters are plausible and determined, the
             # lowest-BIC one that the held-out test (unadjusted) and materiality support, else the lowest-BIC
             # one; else its best fit (which then carries the reason it is refused).  Holm runs over effects.
@@ -846,15 +924,10 @@ class Diagnosis:
             ok = [x for x in evals if x["accepted"]]
             if not ok:
                 break
-            # polish the accepted ones: re-linearise the nominal's parameters at the candidate's own fit (once:
-            # the weights enter linearly, so the projection's linearisation is close already)
+            # the accepted ones as polished (in ``one``), when the polished fit is accepted on the same Holm p
             for i, x in enumerate(ok):
-                f = x["_fit"]
-                f2 = self._refit_candidate(f)
-                if f2.rss_fit < f.rss_fit:
-                    f = f2
-                if f is not x["_fit"]:
-                    x2 = self._evidence(current, f, sigma)
+                x2 = x.get("_polished")
+                if x2 is not None:
                     self._decide(x2, x["p_holm"])
                     if x2["accepted"]:
                         ok[i] = x2
@@ -949,6 +1022,7 @@ class Diagnosis:
         findings = []
         for fit, x in accepted:
             findings.append(self._finding(fit, x, final))
+        findings = _merge_findings(findings, steady)
         # evidence ranking: by the likelihood-ratio evidence (delta BIC, most negative first)
         findings.sort(key=lambda f: f["evidence"]["delta_bic"])
         report["findings"] = findings
@@ -974,6 +1048,11 @@ class Diagnosis:
         report["timing_s"] = self.timing
         return report
 
+    def _map(self, fn, n: int) -> list:
+        """``[fn(0) .. fn(n-1)]``, over ``opts.jobs`` forked processes (``tools.parallel.fork_map``: the same
+        numbers as in one process; a candidate's fit reads this object and changes only its caches)."""
+        return fork_map(fn, n, self.opts.jobs)
+
     def _fit_candidate(self, st, st0, var, v0, accepted) -> Fit:
         """A candidate effect: alone on the current model (first round), or fitted together with the effects
         accepted so far (their parameters free again: a greedy round must not keep an earlier effect that
@@ -984,7 +1063,10 @@ class Diagnosis:
         # the slow effects (creep, drift, gain drift) stand in for one another: a slow candidate is fitted
         # with the slow ones accepted so far free again; the fast ones stay as accepted
         fast = [e for f, x in accepted if f.variant.effect not in SLOW_EFFECTS for e in _as_list(f.variant.build(f.values))]
-        st_fast = self.state(st.theta, fast) if fast else st0
+        key = repr(fast)
+        if key not in self._st_fast:              # the same for every slow candidate of the round
+            self._st_fast[key] = self.state(st.theta, fast) if fast else st0
+        st_fast = self._st_fast[key]
         vs = [f.variant for f, _ in slow] + [var]
         vals = [v for f, _ in slow for v in f.values] + list(v0)
         return self._as_candidate(self.fit_variant(st_fast, _joint(vs), vals), var)
@@ -1314,6 +1396,37 @@ def _joint(variants) -> "Variant":
 
     return Variant("+".join(v.effect for v in variants), params, build, None, fixed={"_parts": list(variants)},
                    slow=any(v.slow for v in variants))
+
+
+def _merge_findings(findings: list, steady: bool) -> list:
+    """The findings as reported, in the order accepted.
+
+    - Under an input whose mean never changes, creep and drift cannot be told apart (``_steady_mean``):
+      when both were accepted (in different rounds), the later one is not a finding of its own but part of
+      the earlier one's (``also``: the model keeps both blocks; the earlier finding is ambiguous with it).
+    - An ambiguity with an effect of another family (slow: creep, drift, gain drift; lag: delay, filters,
+      rate-dependent hysteresis) that was itself accepted later is not an alternative any more but an
+      addition: it is dropped from ``ambiguous_with`` (an ambiguity within a family stays)."""
+    out = []
+    for f in findings:
+        host = next((g for g in out if steady and {f["effect"], g["effect"]} == set(CREEP_OR_DRIFT)), None)
+        if host is not None:
+            host.setdefault("also", []).append(
+                {k: f[k] for k in ("effect", "summary", "parameters", "variant", "round", "heldout_rmse_before",
+                                   "heldout_rmse_after", "evidence", "block") if k in f})
+            if f["effect"] not in host["ambiguous_with"]:
+                host["ambiguous_with"] = host["ambiguous_with"] + [f["effect"]]
+            continue
+        out.append(f)
+    names = {f["effect"] for f in out}
+
+    def family(e):
+        return "slow" if e in SLOW_EFFECTS else ("lag" if e in LAG_FAMILY else e)
+
+    for f in out:
+        f["ambiguous_with"] = [a for a in f["ambiguous_with"]
+                               if not (a in names and family(a) != family(f["effect"]))]
+    return out
 
 
 def _public(x: dict) -> dict:

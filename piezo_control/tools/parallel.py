@@ -1,0 +1,64 @@
+"""Work split over forked processes, for the tools' independent fits (no rclpy here).
+
+``fork_map(fn, n, jobs)`` returns ``[fn(0), ..., fn(n - 1)]`` in that order, computed in up to ``jobs``
+processes forked from this one.  The children inherit everything ``fn`` needs (closures, models, arrays)
+by the fork, so ``fn`` itself is never pickled; only its results come back (they must pickle).  The
+results are the same as the sequential ones: each item runs the same code on the same inherited data.
+
+It runs sequentially when ``jobs <= 1``, when there is a single item, where ``fork`` is not available,
+and inside a daemonic process (a worker of another pool: its children would not be allowed).
+
+Each child runs its BLAS with one thread (``threadpoolctl``, when installed): the parent's BLAS
+would otherwise start one thread per core in every child, and ``jobs`` children on as many cores
+then run slower than one process (measured: a diagnosis 11.6 s of selection alone, 17.5 s with two
+children whose BLAS kept its two threads).
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+
+_TASK = None
+
+
+def _run(i):
+    return _TASK(i)
+
+
+def _one_blas_thread():
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:                # optional: without it the children keep the BLAS default
+        return
+    threadpool_limits(limits=1)
+
+
+def usable_cores() -> int:
+    """The number of cores this process may run on (its affinity mask), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def can_fork() -> bool:
+    return "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
+
+
+def fork_map(fn, n: int, jobs: int) -> list:
+    """``[fn(i) for i in range(n)]`` over ``jobs`` forked processes (see the module's note)."""
+    global _TASK
+    jobs = min(int(jobs), n)
+    if jobs <= 1 or not can_fork():
+        return [fn(i) for i in range(n)]
+    if _TASK is not None:              # a fork_map inside a task of another (in this process): sequential
+        return [fn(i) for i in range(n)]
+    _TASK = fn
+    try:
+        with mp.get_context("fork").Pool(jobs, initializer=_one_blas_thread) as pool:
+            return pool.map(_run, range(n), chunksize=1)
+    finally:
+        _TASK = None
+
+
+__all__ = ["can_fork", "fork_map", "usable_cores"]
