@@ -316,3 +316,54 @@ def test_real_files_disagree_and_no_losing_effect_is_reported(yan9a, yan9a_files
         assert rep["joint_test"]["accepted"]
     assert not u["augmented_worse_than_nominal_on_heldout"]
     assert u["heldout_rmse_um"] <= u["heldout_rmse_nominal_um"]
+
+
+def _f(effect, amb=(), rnd=1):
+    return {"effect": effect, "ambiguous_with": list(amb), "round": rnd, "summary": effect, "parameters": {},
+            "variant": "", "heldout_rmse_before": 2.0, "heldout_rmse_after": 1.0, "evidence": {"decision": "accepted"}}
+
+
+def test_merge_findings_creep_and_drift_under_a_steady_mean():
+    from piezo_control.tools.diagnose.engine import _merge_findings
+    fs = [_f("creep", ["thermal_drift"]), _f("sensor_lowpass", rnd=2), _f("thermal_drift", ["sensor_lowpass", "time_delay"], 3)]
+    out = _merge_findings([dict(f) for f in fs], steady=True)
+    # the drift is part of the creep finding (the record cannot separate them), not a finding of its own
+    assert [f["effect"] for f in out] == ["creep", "sensor_lowpass"]
+    assert out[0]["ambiguous_with"] == ["thermal_drift"] and [g["effect"] for g in out[0]["also"]] == ["thermal_drift"]
+    # with a change of the input's mean the two are separable: both stay findings; the drift's ambiguity with the
+    # lag family goes where a lag was itself accepted (an addition, not an alternative), not within the family
+    out = _merge_findings([dict(f) for f in fs], steady=False)
+    assert [f["effect"] for f in out] == ["creep", "sensor_lowpass", "thermal_drift"]
+    assert out[2]["ambiguous_with"] == ["time_delay"] and "also" not in out[0]
+    lag = _merge_findings([_f("time_delay", ["sensor_lowpass"]), _f("sensor_lowpass", rnd=2)], steady=False)
+    assert lag[0]["ambiguous_with"] == ["sensor_lowpass"]
+
+
+def test_describe_linear_drift_has_no_warm_up():
+    from piezo_control.tools.diagnose.describe import describe
+    s = describe("thermal_drift", {"type": "thermal_drift", "slope_um_per_s": 0.00105, "warmup_um": 0.0,
+                                   "warmup_time_constant_s": 600.0}, None)
+    assert "1.05 nm/s" in s and "warm-up" not in s
+    s = describe("thermal_drift", {"type": "thermal_drift", "slope_um_per_s": 0.0, "warmup_um": 0.04,
+                                   "warmup_time_constant_s": 2.0}, None)
+    assert "warm-up of 40 nm with a 2 s time constant" in s and "nm/s" not in s
+
+
+@pytest.mark.parametrize("effects", [[], [{"type": "creep", "gains": [0.003], "time_constants_s": [0.1]},
+                                          {"type": "sensor_lowpass", "cutoff_hz": 3000.0, "order": 1}]])
+def test_shape_jacobian_against_central_differences(nominal, u, effects):
+    """J's weight and polynomial columns (exact with nothing after the mpi, forward differences otherwise)
+    against central differences of the whole simulation, on a record with a held-out file (junction rows)."""
+    from piezo_control.tools.diagnose.engine import Diagnosis
+    rec = record(nominal, [], u, FS, 0.004, seed=3)
+    half = record(nominal, [], u[: len(u) // 2], FS, 0.004, seed=5)
+    dg = Diagnosis(rec, nominal, Options(), heldout=half)
+    th = dg.theta0
+    st = dg.state(th, effects)
+    nw = len(th.weights)
+    for i in (0, nw // 2, nw - 1):
+        h = 1e-4 * max(abs(th.weights[i]), 1e-3)
+        dw = np.zeros(nw)
+        dw[i] = h
+        col = (dg._sim(th.moved(dw, {}), effects) - dg._sim(th.moved(-dw, {}), effects)) / (2 * h)
+        np.testing.assert_allclose(st.J[:, 1 + i], col, rtol=0, atol=1e-5 * np.max(np.abs(col)))

@@ -40,9 +40,12 @@ def describe(effect: str, spec: dict, dg=None) -> str:
                     f"a second-order low-pass at {s['natural_freq_hz']:.4g} Hz (damping {s['damping']:.2f}), "
                     "i.e. the amplifier's bandwidth into the stack capacitance.")
         if effect == "thermal_drift":
-            return (f"The simulation leaves out thermal drift: the reading drifts by {s['slope_um_per_s'] * 1e3:.3g} nm/s"
-                    f" plus a warm-up of {s['warmup_um'] * 1e3:.3g} nm with a {s['warmup_time_constant_s']:.3g} s time constant, "
-                    "whatever the input does.")
+            a, b = float(s.get("slope_um_per_s", 0.0)), float(s.get("warmup_um", 0.0))
+            parts = [f"by {a * 1e3:.3g} nm/s"] if a or not b else []
+            if b:          # the linear variant has no warm-up: it is not printed as one of 0 nm
+                parts.append(f"a warm-up of {b * 1e3:.3g} nm with a {float(s.get('warmup_time_constant_s', 0.0)):.3g} s "
+                             "time constant")
+            return f"The simulation leaves out thermal drift: the reading drifts {' plus '.join(parts)}, whatever the input does."
         if effect == "rate_dependent_hysteresis":
             return (f"The simulation leaves out rate-dependent hysteresis: the loop widens with speed, by "
                     f"{s['weight'] * s['rate_coeff_s'] * 1e3:.3g} µm per mm/s of motion (weight {s['weight']:.2f}, "

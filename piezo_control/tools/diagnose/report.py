@@ -59,6 +59,11 @@ def markdown(rep: dict, source: str, model: str) -> str:
                      f"{_nm(f['heldout_rmse_before'])} → {_nm(f['heldout_rmse_after'])} ({red:.0f} % lower).")
             L.append(f"   On the fitted part: ΔBIC = {ev['delta_bic']:.4g}, ΔAIC = {ev['delta_aic']:.4g} (N_eff = {ev['n_eff']:.4g}, "
                      f"{ev['k']} parameter(s); F = {ev['f_statistic']:.4g}, p = {ev['fit_p_value']:.3g}).")
+            for g in f.get("also", []):
+                L.append(f"   **With {g['effect']} in the same model:** {g['summary']} It was accepted after "
+                         f"{f['effect']} (held-out RMSE {_nm(g['heldout_rmse_before'])} → {_nm(g['heldout_rmse_after'])}; "
+                         f"{g['evidence']['decision']}), but under this input the two describe the same slow motion: "
+                         "it is reported as part of this finding, not as a finding of its own.")
             if f.get("separating_excitation"):
                 L.append(f"   **Creep or drift:** {f['separating_excitation']}.")
             if f["ambiguous_with"]:
