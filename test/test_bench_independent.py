@@ -193,3 +193,33 @@ def test_bad_arguments_are_one_line(args, says, capsys, tmp_path):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("piezo-bench diagnose: error: ") and says in err[0]
     assert not (tmp_path / "o").exists()
+
+
+def test_interval_coverage_against_the_independent_truth():
+    fs = ind.FS_DEFAULT
+    tp = bi.true_parameters("time_delay", 6.0, fs)
+    assert tp == {"delay_s": pytest.approx(10 ** (6 / 20) / fs)}
+    assert bi.true_parameters("thermal_drift", 0.0, fs) == {"slope_um_per_s": 0.01, "warmup_time_constant_s": 1.0}
+    assert bi.true_parameters("gain_drift", 0.0, fs) == {"rate_per_s": pytest.approx(0.01 / 3.5)}
+    assert bi.true_parameters("creep", 0.0, fs) == {}          # no catalog parameter of the same meaning
+    d = tp["delay_s"]
+
+    def case(lo, hi, effect="time_delay", found="time_delay"):
+        r = _case("test", effect, 6.0, [found], offset=6.0)
+        r["findings"] = [{"effect": found, "parameters": {"delay_s": {"value": (lo + hi) / 2, "ci95": [lo, hi]}}}]
+        r["coverage"] = bi.coverage_checks(r, fs)
+        return r
+
+    hit, miss = case(0.9 * d, 1.1 * d), case(1.2 * d, 1.4 * d)
+    assert [c["covered"] for c in hit["coverage"]] == [True] and [c["covered"] for c in miss["coverage"]] == [False]
+    # a finding of another effect is not scored against this truth
+    assert case(0.9 * d, 1.1 * d, found="sensor_lowpass")["coverage"] == []
+    cov = bi.coverage_summary([hit, miss, hit])
+    assert cov["intervals"] == 3 and cov["coverage"] == pytest.approx(2 / 3) and cov["findings"] == 3
+    out = {"false_positives": {"null": {"runs": 60}, "perturbed_null": {"runs": 10}}, "null_false_positive_rate": 0.0,
+           "perturbed_false_positive_rate": 0.0, "attribution_by_offset": {"+6": {"attribution": 1.0, "detected": 1, "runs": 1}},
+           "identification": {"nulls": {"virgin": {"max_pct": 0.5, "median_pct": 0.5},
+                                        "mid_history": {"max_pct": 0.5, "median_pct": 0.5}}},
+           "interval_coverage": cov}
+    b = bi.bars(out)["accepted intervals hold the truth in >= 90 % of true findings"]
+    assert not b["met"] and b["measured"].startswith("66.7 % of 3 intervals")

@@ -204,6 +204,7 @@ def _run_case(case: dict, times: dict) -> dict:
          "ident_fit_rmse_um": {k: v.get("rmse_um") for k, v in (irep.get("model_fit") or {}).items()},
          "start": "mid_history" if case["stage"] in MID_HISTORY else "virgin", **times}
     r.update(score_case(r))
+    r["coverage"] = coverage_checks(r, fs)
     return r
 
 
@@ -309,6 +310,56 @@ def _pct_change(after, before):
     return 100.0 * (after / before - 1.0) if before and before > 0 else float("nan")
 
 
+def true_parameters(effect: str, level_db: float, fs: float) -> dict:
+    """The catalog parameters whose meaning the independent implementation shares exactly, at its truth
+    (``independent.effect_spec``): the delay; the drift's slope and warm-up time constant (its warm-up
+    amplitude depends on where the clock starts, which the diagnosis estimates); the gain drift's rate
+    (linear); the resonance's pole frequency and damping.  Creep (a logarithmic law against a bank of
+    lags), the sensor filter (zeta 0.8 against Butterworth), electrostriction (in V^2 against µm^2), the
+    soft limits and the asymmetric slew limit have no catalog parameter of the same meaning: not scored."""
+    sp = ind.effect_spec(effect, level_db)
+    if effect == "time_delay":
+        return {"delay_s": sp["delay_samples"] / fs}
+    if effect == "thermal_drift":
+        return {"slope_um_per_s": sp["slope_um_per_s"], "warmup_time_constant_s": sp["tau_s"]}
+    if effect == "gain_drift" and sp["mode"] == "linear":
+        return {"rate_per_s": sp["fraction"] / sp["time_s"]}
+    if effect == "resonance":
+        return {"freq_hz": sp["freq_hz"], "damping": sp["damping"]}
+    return {}
+
+
+def coverage_checks(r: dict, fs: float) -> list:
+    """Each scored parameter of the true effect's finding: its 95 % interval against the truth."""
+    e = r.get("effect_true")
+    if not e or r.get("level_db") is None:
+        return []
+    truth = true_parameters(r["effect_independent"] if r.get("effect_independent") else e, r["level_db"], fs)
+    out = []
+    for f in r.get("findings") or []:
+        if f["effect"] != e:
+            continue
+        for name, tv in truth.items():
+            p = (f.get("parameters") or {}).get(name)
+            if not p or "ci95" not in p:
+                continue
+            lo, hi = p["ci95"]
+            out.append({"effect": e, "parameter": name, "truth": float(tv), "value": float(p["value"]),
+                        "ci95": [float(lo), float(hi)], "covered": bool(lo <= tv <= hi)})
+    return out
+
+
+def coverage_summary(rr) -> dict:
+    """The share of scored intervals that hold the truth, over true findings (tests and sweep)."""
+    checks = [c for r in rr for c in r.get("coverage") or []]
+    by = {}
+    for c in checks:
+        by.setdefault(f"{c['effect']}.{c['parameter']}", []).append(c["covered"])
+    return {"intervals": len(checks), "coverage": _mean([c["covered"] for c in checks]),
+            "findings": sum(1 for r in rr if r.get("coverage")),
+            "by_parameter": {k: {"coverage": _mean(v), "intervals": len(v)} for k, v in sorted(by.items())}}
+
+
 def summarise(res, l50, effects, sweep=()) -> dict:
     """Every figure of the run from its case dicts (no simulation: testable on synthetic cases).
 
@@ -392,6 +443,7 @@ def summarise(res, l50, effects, sweep=()) -> dict:
             "median_model_error_reduction_true_findings_plus6_pct": _median(red_me6),
             "median_model_error_reduction_any_finding_pct": _median(red_any),
             "identification": identification, "case_time": times, "cases_run": len(res),
+            "interval_coverage": coverage_summary(every),
             "sweep_cases_run": len(sweep),
             "errors": [{"kind": r["kind"], "stage": r["stage"], "effect": r["effect"], "seed": r["seed"], "error": r["error"]}
                        for r in list(res) + list(sweep) if "error" in r]}
@@ -403,6 +455,7 @@ def bars(out) -> dict:
     n_null = fp["null"]["runs"]
     a6 = out["attribution_by_offset"]["+6"]
     idv, idm = out["identification"]["nulls"]["virgin"], out["identification"]["nulls"]["mid_history"]
+    cov = out.get("interval_coverage") or {"intervals": 0, "coverage": float("nan"), "findings": 0}
     b = {
         "null false positives <= 5 % (>= 60 nulls)": (out["null_false_positive_rate"] <= 0.05 and n_null >= 60,
                                                       f"{100 * out['null_false_positive_rate']:.1f} % of {n_null}"),
@@ -411,6 +464,11 @@ def bars(out) -> dict:
                                                    f"{fp['perturbed_null']['runs']}"),
         "attribution >= 80 % at L50 + 6 dB": (a6["attribution"] >= 0.8,
                                               f"{100 * a6['attribution']:.1f} % of {a6['detected']} detected ({a6['runs']} runs)"),
+        "accepted intervals hold the truth in >= 90 % of true findings": (
+            cov["intervals"] > 0 and cov["coverage"] >= 0.9,
+            f"{100 * cov['coverage']:.1f} % of {cov['intervals']} intervals ({cov['findings']} findings; delay, drift slope "
+            "and time constant, gain-drift rate, resonance frequency and damping)" if cov["intervals"] else
+            "no scored interval"),
         "identification <= 1 % of the span, virgin (max over nulls)": (idv["max_pct"] <= IDENT_BAR_PCT,
                                                                        f"median {idv['median_pct']:.2f} %, max {idv['max_pct']:.2f} %"),
         "identification <= 1 % of the span, mid-history (max over nulls)": (idm["max_pct"] <= IDENT_BAR_PCT,
@@ -455,6 +513,11 @@ def format_summary(out) -> str:
              f"{out['median_model_error_reduction_true_findings_plus6_pct']:.1f} %; any finding "
              f"{out['median_model_error_reduction_any_finding_pct']:.1f} %; held-out RMSE "
              f"{out['median_heldout_reduction_true_findings_pct']:.1f} %)")
+    cov = out.get("interval_coverage")
+    if cov:
+        L.append(f"interval coverage (95 % intervals holding the truth, true findings of tests and sweep): "
+                 + (f"{100 * cov['coverage']:.1f} % of {cov['intervals']}" if cov["intervals"] else "none scored")
+                 + "".join(f"; {k} {100 * v['coverage']:.0f} % of {v['intervals']}" for k, v in cov["by_parameter"].items()))
     idn = out["identification"]
     L.append(f"\nIdentification (piezo-identify --structure {STRUCTURE} on calibration(), predicting the '{DIAGNOSIS_KIND}' "
              f"excitation; RMSE as % of the span, bar {idn['bar_pct']:g} %):")
