@@ -223,3 +223,13 @@ def test_interval_coverage_against_the_independent_truth():
            "interval_coverage": cov}
     b = bi.bars(out)["accepted intervals hold the truth in >= 90 % of true findings"]
     assert not b["met"] and b["measured"].startswith("66.7 % of 3 intervals")
+
+
+def test_an_unseparable_lag_group_scores_as_right():
+    from piezo_control.tools.diagnose.bench_common import attribution_score
+    r = _case("test", "time_delay", 6.0, ["sensor_lowpass"], ["time_delay"], offset=6.0)
+    assert r["score"] == 0.5
+    assert attribution_score({**r, "lag_unseparable": True}) == 1.0
+    # a group without the truth stays wrong, whatever the record could separate
+    r2 = _case("test", "time_delay", 6.0, ["sensor_lowpass"], ["amplifier_dynamics"], offset=6.0)
+    assert attribution_score({**r2, "lag_unseparable": True}) == 0.0

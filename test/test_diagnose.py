@@ -367,3 +367,20 @@ def test_shape_jacobian_against_central_differences(nominal, u, effects):
         dw[i] = h
         col = (dg._sim(th.moved(dw, {}), effects) - dg._sim(th.moved(-dw, {}), effects)) / (2 * h)
         np.testing.assert_allclose(st.J[:, 1 + i], col, rtol=0, atol=1e-5 * np.max(np.abs(col)))
+
+
+def test_lag_member_difference_is_the_second_order_term(nominal, u):
+    """A delay against a first-order filter of the same lag, on a sine: A/sqrt(2) |e^(-iwt) - 1/(1+iwt)|."""
+    from piezo_control.tools.diagnose.engine import Diagnosis
+    rec = record(nominal, [], u, FS, 0.004, seed=3)
+    dg = Diagnosis(rec, nominal, Options())
+    n = dg.n
+    f0 = 50 * FS / n                                   # a whole number of periods: no leakage
+    d = 2.0 * np.sin(2 * np.pi * f0 * np.arange(n) / FS)
+    for tau in (2e-5, 2e-4):
+        w = 2 * np.pi * f0
+        want = 2.0 / np.sqrt(2) * abs(np.exp(-1j * w * tau) - 1 / (1 + 1j * w * tau))
+        assert dg.lag_member_difference(d, tau) == pytest.approx(want, rel=1e-6)
+    # small omega tau: the difference is the second-order term (w tau)^2 / 2 of the amplitude
+    tau = 2e-5
+    assert dg.lag_member_difference(d, tau) == pytest.approx(2.0 / np.sqrt(2) * (w * tau) ** 2 / 2, rel=1e-3)

@@ -111,6 +111,7 @@ def run_case(case: dict) -> dict:
     ho_nom = rep["mismatch"]["nominal_rmse_heldout_um"]
     ho_after = rep.get("final", {}).get("heldout_rmse_um", ho_nom)
     return {**case, "found": found, "top": top["effect"] if top else None, "ambiguous": amb,
+            "lag_unseparable": bool(top and top.get("lag_group") and not top["lag_group"]["separable"]),
             "ambiguous_all": rep["ambiguous"], "verdict": rep["verdict"],
             "parameter_error": bool(rep["parameter_error"].get("detected")), "time_s": dt,
             "heldout_nominal_um": ho_nom, "heldout_after_um": ho_after,

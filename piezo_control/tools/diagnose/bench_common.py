@@ -11,14 +11,20 @@ import numpy as np
 
 
 def attribution_score(r: dict) -> float | None:
-    """Among detections: 1 right, 0.5 an ambiguous group that holds the truth, 0 wrong; None if nothing found."""
+    """Among detections: 1 right, 0.5 an ambiguous group that holds the truth, 0 wrong; None if nothing found.
+
+    A lag-family group that holds the truth scores 1 when the report shows that the record cannot separate
+    its members (``lag_unseparable``: the frequency they would need is above what the record excites,
+    ``engine._lag_groups``) -- issue 11's rule."""
     truth = [n for n, _ in r["truth"]]
     if not r["found"]:
         return None
     if len(truth) == 1:
         t = truth[0]
         if r["ambiguous"]:
-            return 0.5 if t in r["ambiguous"] else 0.0
+            if t not in r["ambiguous"]:
+                return 0.0
+            return 1.0 if r.get("lag_unseparable") else 0.5
         return 1.0 if r["top"] == t else 0.0
     # several effects: share of the truth found, minus wrong extras (Jaccard)
     f = set(r["found"])

@@ -190,6 +190,8 @@ def _run_case(case: dict, times: dict) -> dict:
     pe = rep.get("parameter_error") or {}
     shape = rep.get("nominal_shape_error") or {}
     r = {**case, "found": found, "top": top["effect"] if top else None, "ambiguous": amb,
+         "lag_unseparable": bool(top and top.get("lag_group") and not top["lag_group"]["separable"]),
+         "lag_group": top.get("lag_group") if top else None,
          "ambiguous_all": [list(g) for g in rep.get("ambiguous") or []], "verdict": rep.get("verdict"),
          "parameter_error": bool(pe.get("detected")), "nominal_shape_error": bool(shape.get("detected")),
          "findings": [{"effect": f["effect"], "ambiguous_with": list(f.get("ambiguous_with") or []),

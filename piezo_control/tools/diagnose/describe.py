@@ -86,3 +86,26 @@ def describe(effect: str, spec: dict, dg=None) -> str:
     except (KeyError, TypeError, ValueError, ZeroDivisionError):
         pass
     return f"The simulation leaves out {effect.replace('_', ' ')}."
+
+
+#: effects that are, at the frequencies most records excite, one lag (-tau dd/dt to first order)
+LAG_FAMILY = frozenset({"time_delay", "sensor_lowpass", "amplifier_dynamics", "rate_dependent_hysteresis"})
+
+
+def lag_of(f: dict):
+    """The first-order lag [s] of a lag-type finding (delay; 1/(2π fc) per order-1 section; 2ζ/ωn; w β)."""
+    p = {k: v["value"] for k, v in f["parameters"].items()}
+    e = f["effect"]
+    try:
+        if e == "time_delay":
+            return float(p["delay_s"])
+        if e == "sensor_lowpass":
+            n = int(p.get("order", 1))
+            # Butterworth of order n: the low-frequency lag (group delay at DC) is 1/(wc sin(pi/2n))
+            return 1.0 / (2 * math.pi * float(p["cutoff_hz"]) * math.sin(math.pi / (2 * n)))
+        if e == "amplifier_dynamics":
+            return 2 * float(p["damping"]) / (2 * math.pi * float(p["natural_freq_hz"]))
+        if e == "rate_dependent_hysteresis":
+            return float(p["weight"]) * float(p["rate_coeff_s"])
+    except (KeyError, ValueError, ZeroDivisionError):
+        return None

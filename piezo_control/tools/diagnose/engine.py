@@ -42,7 +42,7 @@ from piezo_control.tools.diagnose import stats as S
 from piezo_control.core.models.prandtl_ishlinskii import polynomial
 from piezo_control.core.prehistory import estimate as estimate_prehistory
 from piezo_control.tools.diagnose.chain import Chain, Shape
-from piezo_control.tools.diagnose.describe import describe
+from piezo_control.tools.diagnose.describe import LAG_FAMILY, describe, lag_of
 from piezo_control.tools.diagnose.shape import refit_dynamics
 from piezo_control.tools.parallel import fork_map
 
@@ -158,9 +158,6 @@ LOSS = "absolute"
 #: with the accepted ones free again, on the whole fitted span; the others are fitted on the first
 #: ``Options.slow_fit_samples`` fitted rows
 SLOW_EFFECTS = frozenset({"creep", "thermal_drift", "gain_drift"})
-#: effects that are, at the frequencies most records excite, one lag (report.md names the frequency that
-#: would separate them)
-LAG_FAMILY = frozenset({"time_delay", "sensor_lowpass", "amplifier_dynamics", "rate_dependent_hysteresis"})
 #: the pair a record whose input mean never changes cannot separate
 CREEP_OR_DRIFT = frozenset({"creep", "thermal_drift"})
 #: the three factors' bounds, when they (not the whole shape) are the nominal's free parameters
@@ -1023,6 +1020,7 @@ class Diagnosis:
         for fit, x in accepted:
             findings.append(self._finding(fit, x, final))
         findings = _merge_findings(findings, steady)
+        self._lag_groups(findings, nominal, sigma)
         # evidence ranking: by the likelihood-ratio evidence (delta BIC, most negative first)
         findings.sort(key=lambda f: f["evidence"]["delta_bic"])
         report["findings"] = findings
@@ -1305,6 +1303,36 @@ class Diagnosis:
                **{k: v for k, v in summ.items() if k != "equivalent_factors"},
                "_fixed_fit": fixed if accepted else None}
         return out
+
+    def lag_member_difference(self, d_sim, tau: float) -> float:
+        """RMS [µm] over the compared rows of the difference between two members of the lag family with the
+        same first-order lag tau acting on the model's motion: a delay tau against a first-order filter of
+        time constant tau (e^(-i w tau) - 1 / (1 + i w tau) = (w tau)^2 / 2 + O((w tau)^3): the part no
+        refit of the lag can take up), computed in the frequency domain."""
+        d = np.asarray(d_sim, dtype=float)[self.k0:self.n]
+        if d.size < 4:
+            return 0.0
+        D = np.fft.rfft(d - d.mean())
+        w = 2 * math.pi * np.fft.rfftfreq(d.size, 1.0 / self.fs)
+        return rms(np.fft.irfft(D * (np.exp(-1j * w * tau) - 1.0 / (1.0 + 1j * w * tau)), n=d.size))
+
+    def _lag_groups(self, findings, nominal: Fit, sigma) -> None:
+        """A finding ambiguous only with lag-family members gets ``lag_group``: its lag tau, the frequency
+        1/(2 pi tau) near which the members differ, and whether this record could separate them: the
+        members agree to first order in omega tau (-tau dd/dt); their difference on this record's motion
+        (``lag_member_difference``) must reach half the noise floor, the rule by which two predictions
+        count as the same (``evidence.MIN_NOISE_RATIO``)."""
+        for f in findings:
+            grp = {f["effect"], *f["ambiguous_with"]}
+            if len(grp) < 2 or not grp <= LAG_FAMILY:
+                continue
+            tau = lag_of(f)
+            if not tau or not math.isfinite(tau) or tau <= 0:
+                continue
+            diff = self.lag_member_difference(nominal.d_sim, tau)
+            f["lag_group"] = {"lag_s": tau, "separating_frequency_hz": 1.0 / (2 * math.pi * tau),
+                              "member_difference_um": diff, "noise_floor_um": sigma,
+                              "separable": bool(diff >= E.MIN_NOISE_RATIO * sigma)}
 
     def _finding(self, fit: Fit, x: dict, final: Fit) -> dict:
         f = {"effect": x["effect"], "parameters": x["parameters"],

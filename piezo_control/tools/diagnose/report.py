@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from piezo_control.tools.diagnose.describe import LAG_FAMILY, lag_of
+
 
 def _clean(x):
     if isinstance(x, dict):
@@ -71,11 +73,14 @@ def markdown(rep: dict, source: str, model: str) -> str:
                          "(held-out errors not significantly different, or held-out predictions within half the noise "
                          "floor of each other, or the fitted and the held-out data prefer different ones); the model "
                          "file keeps the best one.")
-                tau = lag_of(f)
-                if tau is not None and set([f["effect"], *f["ambiguous_with"]]) <= LAG_FAMILY:
-                    L.append(f"   All of these are a lag of about {tau * 1e3:.3g} ms at the frequencies this record "
-                             "excites; to first order in the lag they change the output alike (−τ·dd/dt), so only a "
-                             f"record with content near 1/(2πτ) ≈ {1 / (2 * math.pi * tau):.3g} Hz can tell them apart.")
+                lg = f.get("lag_group")
+                if lg:
+                    L.append(f"   All of these are a lag of about {lg['lag_s'] * 1e3:.3g} ms at the frequencies this record "
+                             "excites; to first order in the lag they change the output alike (−τ·dd/dt). On this "
+                             f"record's motion a delay and a first-order filter of that lag differ by "
+                             f"{_nm(lg['member_difference_um'])} rms against a noise floor of {_nm(lg['noise_floor_um'])}: "
+                             + ("it cannot tell them apart" if not lg["separable"] else "it could tell them apart, and did not")
+                             + f"; a record with content near 1/(2πτ) ≈ {lg['separating_frequency_hz']:.3g} Hz would.")
             ps = ", ".join(_param_text(k, v) for k, v in f["parameters"].items()
                            if not isinstance(v["value"], (list, tuple)))
             L.append(f"   Parameters: {ps}.\n")
@@ -168,26 +173,6 @@ def _param_text(k, v) -> str:
     return t
 
 
-LAG_FAMILY = {"time_delay", "sensor_lowpass", "amplifier_dynamics", "rate_dependent_hysteresis"}
-
-
-def lag_of(f: dict):
-    """The first-order lag [s] of a lag-type finding (delay; 1/(2π fc) per order-1 section; 2ζ/ωn; w β)."""
-    p = {k: v["value"] for k, v in f["parameters"].items()}
-    e = f["effect"]
-    try:
-        if e == "time_delay":
-            return float(p["delay_s"])
-        if e == "sensor_lowpass":
-            n = int(p.get("order", 1))
-            # Butterworth of order n: the low-frequency lag (group delay at DC) is 1/(wc sin(pi/2n))
-            return 1.0 / (2 * math.pi * float(p["cutoff_hz"]) * math.sin(math.pi / (2 * n)))
-        if e == "amplifier_dynamics":
-            return 2 * float(p["damping"]) / (2 * math.pi * float(p["natural_freq_hz"]))
-        if e == "rate_dependent_hysteresis":
-            return float(p["weight"]) * float(p["rate_coeff_s"])
-    except (KeyError, ValueError, ZeroDivisionError):
-        return None
     return None
 
 
