@@ -193,3 +193,26 @@ def test_period_counter_quantiles_from_its_histogram(monkeypatch):
     assert s["missed"] == round(np.sum(dts[:-1][keep] / 0.001) - keep.sum())
     assert s["missed"] >= 2 * (dts[:-1][keep] >= 0.0025).sum()
     assert len(m.hist) == len(m.EDGES) < 20000      # fixed size, whatever the run's length
+
+
+def test_a_newcomers_announced_writers_do_not_count_as_second_writers():
+    """A running graph sees a second /piezo/u writer: a newcomer that has not started (waiting, or refused
+    with an error) announced it, so it does not count; a writer nobody announced does, and so does one
+    announced by a node heard too long ago."""
+    two = View(pubs={"/piezo/u": [Endpoint("/feedback", True), Endpoint("/feedback", True)]})
+    now = 100.0
+
+    def peer(state, seen, writes=("/piezo/u", "/piezo/u_fb")):
+        return graph.Peer(nonce=f"n{state}{seen}", roles=("feedback",), node="/feedback", endpoints="/feedback",
+                          pid=1, state=state, seen_s=seen, writes=writes)
+
+    mine = peer("running", now)
+    for st in ("waiting", "ready", "error", "stopped"):
+        explained = graph.newcomer_writers([mine, peer(st, now - 5.0)], now)
+        assert explained == {"/piezo/u": 1, "/piezo/u_fb": 1}
+        assert graph.second_writers(["/piezo/u"], two, explained) == []
+    assert graph.newcomer_writers([mine, peer("done", now)], now) == {}
+    stale = graph.newcomer_writers([mine, peer("waiting", now - graph.NEWCOMER_MEMORY_S - 1)], now)
+    assert "2 writers" in graph.second_writers(["/piezo/u"], two, stale)[0]
+    three = View(pubs={"/piezo/u": [Endpoint("/feedback", True)] * 3})
+    assert "3 writers" in graph.second_writers(["/piezo/u"], three, graph.newcomer_writers([mine, peer("waiting", now)], now))[0]

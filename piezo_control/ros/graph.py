@@ -29,7 +29,10 @@ Two graphs on one domain: a second live node with a loop role is a conflict.  A 
 started stops with an error naming it (a newcomer refuses to join a running graph); a running node
 stops only when the other holder is running too (two loops that could feed each other).  A second
 writer on a loop topic that persists for SECOND_WRITER_CHECKS checks stops a running node (a foreign
-publisher; a refused newcomer's writers are gone by then).
+publisher), unless a node that has not started announced it (``newcomer_writers``: a newcomer publishes no
+sample before its own plant starts, which the conflict keeps it from; it refuses and its writers go, how
+long that takes on a loaded machine notwithstanding: with two suites and a benchmark on two cores the
+newcomer took longer than the three checks and stopped the running graph).
 """
 from __future__ import annotations
 
@@ -51,6 +54,7 @@ DISCOVERY_S = 2.0                  # the plant starts no earlier than this after
                                    # another graph already on the domain (whose nodes would make it refuse)
 CHECK_RUNNING_S = 2.0              # once running, how often a node looks for a second writer
 SECOND_WRITER_CHECKS = 3           # ... and how many checks in a row it must be there to count
+NEWCOMER_MEMORY_S = 60.0           # a node heard in a not-started state within this long explains a writer
 
 WRITER = {
     "/piezo/reference": "trajectory",
@@ -206,14 +210,32 @@ def endpoint_problems(my_nonce, my_pub_topics, my_sub_topics, peers: list[Peer],
     return problems
 
 
-def second_writers(my_sub_topics, view) -> list[str]:
-    """Loop topics this node reads that have more than one writer in the graph."""
+def newcomer_writers(peers, now_s: float) -> dict[str, int]:
+    """Per topic, how many nodes that have not started announce a writer on it: heard within
+    NEWCOMER_MEMORY_S in any state but running or done (waiting, ready, refused with an error, stopped).
+
+    ``peers``: every status heard (``PeerTable.by_nonce.values()``, the expired and failed ones too)."""
+    out: dict[str, int] = {}
+    for p in peers:
+        if p.state in RUNNING or now_s - p.seen_s > NEWCOMER_MEMORY_S:
+            continue
+        for t in p.writes:
+            out[t] = out.get(t, 0) + 1
+    return out
+
+
+def second_writers(my_sub_topics, view, explained=None) -> list[str]:
+    """Loop topics this node reads that have more than one writer in the graph.
+
+    ``explained``: per topic, writers accounted for by newcomers (``newcomer_writers``) that do not count."""
     out = []
+    explained = explained or {}
     for t in my_sub_topics:
-        if t not in LOOP_TOPICS or view.count_publishers(t) <= 1:    # the cheap count first
+        allowed = 1 + explained.get(t, 0)
+        if t not in LOOP_TOPICS or view.count_publishers(t) <= allowed:    # the cheap count first
             continue
         pubs = view.publishers(t)
-        if len(pubs) > 1:
+        if len(pubs) > allowed:
             out.append(f"{t} has {len(pubs)} writers ({', '.join(sorted(e.node for e in pubs))}): "
                        "a second graph or a foreign publisher shares ROS_DOMAIN_ID")
     return out

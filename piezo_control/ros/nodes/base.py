@@ -287,7 +287,10 @@ class GraphLink:
             self._last_check = now
             if self._conflict():
                 return
-            extra = self.graph.second_writers(list(self.subs), self.view)
+            # once running, writers that nodes which have not started announced are a newcomer's (it refuses
+            # itself and publishes nothing meanwhile): they do not stop this graph
+            explained = (self.graph.newcomer_writers(list(self.peers.by_nonce.values()), now) if self.bound else None)
+            extra = self.graph.second_writers(list(self.subs), self.view, explained)
             self._extra_writers = self._extra_writers + 1 if extra else 0
             if extra and (not self.bound or self._extra_writers >= self.graph.SECOND_WRITER_CHECKS):
                 self.fail(extra[0])
