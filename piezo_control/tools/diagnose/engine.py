@@ -1176,42 +1176,63 @@ class Diagnosis:
         the nominal would make any effect look good.  So the parametrisation that stays free in every model
         compared is the whole shape only if its M0 is not worse on the held-out rows than the three-factor
         M0 (gain, hysteresis width, cubic coefficient), else the three factors (``parametrisation``)."""
-        st = self.fit_m0()
-        m0 = st.base_fit()
-        param = "shape"
-        if isinstance(self.theta0, Shape):
-            self.theta0 = (1.0, 1.0, 1.0)
-            st_f = self.fit_m0()
-            m0_f = st_f.base_fit()
-            if m0_f.rmse_ho < m0.rmse_ho:
-                st, m0, param = st_f, m0_f, "factors"
-            else:
-                self.theta0 = self.shape0
-        dyn_out = {"adopted": False}
-        original = (self.model, self.chain, self._Hcache)
-        refit_ho = None
-        if self.chain.mpi is not None and self.heldout_rec is None:
+        # two independent branches (``_map``: in two processes when jobs > 1): the shape and the factors
+        # refitted with the dynamics as they are; and the dynamics refitted (``shape.refit_dynamics``) with the
+        # shape and the factors refitted on them.  Each returns parameters and fits (no state: a state is
+        # rebuilt here, from the same parameters, for the one kept)
+        has_shape = isinstance(self.theta0, Shape)
+        dyn_possible = self.chain.mpi is not None and self.heldout_rec is None
+
+        def m0s():
+            out = {"shape": self.fit_m0()}
+            if has_shape:
+                theta0 = self.theta0
+                self.theta0 = (1.0, 1.0, 1.0)
+                try:
+                    out["factors"] = self.fit_m0()
+                finally:
+                    self.theta0 = theta0
+            return {k: (st_.theta, st_.base_fit()) for k, st_ in out.items()}
+
+        def branch(i):
+            if i == 0:
+                return m0s()
             k = self._npre
             rd = refit_dynamics(self.model, self.fs, self._ext[0], np.concatenate([np.zeros(k), self.d]),
                                 slice(self.fit_idx.start + k, self.fit_idx.stop + k), window=min(20000, self.opts.slow_fit_samples))
-            if rd is not None:
-                model_d, dyn = rd
-                old = (self.chain, self._Hcache)
-                try:
-                    self.chain, self._Hcache = Chain(model_d, self.fs), {}
-                    st_d = self.fit_m0()
-                except (ValueError, KeyError):
-                    st_d = None
-                m0_d = st_d.base_fit() if st_d is not None else None
-                dd = E.decide(m0.e_ho, m0_d.e_ho, sigma, self.opts.alpha, **TEST) if m0_d is not None else None
-                if dd is not None and dd.accepted and m0_d.rss_fit < m0.rss_fit:
-                    self.model = model_d
-                    st, m0 = st_d, m0_d
-                    dyn_out = {"adopted": True, "decision": dd.text(), "blocks": dyn}
-                else:
-                    self.chain, self._Hcache = old
-                    dyn_out = {"adopted": False, "blocks": dyn,
-                               "decision": dd.text() if dd is not None else "refused: the refitted dynamics do not run"}
+            if rd is None:
+                return None
+            old = (self.chain, self._Hcache)
+            try:
+                self.chain, self._Hcache = Chain(rd[0], self.fs), {}
+                return rd, m0s()
+            except (ValueError, KeyError):
+                return rd, None
+            finally:
+                self.chain, self._Hcache = old
+
+        base, dyn_res = self._map(branch, 2 if dyn_possible else 1) + ([None] if not dyn_possible else [])
+        param = "shape"
+        if "factors" in base and base["factors"][1].rmse_ho < base["shape"][1].rmse_ho:
+            param = "factors"
+            self.theta0 = (1.0, 1.0, 1.0)
+        theta_m0, m0 = base[param]
+        dyn_out = {"adopted": False}
+        original = (self.model, self.chain, self._Hcache)
+        refit_ho = None
+        if dyn_res is not None:
+            (model_d, dyn), fits_d = dyn_res
+            m0_d = fits_d[param][1] if fits_d is not None else None
+            dd = E.decide(m0.e_ho, m0_d.e_ho, sigma, self.opts.alpha, **TEST) if m0_d is not None else None
+            if dd is not None and dd.accepted and m0_d.rss_fit < m0.rss_fit:
+                self.model, self.chain, self._Hcache = model_d, Chain(model_d, self.fs), {}
+                theta_m0, m0 = fits_d[param]
+                dyn_out = {"adopted": True, "decision": dd.text(), "blocks": dyn}
+            else:
+                dyn_out = {"adopted": False, "blocks": dyn,
+                           "decision": dd.text() if dd is not None else "refused: the refitted dynamics do not run"}
+        st = self.state(theta_m0, [])
+        m0 = st.base_fit()
         if m0.rmse_ho > nominal.rmse_ho:
             # nothing refitted carries over to the held-out rows: the nominal's parameters (and dynamics) stay
             # as they are in every model compared
