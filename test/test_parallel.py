@@ -2,6 +2,7 @@
 piezo-diagnose's candidates fitted in two processes give the same diagnosis as in one."""
 import multiprocessing as mp
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -71,3 +72,51 @@ def test_diagnosis_in_two_processes_equals_one():
         for k, v in f1["parameters"].items():
             assert v["value"] == pytest.approx(f2["parameters"][k]["value"], rel=1e-7, abs=1e-12)
     assert r1["final"]["heldout_rmse_um"] == pytest.approx(r2["final"]["heldout_rmse_um"], rel=1e-9)
+
+
+def test_ctrl_c_during_the_fits_stops_at_once_with_one_line(tmp_path):
+    """SIGINT while the candidates are fitted in two processes: exit 130 within seconds, one line on stderr,
+    no traceback (from the parent or a child), no DIR, no child left."""
+    import shutil
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    from piezo_control.core.modelfile import dump_model
+
+    fs = 10000.0
+    m = load_model("model_seed000_nominal.yaml")
+    m["sample_rate_hz"] = fs
+    rec = record(m, [{"type": "creep", "gains": [0.01, 0.01], "time_constants_s": [0.02, 0.3]}], two_part(fs, 4.0, 0),
+                 fs, 0.004, seed=4)
+    np.savetxt(tmp_path / "rec.csv", np.column_stack([rec.t, rec.u, rec.d]), delimiter=",", header="t,u,d", comments="")
+    dump_model(m, tmp_path / "m.yaml")
+    exe = shutil.which("piezo-diagnose") or str(Path(sys.executable).parent / "piezo-diagnose")
+    out = tmp_path / "out"
+    p = subprocess.Popen([exe, str(tmp_path / "rec.csv"), "--model", str(tmp_path / "m.yaml"), "--out", str(out),
+                          "--jobs", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    try:
+        proc = psutil.Process(p.pid)
+        deadline = time.monotonic() + 120
+        kids = []
+        while time.monotonic() < deadline and p.poll() is None and not kids:
+            kids = proc.children()
+            time.sleep(0.05)
+        assert kids, "the candidates never ran in child processes"
+        t0 = time.monotonic()
+        os.killpg(p.pid, signal.SIGINT)          # Ctrl-C: the whole process group
+        _, err = p.communicate(timeout=30)
+        assert time.monotonic() - t0 < 10
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, err
+    assert err.strip().splitlines() == ["piezo-diagnose: interrupted: nothing written"], err
+    assert not out.exists()
+    time.sleep(0.5)
+    assert not [k for k in kids if k.is_running() and k.status() != psutil.STATUS_ZOMBIE]

@@ -17,12 +17,20 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
 
 _TASK = None
 
 
 def _run(i):
     return _TASK(i)
+
+
+def _child_init():
+    # Ctrl-C reaches the whole process group: the parent stops the pool (terminate), the children do not
+    # print a KeyboardInterrupt traceback each
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _one_blas_thread()
 
 
 def _one_blas_thread():
@@ -55,7 +63,7 @@ def fork_map(fn, n: int, jobs: int) -> list:
         return [fn(i) for i in range(n)]
     _TASK = fn
     try:
-        with mp.get_context("fork").Pool(jobs, initializer=_one_blas_thread) as pool:
+        with mp.get_context("fork").Pool(jobs, initializer=_child_init) as pool:
             return pool.map(_run, range(n), chunksize=1)
     finally:
         _TASK = None

@@ -157,7 +157,13 @@ def summary(rep: dict, out: Path) -> str:
 
 def main(argv=None) -> int:
     a = build_parser().parse_args(argv)
-    return run(a)
+    try:
+        return run(a)
+    except KeyboardInterrupt:
+        # the outputs are moved into DIR only at the very end (and a DIR made here is removed): nothing is
+        # half-written
+        print("piezo-diagnose: interrupted: nothing written", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
