@@ -120,3 +120,43 @@ def test_ctrl_c_during_the_fits_stops_at_once_with_one_line(tmp_path):
     assert not out.exists()
     time.sleep(0.5)
     assert not [k for k in kids if k.is_running() and k.status() != psutil.STATUS_ZOMBIE]
+
+
+def test_ctrl_c_stops_piezo_bench_and_its_case_processes(tmp_path):
+    """piezo-bench diagnose runs its cases over fork_map: Ctrl-C once they run gives exit 130, one line, no
+    traceback, no case process left, no output written."""
+    import shutil
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    exe = shutil.which("piezo-bench") or str(Path(sys.executable).parent / "piezo-bench")
+    out = tmp_path / "out"
+    p = subprocess.Popen([exe, "diagnose", "--truth", "independent", "--quick", "--effects", "creep,time_delay",
+                          "--stages", "bw_tustin", "--jobs", "2", "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        proc = psutil.Process(p.pid)
+        deadline = time.monotonic() + 120
+        kids = []
+        while time.monotonic() < deadline and p.poll() is None and len(kids) < 2:
+            kids = proc.children()
+            time.sleep(0.05)
+        assert len(kids) >= 2, "the cases never ran in child processes"
+        time.sleep(1.0)                           # inside the cases' work
+        t0 = time.monotonic()
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=30)
+        assert time.monotonic() - t0 < 10
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, err
+    assert err.strip().splitlines() == ["piezo-bench: interrupted"], err
+    assert not (out / "diagnose.json").exists()
+    time.sleep(0.5)
+    assert not [k for k in kids if k.is_running() and k.status() != psutil.STATUS_ZOMBIE]

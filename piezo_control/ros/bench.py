@@ -111,6 +111,14 @@ def _check_diagnose_args(ap, a):
 
 
 def main(argv=None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("piezo-bench: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv=None) -> int:
     ap = ArgumentParser(prog="piezo-bench", description="benchmarks")
     sub = ap.add_subparsers(dest="what", required=True)
     g = sub.add_parser("graph", help="lock-step graph throughput and per-node compute")

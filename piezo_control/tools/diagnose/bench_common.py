@@ -3,11 +3,12 @@ the independent stages): the attribution score, the 50 % point of a sweep, the p
 commit the figures ran at."""
 from __future__ import annotations
 
-import multiprocessing as mp
 import subprocess
 from pathlib import Path
 
 import numpy as np
+
+from piezo_control.tools.parallel import fork_map
 
 
 def attribution_score(r: dict) -> float | None:
@@ -36,12 +37,10 @@ def attribution_score(r: dict) -> float | None:
 
 def pool_map(cases, jobs, fn):
     """``fn`` over the cases, in ``jobs`` forked processes (forked after the engine's import, so that every
-    case runs the same code)."""
-    if jobs <= 1 or len(cases) <= 1:
-        return [fn(c) for c in cases]
-    ctx = mp.get_context("fork")
-    with ctx.Pool(min(jobs, len(cases))) as pool:
-        return pool.map(fn, cases, chunksize=1)
+    case runs the same code; ``tools.parallel.fork_map``: one BLAS thread per child, Ctrl-C stops the pool
+    from the parent)."""
+    cases = list(cases)
+    return fork_map(lambda i: fn(cases[i]), len(cases), jobs)
 
 
 def l50_from_sweep(levels, rates):
