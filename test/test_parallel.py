@@ -2,9 +2,15 @@
 piezo-diagnose's candidates fitted in two processes give the same diagnosis as in one."""
 import multiprocessing as mp
 import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 
 from piezo_control.core.modelfile import load_model
@@ -74,17 +80,41 @@ def test_diagnosis_in_two_processes_equals_one():
     assert r1["final"]["heldout_rmse_um"] == pytest.approx(r2["final"]["heldout_rmse_um"], rel=1e-9)
 
 
+def _ctrl_c_once_children_run(command, argv, n_children, settle_s=0.0):
+    """Start a console script in its own session, wait until it has ``n_children`` child processes (plus
+    ``settle_s``), send SIGINT to its whole process group (a terminal's Ctrl-C); within 10 s it must be
+    gone.  Returns (exit code, stderr, the children seen)."""
+    exe = shutil.which(command) or str(Path(sys.executable).parent / command)
+    p = subprocess.Popen([exe, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    try:
+        proc = psutil.Process(p.pid)
+        deadline = time.monotonic() + 120
+        kids = []
+        while time.monotonic() < deadline and p.poll() is None and len(kids) < n_children:
+            kids = proc.children()
+            time.sleep(0.05)
+        assert len(kids) >= n_children, f"{command}: the work never ran in child processes"
+        time.sleep(settle_s)
+        t0 = time.monotonic()
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=30)
+        assert time.monotonic() - t0 < 10
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    return p.returncode, err, kids
+
+
+def _none_left(kids):
+    time.sleep(0.5)
+    return not [k for k in kids if k.is_running() and k.status() != psutil.STATUS_ZOMBIE]
+
+
 def test_ctrl_c_during_the_fits_stops_at_once_with_one_line(tmp_path):
     """SIGINT while the candidates are fitted in two processes: exit 130 within seconds, one line on stderr,
     no traceback (from the parent or a child), no DIR, no child left."""
-    import shutil
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    import psutil
-
     from piezo_control.core.modelfile import dump_model
 
     fs = 10000.0
@@ -94,69 +124,23 @@ def test_ctrl_c_during_the_fits_stops_at_once_with_one_line(tmp_path):
                  fs, 0.004, seed=4)
     np.savetxt(tmp_path / "rec.csv", np.column_stack([rec.t, rec.u, rec.d]), delimiter=",", header="t,u,d", comments="")
     dump_model(m, tmp_path / "m.yaml")
-    exe = shutil.which("piezo-diagnose") or str(Path(sys.executable).parent / "piezo-diagnose")
     out = tmp_path / "out"
-    p = subprocess.Popen([exe, str(tmp_path / "rec.csv"), "--model", str(tmp_path / "m.yaml"), "--out", str(out),
-                          "--jobs", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True)
-    try:
-        proc = psutil.Process(p.pid)
-        deadline = time.monotonic() + 120
-        kids = []
-        while time.monotonic() < deadline and p.poll() is None and not kids:
-            kids = proc.children()
-            time.sleep(0.05)
-        assert kids, "the candidates never ran in child processes"
-        t0 = time.monotonic()
-        os.killpg(p.pid, signal.SIGINT)          # Ctrl-C: the whole process group
-        _, err = p.communicate(timeout=30)
-        assert time.monotonic() - t0 < 10
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
-    assert p.returncode == 130, err
+    rc, err, kids = _ctrl_c_once_children_run(
+        "piezo-diagnose", [str(tmp_path / "rec.csv"), "--model", str(tmp_path / "m.yaml"), "--out", str(out), "--jobs", "2"], 1)
+    assert rc == 130, err
     assert err.strip().splitlines() == ["piezo-diagnose: interrupted: nothing written"], err
     assert not out.exists()
-    time.sleep(0.5)
-    assert not [k for k in kids if k.is_running() and k.status() != psutil.STATUS_ZOMBIE]
+    assert _none_left(kids)
 
 
 def test_ctrl_c_stops_piezo_bench_and_its_case_processes(tmp_path):
     """piezo-bench diagnose runs its cases over fork_map: Ctrl-C once they run gives exit 130, one line, no
     traceback, no case process left, no output written."""
-    import shutil
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    import psutil
-
-    exe = shutil.which("piezo-bench") or str(Path(sys.executable).parent / "piezo-bench")
     out = tmp_path / "out"
-    p = subprocess.Popen([exe, "diagnose", "--truth", "independent", "--quick", "--effects", "creep,time_delay",
-                          "--stages", "bw_tustin", "--jobs", "2", "--out", str(out)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    try:
-        proc = psutil.Process(p.pid)
-        deadline = time.monotonic() + 120
-        kids = []
-        while time.monotonic() < deadline and p.poll() is None and len(kids) < 2:
-            kids = proc.children()
-            time.sleep(0.05)
-        assert len(kids) >= 2, "the cases never ran in child processes"
-        time.sleep(1.0)                           # inside the cases' work
-        t0 = time.monotonic()
-        os.killpg(p.pid, signal.SIGINT)
-        _, err = p.communicate(timeout=30)
-        assert time.monotonic() - t0 < 10
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
-    assert p.returncode == 130, err
+    rc, err, kids = _ctrl_c_once_children_run(
+        "piezo-bench", ["diagnose", "--truth", "independent", "--quick", "--effects", "creep,time_delay",
+                        "--stages", "bw_tustin", "--jobs", "2", "--out", str(out)], 2, settle_s=1.0)   # inside the cases
+    assert rc == 130, err
     assert err.strip().splitlines() == ["piezo-bench: interrupted"], err
     assert not (out / "diagnose.json").exists()
-    time.sleep(0.5)
-    assert not [k for k in kids if k.is_running() and k.status() != psutil.STATUS_ZOMBIE]
+    assert _none_left(kids)

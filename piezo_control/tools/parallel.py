@@ -19,6 +19,11 @@ import multiprocessing as mp
 import os
 import signal
 
+try:
+    from threadpoolctl import threadpool_limits
+except ImportError:                    # a ROS install without it: the children keep the BLAS default
+    threadpool_limits = None
+
 _TASK = None
 
 
@@ -34,11 +39,8 @@ def _child_init():
 
 
 def _one_blas_thread():
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:                # optional: without it the children keep the BLAS default
-        return
-    threadpool_limits(limits=1)
+    if threadpool_limits is not None:  # optional: without it the children keep the BLAS default
+        threadpool_limits(limits=1)
 
 
 def usable_cores() -> int:

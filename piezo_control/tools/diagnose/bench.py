@@ -32,7 +32,8 @@ from piezo_control.core.blocks.effects import EFFECT_NAMES
 from piezo_control.core.metrics import rmse
 from piezo_control.core.modelfile import load_model
 from piezo_control.tools.diagnose import bench_independent
-from piezo_control.tools.diagnose.bench_common import attribution_score, commit_hash, l50_from_sweep, pool_map
+from piezo_control.tools.diagnose.bench_common import (attribution_score, commit_hash, l50_from_sweep, lag_unseparable,
+                                                         pool_map)
 from piezo_control.tools.diagnose.chain import Chain
 # imported with this module, so before the worker pools fork: every record of a run uses the same code
 from piezo_control.tools.diagnose.engine import Options, diagnose
@@ -111,7 +112,7 @@ def run_case(case: dict) -> dict:
     ho_nom = rep["mismatch"]["nominal_rmse_heldout_um"]
     ho_after = rep.get("final", {}).get("heldout_rmse_um", ho_nom)
     return {**case, "found": found, "top": top["effect"] if top else None, "ambiguous": amb,
-            "lag_unseparable": bool(top and top.get("lag_group") and not top["lag_group"]["separable"]),
+            "lag_unseparable": lag_unseparable(top),
             "ambiguous_all": rep["ambiguous"], "verdict": rep["verdict"],
             "parameter_error": bool(rep["parameter_error"].get("detected")), "time_s": dt,
             "heldout_nominal_um": ho_nom, "heldout_after_um": ho_after,

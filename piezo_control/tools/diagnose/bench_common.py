@@ -15,8 +15,8 @@ def attribution_score(r: dict) -> float | None:
     """Among detections: 1 right, 0.5 an ambiguous group that holds the truth, 0 wrong; None if nothing found.
 
     A lag-family group that holds the truth scores 1 when the report shows that the record cannot separate
-    its members (``lag_unseparable``: the frequency they would need is above what the record excites,
-    ``engine._lag_groups``) -- issue 11's rule."""
+    its members (``lag_unseparable``: a delay and a first-order filter of the finding's lag differ on the
+    record's motion by less than half the noise floor, ``engine._lag_groups``) -- issue 11's rule."""
     truth = [n for n, _ in r["truth"]]
     if not r["found"]:
         return None
@@ -33,6 +33,11 @@ def attribution_score(r: dict) -> float | None:
         f |= set(g)
     tt = set(truth)
     return len(f & tt) / len(f | tt)
+
+
+def lag_unseparable(top: dict | None) -> bool:
+    """Does the top finding's report show that the record cannot separate its lag-family group?"""
+    return bool(top and top.get("lag_group") and not top["lag_group"]["separable"])
 
 
 def pool_map(cases, jobs, fn):

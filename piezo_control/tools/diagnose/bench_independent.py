@@ -51,7 +51,8 @@ import numpy as np
 from piezo_control.core.blocks.effects import EFFECT_NAMES
 from piezo_control.core.metrics import rmse
 from piezo_control.tools import independent as ind
-from piezo_control.tools.diagnose.bench_common import attribution_score, commit_hash, l50_from_sweep, pool_map
+from piezo_control.tools.diagnose.bench_common import (attribution_score, commit_hash, l50_from_sweep, lag_unseparable,
+                                                         pool_map)
 # imported with this module, so before the worker pools fork (bench_common.pool_map): every case runs the same code
 from piezo_control.tools.diagnose.engine import Options, diagnose
 from piezo_control.tools.diagnose.report import _clean
@@ -190,7 +191,7 @@ def _run_case(case: dict, times: dict) -> dict:
     pe = rep.get("parameter_error") or {}
     shape = rep.get("nominal_shape_error") or {}
     r = {**case, "found": found, "top": top["effect"] if top else None, "ambiguous": amb,
-         "lag_unseparable": bool(top and top.get("lag_group") and not top["lag_group"]["separable"]),
+         "lag_unseparable": lag_unseparable(top),
          "lag_group": top.get("lag_group") if top else None,
          "ambiguous_all": [list(g) for g in rep.get("ambiguous") or []], "verdict": rep.get("verdict"),
          "parameter_error": bool(pe.get("detected")), "nominal_shape_error": bool(shape.get("detected")),

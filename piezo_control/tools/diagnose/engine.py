@@ -415,8 +415,7 @@ class Diagnosis:
             return chain.simulate(u1, theta, effects, n=n + k, H=Hs[0] if Hs else None)[k:]
         y1 = chain.simulate(u1, theta, effects, H=Hs[0] if Hs else None)[k:]
         y2 = chain.simulate(u2, theta, effects, H=Hs[1] if Hs else None)
-        yj = np.linspace(y1[-1], y2[0], self.junction + 2)[1:-1]
-        y = np.concatenate([y1, yj, y2])
+        y = np.concatenate([y1, self._junction_rows(y1[-1], y2[0]), y2])
         return y if n is None else y[:n]
 
     def state(self, theta, effects, free_theta=True):
@@ -468,14 +467,11 @@ class Diagnosis:
                 else:
                     h = 1e-3 / (float(np.max(np.abs(dx))) or 1.0)
                     J[rows, 1 + i] = ((self.chain.after_mpi(x + h * dx, effects) - base) / h)[k:]
-            if j == 0 and len(Hs) > 1:
-                pos = rows.stop + self.junction
-            else:
-                pos = rows.stop
-        if len(Hs) > 1:                             # the junction rows interpolated, as ``_join`` does
-            a, b = len(Hs[0]) - self._npre, len(Hs[0]) - self._npre + self.junction
-            for c in range(1, m):
-                J[a:b, c] = np.linspace(J[a - 1, c], J[b, c], self.junction + 2)[1:-1]
+            pos = rows.stop + self.junction           # a held-out file's rows follow the junction
+        if len(Hs) > 1:                             # the junction rows, as ``_sim`` makes them
+            a = len(Hs[0]) - self._npre
+            b = a + self.junction
+            J[a:b, 1:] = self._junction_rows(J[a - 1, 1:], J[b, 1:])
         return J
 
     def moved(self, theta, dc):
@@ -1277,12 +1273,10 @@ class Diagnosis:
                 "weights_ratio": [float(round(v, 4)) for v in ratio],
                 "poly_before": {int(k): float(v) for k, v in p0.items()}, "poly_after": {int(k): float(v) for k, v in p1.items()}}
 
-    def _join(self, ys):
-        """Piece outputs joined as ``_sim`` does (junction rows interpolated)."""
-        if len(ys) == 1:
-            return ys[0]
-        y1, y2 = ys
-        return np.concatenate([y1, np.linspace(y1[-1], y2[0], self.junction + 2)[1:-1], y2])
+    def _junction_rows(self, last, first):
+        """The junction between the record and a held-out file (never compared): straight from the
+        record's last output row to the file's first (scalars, or rows of J: one column each)."""
+        return np.linspace(last, first, self.junction + 2)[1:-1]
 
     def _steady_mean(self) -> bool:
         """Does the input's mean stay put after the start?  (Then creep and drift look alike.)  The mean over
