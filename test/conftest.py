@@ -22,6 +22,12 @@ import time
 
 import pytest
 
+# The suite's commands start as from a terminal, where SIGINT has its default action.  A suite run as a
+# background job of a non-interactive shell inherits SIGINT ignored, exec keeps an ignored signal for
+# every child, and a Ctrl-C test would then see its command run to the end (exit 0, not 130).
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
 # Domain ids are shared by every process on the host.  A domain is taken by an exclusive flock(2) on
 # LOCK_DIR/<id>.lock: the kernel drops it when the holder closes the file or dies, so a crashed or
 # killed pytest never leaves a domain taken, and two pytest processes (two `make test` at once, or a
