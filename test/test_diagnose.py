@@ -384,3 +384,19 @@ def test_lag_member_difference_is_the_second_order_term(nominal, u):
     # small omega tau: the difference is the second-order term (w tau)^2 / 2 of the amplitude
     tau = 2e-5
     assert dg.lag_member_difference(d, tau) == pytest.approx(2.0 / np.sqrt(2) * (w * tau) ** 2 / 2, rel=1e-3)
+
+
+def test_chain_reuses_a_prefix_of_blocks_with_the_same_numbers():
+    """Chain._run_specs keeps the last call's block outputs: a second simulation that changes only the last
+    block (a sensor filter after a creep) starts from the kept creep output.  The result must be exactly a
+    fresh chain's, and changing an earlier block must not reuse anything after it."""
+    fs = 10000.0
+    m = load_model("model_seed000_nominal.yaml")
+    u = two_part(fs, 1.0, 0)
+    creep = {"type": "creep", "gains": [0.01, 0.02], "time_constants_s": [0.02, 0.3]}
+    lp = lambda f: {"type": "sensor_lowpass", "cutoff_hz": f, "order": 1}
+    c = Chain(m, fs)
+    H = c.base_operators(u)             # as the diagnosis passes them: the mpi output is then kept too
+    c.simulate(u, None, [creep, lp(2000.0)], H=H)
+    for effects in ([creep, lp(900.0)], [{**creep, "gains": [0.02, 0.02]}, lp(900.0)], [lp(900.0)]):
+        np.testing.assert_array_equal(c.simulate(u, None, effects, H=H), Chain(m, fs).simulate(u, None, effects))

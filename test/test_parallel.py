@@ -16,7 +16,7 @@ import pytest
 from piezo_control.core.modelfile import load_model
 from piezo_control.tools.diagnose.engine import Options, diagnose
 from piezo_control.tools.diagnose.synth import record, two_part
-from piezo_control.tools.parallel import can_fork, fork_map
+from piezo_control.tools.parallel import can_fork, fork_map, fork_map_follow
 
 pytestmark = pytest.mark.skipif(not can_fork(), reason="needs the fork start method")
 
@@ -35,6 +35,33 @@ def test_fork_map_sequential_for_one_job_one_item_and_nested():
     inner = fork_map(lambda i: fork_map(lambda j: os.getpid(), 2, 2), 2, 2)
     for pids in inner:
         assert len(set(pids)) == 1
+
+
+def _groups_done(groups):
+    """want(): a group's follow-up once every item of it is in, with the group's largest result."""
+    def want(done):
+        return [(g, max(done[i] for i in idx)) for g, idx in groups.items() if all(i in done for i in idx)]
+    return want
+
+
+def test_fork_map_follow_runs_the_named_follow_ups_beside_the_items():
+    groups = {"a": [0, 1, 2], "b": [3], "c": [4, 5]}
+    slow = {0: 0.3, 4: 0.2}             # results come in out of order
+    item = lambda i: (time.sleep(slow.get(i, 0.0)), i * 10)[1]
+    follow = lambda v: (v + 1, os.getpid())
+    res, fol = fork_map_follow(item, 6, follow, _groups_done(groups), 2)
+    seq, fol1 = fork_map_follow(item, 6, follow, _groups_done(groups), 1)
+    assert res == seq == [0, 10, 20, 30, 40, 50]
+    assert {k: v[0] for k, v in fol.items()} == {k: v[0] for k, v in fol1.items()} == {"a": 21, "b": 31, "c": 51}
+    assert {v[1] for v in fol.values()} - {os.getpid()}, "no follow-up ran in a child process"
+    assert {v[1] for v in fol1.values()} == {os.getpid()}
+
+
+def test_fork_map_follow_raises_a_follow_ups_error():
+    def follow(v):
+        raise ValueError(f"follow-up of {v} failed")
+    with pytest.raises(ValueError, match="follow-up of 2 failed"):
+        fork_map_follow(lambda i: i, 3, follow, lambda done: [("x", 2)] if 2 in done else [], 2)
 
 
 def _boom(i):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import queue
 import signal
 
 try:
@@ -25,10 +26,15 @@ except ImportError:                    # a ROS install without it: the children 
     threadpool_limits = None
 
 _TASK = None
+_FOLLOW = None
 
 
 def _run(i):
     return _TASK(i)
+
+
+def _run_follow(arg):
+    return _FOLLOW(arg)
 
 
 def _child_init():
@@ -71,4 +77,47 @@ def fork_map(fn, n: int, jobs: int) -> list:
         _TASK = None
 
 
-__all__ = ["can_fork", "fork_map", "usable_cores"]
+def fork_map_follow(fn, n: int, follow, want, jobs: int):
+    """``fork_map`` with follow-up work in the same processes: ``results = [fn(i) for i in range(n)]`` and
+    ``{key: follow(arg)}`` for the ``(key, arg)`` pairs that ``want(done)`` names, ``done`` being the
+    results in so far ({i: result}).  ``want`` runs in this process after each result; a follow-up starts
+    as soon as it is named, beside the items still running (``arg`` is sent to the child: it must pickle).
+
+    ``want`` must name a key only once what decides it is in ``done`` (then it names the same keys
+    whatever the order the results come in); sequentially it is called once, with every result."""
+    global _TASK, _FOLLOW
+    jobs = min(int(jobs), max(int(n), 1))
+    if jobs <= 1 or not can_fork() or _TASK is not None:
+        res = [fn(i) for i in range(n)]
+        return res, {k: follow(a) for k, a in want(dict(enumerate(res)))}
+    _TASK, _FOLLOW = fn, follow
+    q = queue.Queue()
+    try:
+        with mp.get_context("fork").Pool(jobs, initializer=_child_init) as pool:
+            def submit(tag, func, arg):
+                pool.apply_async(func, (arg,), callback=lambda r: q.put((tag, r, None)),
+                                 error_callback=lambda e: q.put((tag, None, e)))
+
+            for i in range(n):
+                submit(("item", i), _run, i)
+            done, second, pending = {}, {}, n
+            while pending:
+                (kind, key), r, err = q.get()
+                pending -= 1
+                if err is not None:
+                    raise err
+                if kind == "item":
+                    done[key] = r
+                    for k, a in want(done):
+                        if k not in second:
+                            second[k] = None
+                            pending += 1
+                            submit(("follow", k), _run_follow, a)
+                else:
+                    second[key] = r
+            return [done[i] for i in range(n)], second
+    finally:
+        _TASK = _FOLLOW = None
+
+
+__all__ = ["can_fork", "fork_map", "fork_map_follow", "usable_cores"]

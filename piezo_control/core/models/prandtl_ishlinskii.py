@@ -269,9 +269,14 @@ def play_operators(xs, thresholds, h0=None) -> np.ndarray:
         d *= 2
     h_end = np.minimum(np.maximum(h, L), U)
     hs = np.vstack([h[None, :], h_end[:-1]])
-    run_of = np.repeat(np.arange(nrun), np.diff(bounds))
-    hk = hs[run_of]
-    xk = xs[1:, None]
-    up = rising[run_of][:, None]
-    out[1:] = np.where(up, np.maximum(hk, xk - r), np.minimum(hk, xk + r))
+    # with s = +1 rising, -1 falling both closed forms are one: rising max(h_s, x - r), falling
+    # min(h_s, x + r) = -max(-h_s, -x - r), so out = s max(s h_s, s x - r) -- the same numbers (a sign
+    # flip is exact), three (T, n) arrays instead of seven (this is memory-bound: ~2x faster)
+    s = np.where(rising, 1.0, -1.0)
+    lens = np.diff(bounds)
+    sk = np.repeat(s, lens)[:, None]
+    o = out[1:]
+    np.take(hs * s[:, None], np.repeat(np.arange(nrun), lens), axis=0, out=o)
+    np.maximum(o, xs[1:, None] * sk - r, out=o)
+    o *= sk
     return out

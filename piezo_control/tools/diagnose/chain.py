@@ -117,17 +117,34 @@ class Chain:
     _blocks: dict = {}
 
     def _run_specs(self, specs, x, fs):
+        """The blocks of ``specs`` in turn on ``x``, each from its reset state.  The outputs of the last call
+        on each input are kept: when ``x`` is the same array and the specs begin alike (a fit that changes
+        only a later block: a sensor filter after an accepted creep), that prefix is not run again -- the
+        same numbers, as every block runs from reset on its whole input."""
         cache = self._blocks
-        for s in specs:
-            key = (repr(sorted(s.items())), fs)
+        keys = [(repr(sorted(s.items())), fs) for s in specs]
+        start, outs = 0, []
+        prefixes = self.__dict__.setdefault("_prefix", {})
+        memo = prefixes.get(id(x))
+        if memo is not None and memo[0] is x:
+            _, pk, po = memo
+            while start < min(len(keys), len(pk)) and keys[start] == pk[start]:
+                start += 1
+            outs = po[:start]
+        y = outs[-1] if outs else x
+        for s, key in zip(specs[start:], keys[start:]):
             blk = cache.get(key)
             if blk is None:
                 if len(cache) > 256:
                     cache.clear()
                 blk = cache[key] = build_block(s, fs)
             blk.reset()
-            x = blk.run(x)
-        return x
+            y = blk.run(y)
+            outs.append(y)
+        if len(prefixes) >= 4 and id(x) not in prefixes:
+            prefixes.clear()
+        prefixes[id(x)] = (x, keys, outs)    # holds x: its id is not reused while it is compared
+        return y
 
     def operators(self, V: np.ndarray) -> np.ndarray:
         return play_operators(V, self.mpi.thresholds)

@@ -44,7 +44,7 @@ from piezo_control.core.prehistory import estimate as estimate_prehistory
 from piezo_control.tools.diagnose.chain import Chain, Shape
 from piezo_control.tools.diagnose.describe import LAG_FAMILY, describe, lag_of
 from piezo_control.tools.diagnose.shape import refit_dynamics
-from piezo_control.tools.parallel import fork_map
+from piezo_control.tools.parallel import fork_map, fork_map_follow
 
 
 class DiagnoseError(ValueError):
@@ -874,6 +874,7 @@ class Diagnosis:
         rounds = []
         unidentifiable = {}
         steady = self._steady_mean()
+        t_sel = time.perf_counter()
         for rnd in range(o.max_effects):
             t0 = time.perf_counter()
             evals_all = []
@@ -883,29 +884,34 @@ class Diagnosis:
 
             def one(i, st=st, st0=st0, current=current, accepted=accepted):
                 var = cands[i]
-                x = self._evidence(current, self._fit_candidate(st, st0, var, self._initial_values(var, st), accepted), sigma)
-                # a candidate that may be accepted (every rule but Holm's holds unadjusted) is polished here, in
-                # its own process: the nominal's parameters re-linearised at its own fit (once: the weights
-                # enter linearly, so the projection's linearisation is close already); decided after Holm
-                if (x["heldout_p"] < o.alpha and x["material"] and x["delta_bic"] < 0 and x["plausible"]
-                        and x["identifiable"]):
-                    f2 = self._refit_candidate(x["_fit"])
-                    if f2.rss_fit < x["_fit"].rss_fit:
-                        x["_polished"] = self._evidence(current, f2, sigma)
-                return x
+                return self._evidence(current, self._fit_candidate(st, st0, var, self._initial_values(var, st), accepted), sigma)
 
-            evals_all = self._map(one, len(cands))
-            # one candidate per effect: of its variants whose parameters are plausible and determined, the
-            # lowest-BIC one that the held-out test (unadjusted) and materiality support, else the lowest-BIC
-            # one; else its best fit (which then carries the reason it is refused).  Holm runs over effects.
-            best_per = {}
-            for x in evals_all:
-                e = x["effect"]
-                held = x["heldout_p"] < o.alpha and x["material"]
-                key = (not (x["plausible"] and x["identifiable"]), not held, x["delta_bic"])
-                if e not in best_per or key < best_per[e][0]:
-                    best_per[e] = (key, x)
-            evals = [x for _, x in best_per.values()]
+            def polish(fit, current=current):
+                # the nominal's parameters re-linearised at the candidate's own fit (once: the weights enter
+                # linearly, so the projection's linearisation is close already)
+                f2 = self._refit_candidate(fit)
+                return self._evidence(current, f2, sigma) if f2.rss_fit < fit.rss_fit else None
+
+            variants_of = {}
+            for i, v in enumerate(cands):
+                variants_of.setdefault(v.effect, []).append(i)
+
+            def to_polish(done, variants_of=variants_of):
+                # an effect's candidate, once all its variants are fitted, when it may be accepted (every rule
+                # but Holm's holds unadjusted): polished in a process of its own beside the other fits; only
+                # an accepted one's polish is read (decided after Holm)
+                out = []
+                for e, idx in variants_of.items():
+                    if all(i in done for i in idx):
+                        x = _best_variant([done[i] for i in idx], o.alpha)
+                        if (x["heldout_p"] < o.alpha and x["material"] and x["delta_bic"] < 0 and x["plausible"]
+                                and x["identifiable"]):
+                            out.append((e, x["_fit"]))
+                return out
+
+            evals_all, polished = fork_map_follow(one, len(cands), polish, to_polish, self.opts.jobs)
+            # one candidate per effect (``_best_variant``); Holm runs over effects
+            evals = [_best_variant([evals_all[i] for i in idx], o.alpha) for idx in variants_of.values()]
             if not evals:
                 break
             adj = S.holm([x["heldout_p"] for x in evals])
@@ -917,13 +923,15 @@ class Diagnosis:
             ok = [x for x in evals if x["accepted"]]
             if not ok:
                 break
-            # the accepted ones as polished (in ``one``), when the polished fit is accepted on the same Holm p
+
+            # the accepted ones as polished, when the polished fit is accepted on the same Holm p
             for i, x in enumerate(ok):
-                x2 = x.get("_polished")
+                x2 = polished.get(x["effect"])
                 if x2 is not None:
-                    self._decide(x2, x["p_holm"])
+                    self._decide(x2, ok[i]["p_holm"])
                     if x2["accepted"]:
                         ok[i] = x2
+            rounds[-1]["time_s"] = time.perf_counter() - t0
             ok.sort(key=lambda x: x["_fit"].rss_ho)
             best = ok[0]
             amb = []
@@ -960,6 +968,7 @@ class Diagnosis:
             accepted.append((best["_fit"], best))
             st = self.refine_theta(best["_fit"].theta, best["_fit"].effects)
             current = st.base_fit()
+        self.timing["selection_s"] = time.perf_counter() - t_sel     # the rounds and the refits between them
         if len(accepted) >= 2:
             # a last joint refit of every accepted effect (the greedy rounds kept the earlier ones fixed)
             t0 = time.perf_counter()
@@ -999,7 +1008,6 @@ class Diagnosis:
                 current = m0
         report["unidentifiable"] = [{"effect": e, "reason": r} for e, r in unidentifiable.items()
                                     if e not in [x["effect"] for _, x in accepted]]
-        self.timing["selection_s"] = sum(r["time_s"] for r in rounds)
         report["candidates"] = rounds
         # parameter error: the final model's nominal factors free vs fixed at 1
         t0 = time.perf_counter()
@@ -1470,6 +1478,19 @@ def _merge_findings(findings: list, steady: bool) -> list:
         f["ambiguous_with"] = [a for a in f["ambiguous_with"]
                                if not (a in names and family(a) != family(f["effect"]))]
     return out
+
+
+def _best_variant(xs: list, alpha: float) -> dict:
+    """An effect's candidate among its variants' evidence: of those whose parameters are plausible and
+    determined, the lowest-BIC one that the held-out test (unadjusted) and materiality support, else the
+    lowest-BIC one; else its best fit (which then carries the reason it is refused).  Ties: the first."""
+    best = None
+    for x in xs:
+        held = x["heldout_p"] < alpha and x["material"]
+        key = (not (x["plausible"] and x["identifiable"]), not held, x["delta_bic"])
+        if best is None or key < best[0]:
+            best = (key, x)
+    return best[1]
 
 
 def _public(x: dict) -> dict:
