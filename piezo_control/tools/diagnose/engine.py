@@ -44,7 +44,7 @@ from piezo_control.core.prehistory import estimate as estimate_prehistory
 from piezo_control.tools.diagnose.chain import Chain, Shape
 from piezo_control.tools.diagnose.describe import LAG_FAMILY, describe, lag_of
 from piezo_control.tools.diagnose.shape import refit_dynamics
-from piezo_control.tools.parallel import fork_map, fork_map_follow
+from piezo_control.tools.parallel import fork_map_follow
 
 
 class DiagnoseError(ValueError):
@@ -105,7 +105,7 @@ class Variant:
 
     def __reduce__(self):
         # a variant holds closures (build, plausible): it travels between the processes of one diagnosis
-        # (forked after the variants were made, ``_map``) as its id, a joint one as its parts
+        # (forked after the variants were made, ``fork_map_follow``) as its id, a joint one as its parts
         if "_parts" in self.fixed:
             return (_joint, (list(self.fixed["_parts"]),))
         return (_variant, (self._id,))
@@ -1050,11 +1050,6 @@ class Diagnosis:
         report["timing_s"] = self.timing
         return report
 
-    def _map(self, fn, n: int) -> list:
-        """``[fn(0) .. fn(n-1)]``, over ``opts.jobs`` forked processes (``tools.parallel.fork_map``: the same
-        numbers as in one process; a candidate's fit reads this object and changes only its caches)."""
-        return fork_map(fn, n, self.opts.jobs)
-
     def _fit_candidate(self, st, st0, var, v0, accepted) -> Fit:
         """A candidate effect: alone on the current model (first round), or fitted together with the effects
         accepted so far (their parameters free again: a greedy round must not keep an earlier effect that
@@ -1180,42 +1175,53 @@ class Diagnosis:
         the nominal would make any effect look good.  So the parametrisation that stays free in every model
         compared is the whole shape only if its M0 is not worse on the held-out rows than the three-factor
         M0 (gain, hysteresis width, cubic coefficient), else the three factors (``parametrisation``)."""
-        # two independent branches (``_map``: in two processes when jobs > 1): the shape and the factors
-        # refitted with the dynamics as they are; and the dynamics refitted (``shape.refit_dynamics``) with the
-        # shape and the factors refitted on them.  Each returns parameters and fits (no state: a state is
-        # rebuilt here, from the same parameters, for the one kept)
+        # independent fits (in two processes when jobs > 1): the shape, and the three factors, refitted with
+        # the dynamics as they are; the dynamics refitted (``shape.refit_dynamics``) and, once that is done,
+        # the shape and the factors refitted on them, beside the rest.  Each returns parameters and a fit
+        # (no state: a state is rebuilt here, from the same parameters, for the one kept)
         has_shape = isinstance(self.theta0, Shape)
         dyn_possible = self.chain.mpi is not None and self.heldout_rec is None
+        kinds = ["shape"] + (["factors"] if has_shape else [])
 
-        def m0s():
-            out = {"shape": self.fit_m0()}
-            if has_shape:
-                theta0 = self.theta0
+        def refit_m0(kind):
+            theta0 = self.theta0
+            if kind == "factors":
                 self.theta0 = (1.0, 1.0, 1.0)
-                try:
-                    out["factors"] = self.fit_m0()
-                finally:
-                    self.theta0 = theta0
-            return {k: (st_.theta, st_.base_fit()) for k, st_ in out.items()}
+            try:
+                st_ = self.fit_m0()
+            finally:
+                self.theta0 = theta0
+            return st_.theta, st_.base_fit()
 
-        def branch(i):
-            if i == 0:
-                return m0s()
+        def item(i):
+            if i < len(kinds):
+                return refit_m0(kinds[i])
             k = self._npre
-            rd = refit_dynamics(self.model, self.fs, self._ext[0], np.concatenate([np.zeros(k), self.d]),
-                                slice(self.fit_idx.start + k, self.fit_idx.stop + k), window=min(20000, self.opts.slow_fit_samples))
-            if rd is None:
-                return None
+            return refit_dynamics(self.model, self.fs, self._ext[0], np.concatenate([np.zeros(k), self.d]),
+                                  slice(self.fit_idx.start + k, self.fit_idx.stop + k),
+                                  window=min(20000, self.opts.slow_fit_samples))
+
+        def on_dynamics(arg):
+            kind, rd = arg
             old = (self.chain, self._Hcache)
             try:
                 self.chain, self._Hcache = Chain(rd[0], self.fs), {}
-                return rd, m0s()
+                return refit_m0(kind)
             except (ValueError, KeyError):
-                return rd, None
+                return None
             finally:
                 self.chain, self._Hcache = old
 
-        base, dyn_res = self._map(branch, 2 if dyn_possible else 1) + ([None] if not dyn_possible else [])
+        def want(done):
+            rd = done.get(len(kinds))
+            return [(kind, (kind, rd)) for kind in kinds] if rd is not None else []
+
+        res, on_d = fork_map_follow(item, len(kinds) + dyn_possible, on_dynamics, want, self.opts.jobs)
+        base = dict(zip(kinds, res))
+        rd = res[len(kinds)] if dyn_possible else None
+        dyn_res = None
+        if rd is not None:
+            dyn_res = (rd, None if any(on_d[k] is None for k in kinds) else {k: on_d[k] for k in kinds})
         param = "shape"
         if "factors" in base and base["factors"][1].rmse_ho < base["shape"][1].rmse_ho:
             param = "factors"
