@@ -1,0 +1,178 @@
+"""Identification of seed 001's rate-dependent inverses (numpy / scipy only).
+
+* ``train_dbpnn``: the DBPNN inverse of Eq. 5 trained by the paper's Levenberg–Marquardt algorithm
+  (Eqs. 4, 6–8 and the five steps of §2.3): ``C <- C - (J^T J + μ I)^-1 J^T e`` with the analytic
+  Jacobian J = de/dc of Eq. 6, μ0 = 0.001, μ × 0.1 after a step that does not raise E (Eq. 4), × 10
+  after one that does, at most γ = 150 iterations, stop when E < ε.
+  Written in numpy rather than ``scipy.optimize.least_squares(method='lm')``: MINPACK's LM is a
+  trust-region method with its own damping rule and stopping tests, so it would not be the paper's
+  algorithm, and "150 iterations" would not mean the same thing.  Where the steps are silent: a step
+  that raises E is not taken (Step 4 changes μ either way, but keeping a worse C would contradict
+  Eq. 8's test on the next iteration); the loop also stops when μ exceeds 1e10 (MATLAB trainlm's mu_max:
+  no step of any length lowers E).  The weights start from a seeded Nguyen–Widrow draw (MATLAB's
+  default ``initnw``; the print says "randomly"), so the same data and seed give the same weights.
+* ``fit_mrpi``: the MRPI inverse of Eqs. 12–14 by least squares: α, β outer (bounded
+  ``least_squares``), b and q linear inner (``lstsq`` for fixed α, β), the thresholds from ||p||_∞.
+
+Both learn the *inverse*: the displacement p [µm] in, the hysteresis block's input v [V] out.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize
+
+from piezo_control.core.models.rate_dependent import (D1_PAPER, D2_PAPER, DBPNN, DBPNNParams, MRPI, MRPIParams,
+                                                       RAIO, mrpi_operators, mrpi_thresholds, network,
+                                                       network_jacobian)
+
+MU0 = 1.0e-3          # Step 1
+MU_UP, MU_DOWN = 10.0, 0.1   # Eq. 8
+MAX_ITER = 150        # Step 1: γ
+MU_MAX = 1.0e10       # MATLAB trainlm's mu_max (module note)
+
+
+@dataclass
+class LMResult:
+    c: np.ndarray
+    mse: float            # E of Eq. 4 at the returned C (scaled units)
+    iterations: int
+    history: list         # E after every iteration (taken or not)
+    stop: str
+
+
+def _minmax(x):
+    """mapminmax to [-1, 1]: (offset, scale) with (x - offset) * scale in [-1, 1]."""
+    lo, hi = float(np.min(x)), float(np.max(x))
+    if not hi > lo:
+        return lo, 1.0
+    return 0.5 * (lo + hi), 2.0 / (hi - lo)
+
+
+def nguyen_widrow(m: int, n_in: int, rng) -> np.ndarray:
+    """Initial c = [W1, W2, W3, B1, b2] (Eq. 5): input weights of norm β = 0.7 m^(1/n_in) per unit in
+    random directions, biases spread over [-β, β], output weights in [-0.5, 0.5], b2 = 0."""
+    beta = 0.7 * m ** (1.0 / n_in)
+    W = rng.uniform(-1.0, 1.0, size=(m, n_in))
+    W *= beta / np.maximum(np.linalg.norm(W, axis=1, keepdims=True), 1e-12)
+    B1 = beta * np.linspace(-1.0, 1.0, m) * np.sign(W[:, 0]) if m > 1 else np.zeros(1)
+    W3 = rng.uniform(-0.5, 0.5, size=m)
+    return np.concatenate([W[:, 0], W[:, 1], W3, B1, [0.0]])
+
+
+def levenberg_marquardt(x1, x2, v, m: int, c0, mu0: float = MU0, max_iter: int = MAX_ITER, eps: float = 0.0) -> LMResult:
+    """The paper's LM (Eqs. 6–8, Steps 1–5) on scaled data: minimise E = mean((v - NN(x1, x2))^2)."""
+    c = np.asarray(c0, dtype=float).copy()
+    y, _ = network(c, m, x1, x2)
+    e = v - y
+    E = float(np.mean(e * e))
+    mu = float(mu0)
+    hist, stop, lam = [], "max_iter", 0
+    n = c.size
+    for lam in range(1, max_iter + 1):
+        if E < eps:                                   # Step 2
+            stop = "mse"
+            break
+        J = -network_jacobian(c, m, x1, x2)           # Eq. 6: de/dc (e = v - v_hat)
+        A = J.T @ J
+        gvec = J.T @ e
+        while True:
+            try:
+                step = np.linalg.solve(A + mu * np.eye(n), gvec)   # Eq. 7
+            except np.linalg.LinAlgError:
+                step = None
+            if step is not None and np.all(np.isfinite(step)):
+                break
+            mu *= MU_UP
+            if mu > MU_MAX:
+                break
+        if mu > MU_MAX:
+            stop = "mu_max"
+            break
+        c_new = c - step
+        y_new, _ = network(c_new, m, x1, x2)
+        e_new = v - y_new
+        E_new = float(np.mean(e_new * e_new))
+        if E_new <= E:                                # Eq. 8
+            c, e, E = c_new, e_new, E_new
+            mu *= MU_DOWN
+        else:
+            mu *= MU_UP
+        hist.append(E)
+        if mu > MU_MAX:
+            stop = "mu_max"
+            break
+    return LMResult(c, E, lam, hist, stop)
+
+
+def train_dbpnn(p, v, fs: float, hidden: int = 10, d1: float = D1_PAPER, d2: float = D2_PAPER, seed: int = 0,
+                max_iter: int = MAX_ITER, mu0: float = MU0) -> tuple[DBPNNParams, LMResult]:
+    """The DBPNN inverse (Eq. 5) trained on a record: displacement ``p`` [µm] -> ``v`` [V], at ``fs``.
+
+    Returns the model-file parameters and the LM result (E in the scaled units)."""
+    p = np.asarray(p, dtype=float)
+    v = np.asarray(v, dtype=float)
+    if p.shape != v.shape or p.ndim != 1 or p.size < 8 * hidden + 2:
+        raise ValueError(f"need p and v of the same length, at least {8 * hidden + 2} samples")
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+        raise ValueError("the training data must be finite")
+    g = RAIO(d1, d2, fs).run(p)
+    (po, ps), (go, gs), (vo, vs) = _minmax(p), _minmax(g), _minmax(v)
+    x1, x2, y = (p - po) * ps, (g - go) * gs, (v - vo) * vs
+    rng = np.random.default_rng(seed)
+    res = levenberg_marquardt(x1, x2, y, hidden, nguyen_widrow(hidden, 2, rng), mu0=mu0, max_iter=max_iter)
+    params = DBPNNParams(hidden=hidden, weights=list(res.c), d1=d1, d2=d2, x_offset=[po, go], x_scale=[ps, gs],
+                         v_offset=vo, v_scale=1.0 / vs, sample_rate_hz=float(fs)).validate()
+    return params, res
+
+
+def fit_mrpi(p, v, fs: float, n_ops: int = 10, alpha0: float = 1.0, beta0: float = 1.0,
+             bounds=((0.0, 50.0), (0.0, 50.0))) -> tuple[MRPIParams, dict]:
+    """The MRPI inverse (Eqs. 12–14) fitted to displacement ``p`` [µm] -> ``v`` [V] at ``fs``: α, β by
+    bounded least squares outside, [b1, b2, q] by linear least squares inside.  Returns the parameters
+    and {rmse, alpha, beta, nfev}."""
+    p = np.asarray(p, dtype=float)
+    v = np.asarray(v, dtype=float)
+    if p.shape != v.shape or p.ndim != 1 or p.size < 3 * n_ops:
+        raise ValueError(f"need p and v of the same length, at least {3 * n_ops} samples")
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+        raise ValueError("the identification data must be finite")
+    r = mrpi_thresholds(n_ops, float(np.max(np.abs(p))))
+
+    def inner(ab):
+        H = mrpi_operators(p, r, ab[0], ab[1])
+        A = np.column_stack([p ** 3, p, H])
+        coef, *_ = np.linalg.lstsq(A, v, rcond=None)
+        return coef, v - A @ coef
+
+    res = optimize.least_squares(lambda ab: inner(ab)[1], [alpha0, beta0],
+                                 bounds=([b[0] for b in bounds], [b[1] for b in bounds]), x_scale=1.0,
+                                 diff_step=1e-3)
+    coef, e = inner(res.x)
+    params = MRPIParams(b=[float(coef[0]), float(coef[1])], q=[float(c) for c in coef[2:]], alpha=float(res.x[0]),
+                        beta=float(res.x[1]), thresholds=r, sample_rate_hz=float(fs)).validate()
+    return params, {"rmse": float(np.sqrt(np.mean(e * e))), "alpha": float(res.x[0]), "beta": float(res.x[1]),
+                    "nfev": int(res.nfev)}
+
+
+def rmse(a, b) -> float:
+    """Eq. 9."""
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    return float(np.sqrt(np.mean(d * d)))
+
+
+def max_relative_error(v, v_hat) -> float:
+    """Eq. 15: M_RE = max |v - v_hat| / (max v - min v)."""
+    v = np.asarray(v, dtype=float)
+    return float(np.max(np.abs(v - np.asarray(v_hat, dtype=float))) / (np.max(v) - np.min(v)))
+
+
+def predict(params, p, fs: float | None = None) -> np.ndarray:
+    """The inverse's output over a fresh sequence (DBPNN or MRPI parameters), run at ``fs``."""
+    model = DBPNN(params, fs) if isinstance(params, DBPNNParams) else MRPI(params, fs)
+    return model.run(p)
+
+
+__all__ = ["LMResult", "fit_mrpi", "levenberg_marquardt", "max_relative_error", "nguyen_widrow", "predict", "rmse",
+           "train_dbpnn"]
