@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from piezo_control.tools.outputs import OutputError, output_files
 
@@ -48,6 +49,14 @@ def _inputs(d: Path):
     dn = 1.7 * u
     dn[17] = np.nan
     _csv(d / "nan.csv", t, u, dn)
+    # model files whose seed-001 inverse section is wrong (the rest is the nominal model as it is)
+    nominal = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "model_seed000_nominal.yaml").read_text())
+    for name, inv in (("bad_dbpnn", {"type": "dbpnn", "hidden": 2, "weights": [0.1, 0.2, 0.3]}),
+                      ("bad_mrpi", {"type": "mrpi", "b": [0.0, 1.0], "q": [0.1], "alpha": -1.0, "beta": 1.0,
+                                    "thresholds": [0.0]}),
+                      ("bad_mrpi_key", {"type": "mrpi", "b": [0.0, 1.0], "q": [0.1], "alpha": 1.0, "beta": 1.0,
+                                        "thresholds": [0.0], "r": [1.0]})):
+        (d / f"{name}.yaml").write_text(yaml.safe_dump({**nominal, "inverse": inv}))
     t2 = np.arange(4000) / 2000.0                       # a 1 Hz sine for piezo-identify, u in -10..0 V
     un = -5 - 5 * np.cos(2 * np.pi * t2)
     _csv(d / "negative.csv", t2, un, -1.7 * un + 0.1 * np.sin(2 * np.pi * t2))
@@ -107,6 +116,11 @@ CASES = [
     ("sim-run-out-is-file", ["piezo-sim", "run", "feedback.mode:=FF", "--duration", "0.001", "--out", "afile"]),
     ("sim-run-out-under-file", ["piezo-sim", "run", "feedback.mode:=FF", "--duration", "0.001",
                                 "--out", "afile/sub"]),
+    ("sim-run-bad-dbpnn-model", ["piezo-sim", "run", "feedforward.model:=bad_dbpnn.yaml", "--duration", "0.001",
+                                 "--out", "o"]),
+    ("sim-run-bad-mrpi-model", ["piezo-sim", "run", "feedforward.model:=bad_mrpi.yaml", "--duration", "0.001",
+                                "--out", "o"]),
+    ("launch-bad-mrpi-key", ["piezo-launch", "feedforward.model:=bad_mrpi_key.yaml"]),
     # --- piezo-sim predict ------------------------------------------------------------------------------
     ("predict-no-args", ["piezo-sim", "predict"]),
     ("predict-skip-negative", PRED + ["--skip", "-1"]),

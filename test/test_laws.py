@@ -145,7 +145,8 @@ def test_every_runtime_parameter_applies_alike_in_the_engine_and_the_node_core()
               "step_time_s": 2e-4, "chirp_start_hz": 5.0, "chirp_duration_s": 0.5, "harmonics": 3,
               "lead": False, "lead_include_zoh": False, "trajectory_shape": "triangle",
               "trajectory_frequency": 150.0, "mode": "FF+PID", "controller": "pid", "combine": "feedback_only",
-              "kp": 0.5, "ki": 300.0, "kd": 1e-5, "max_samples": 10, "watchdog_s": 3.0}
+              "kp": 0.5, "ki": 300.0, "kd": 1e-5, "measurement_filter_alpha": 0.9, "max_samples": 10,
+              "watchdog_s": 3.0}
     make = {"trajectory": make_trajectory, "feedforward": make_feedforward, "feedback": make_feedback}
     walked = []
     for node, specs in NODE_PARAMS.items():

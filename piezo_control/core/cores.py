@@ -8,9 +8,9 @@ post-set callback; the offline engine's ``GraphCores.set_param`` calls it too.
 from __future__ import annotations
 
 from piezo_control.core.feedback import (FeedbackController, LEGACY_MODES, VoltageLimits,
-                                         law_of, mode_name)
+                                         law_of, measurement_filter_alpha, mode_name)
 from piezo_control.core.feedforward import Feedforward
-from piezo_control.core.laws import INVERSES
+from piezo_control.core.laws.inverses import build_inverse
 from piezo_control.core.laws.controllers import gains_from
 from piezo_control.core.modelfile import ModelFileError, load_spec
 from piezo_control.core.params import spec_map
@@ -77,12 +77,12 @@ def make_feedback(p: dict) -> FeedbackController:
     inverse = None
     if spec.inverse is not None:
         # the inverse the model file gives, for combine: series (now or after a run-time switch)
-        inverse = INVERSES.get(spec.inverse_type)(spec.inverse, g_before=spec.gain_before_hysteresis,
-                                                  g_after=spec.gain_after_hysteresis)
+        inverse = build_inverse(spec.inverse_type, spec.inverse, spec.gain_before_hysteresis,
+                                spec.gain_after_hysteresis, fs=p["sample_rate_hz"])
     elif combine == "series":
         raise ModelFileError(f"{spec.path}: combine: series needs an 'inverse' section in the model file")
     params = {k: p[k] for k in ("kp", "ki", "kd", "ukf_sigma", "ukf_vartheta", "ukf_kappa", "ukf_q", "ukf_r",
-                                "ukf_p0", "ki_min", "ki_max") if k in p}
+                                "ukf_p0", "ki_min", "ki_max", "measurement_filter_alpha") if k in p}
     return FeedbackController(p["sample_rate_hz"], controller=controller, combine=combine, params=params,
                               limits=limits, inverse=inverse)
 
@@ -118,8 +118,9 @@ def _set_law(core, p, changes, dry):
 
 def _set_params(core, p, changes, dry):
     gains_from(p)
+    measurement_filter_alpha(p)
     if not dry:
-        core.set_params({k: p[k] for k in ("kp", "ki", "kd")})
+        core.set_params({k: p[k] for k in ("kp", "ki", "kd", "measurement_filter_alpha") if k in p})
     return {}
 
 

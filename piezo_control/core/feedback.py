@@ -117,9 +117,26 @@ class VoltageLimits:
         return lo, hi
 
 
+def measurement_filter_alpha(p: dict) -> float:
+    """Seed 001 Eq. 2's α from the parameters: 0 < α <= 1, 1 (the default) = no filter."""
+    a = p.get("measurement_filter_alpha", 1.0)
+    try:
+        a = float(a)
+    except (TypeError, ValueError):
+        raise ValueError(f"measurement_filter_alpha must be a number in (0, 1] (got {a!r})") from None
+    if not (math.isfinite(a) and 0.0 < a <= 1.0):
+        raise ValueError(f"measurement_filter_alpha must be in (0, 1] (1: no filter; got {a})")
+    return a
+
+
 class FeedbackController:
     """step(y_d, u_ff, d) -> (u, u_fb, e, Ki): the controller law, the combination, the voltage limits
     (always enforced), conditional integration against wind-up, bumpless switching and the NaN hold.
+
+    The measurement may pass through seed 001's first-order filter (Eq. 2) before the error is formed:
+    ``d_f(l) = α d(l) + (1 - α) d_f(l - 1)``, ``e = y_d - d_f`` (``measurement_filter_alpha``; 1, the
+    default, is no filter, so seed 000 is unchanged).  It starts at the first measurement (d_f(0) = d(0))
+    and restarts on ``reset``; ``e`` as returned (and published) is the error the controller sees.
 
     Parameters
     ----------
@@ -143,6 +160,8 @@ class FeedbackController:
         self.params = dict(params) if params is not None else params_from(gains, ukf)
         self.gains = gains_from(self.params)
         ukf_from(self.params)                    # every law parameter is checked, whichever law runs now
+        self.alpha = measurement_filter_alpha(self.params)
+        self.d_f = None
         if controller is not None:
             combine, controller = law_of(controller=controller, combine=combine or "sum")
         else:
@@ -187,7 +206,9 @@ class FeedbackController:
         """New gains (and the other law parameters) for the running controller."""
         new = dict(self.params, **p)
         self.gains = gains_from(new)              # raises before anything changes
+        alpha = measurement_filter_alpha(new)
         self.params = new
+        self.alpha = alpha
         self.controller.set_params(new)
 
     def set_gains(self, gains: PIDGains):
@@ -223,6 +244,7 @@ class FeedbackController:
         self.controller.reset()
         self.u = self.u_min
         self.u_fb = 0.0
+        self.d_f = None
 
     # --- one sample ---------------------------------------------------------------------------
     def step(self, y_d: float, u_ff: float, d: float):
@@ -230,6 +252,9 @@ class FeedbackController:
             # a bad sample is never passed on: hold the last command
             self.nonfinite_count += 1
             return self.u, self.u_fb, self.e, self.ki
+        if self.alpha != 1.0:                         # seed 001 Eq. 2
+            d = d if self.d_f is None else self.alpha * d + (1.0 - self.alpha) * self.d_f
+            self.d_f = d
         e = y_d - d                                   # e = y_d - d (seed 000 §3.2)
         self._apply_pending(u_ff, e)
         ctl = self.controller
@@ -280,8 +305,15 @@ class FeedbackBatch:
         self.mode = np.asarray([f.mode_code for f in fbs], dtype=float)
         self.u_min = np.asarray([f.u_min for f in fbs], dtype=float)
         self.u_max = np.asarray([f.u_max for f in fbs], dtype=float)
+        self.alpha = np.asarray([f.alpha for f in fbs], dtype=float)
+        self.filtered = bool(np.any(self.alpha != 1.0))
+        self.d_f = None
 
     def step(self, y_d, u_ff, d):
+        if self.filtered:                             # seed 001 Eq. 2, rows with alpha = 1 unchanged
+            a = self.alpha
+            d = d if self.d_f is None else np.where(a != 1.0, a * d + (1.0 - a) * self.d_f, d)
+            self.d_f = d
         e = y_d - d
         u_fb = np.empty(self.B)
         u = np.empty(self.B)

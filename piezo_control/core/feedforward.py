@@ -30,7 +30,7 @@ import math
 import numpy as np
 
 from .laws import INVERSES, PREFILTERS
-from .laws.inverses import MPIInverse
+from .laws.inverses import MPIInverse, build_inverse
 from .laws.prefilters import LeadCompensator, LeadPrefilter, lead_time_shift  # noqa: F401  (re-exported)
 from .modelfile import as_spec
 from .models.linear import SecondOrder
@@ -96,11 +96,19 @@ class Feedforward:
         """The laws a parameter names, built from a parsed model (modelfile.ModelSpec or its dict)."""
         spec = as_spec(model)
         inv_type = inverse or spec.inverse_type
-        inv_cls = INVERSES.get(inv_type)
+        INVERSES.get(inv_type)                 # an unknown name fails here, naming the known ones
         if inv_type != "none" and spec.inverse is None:
             raise ValueError(f"{spec.path}: no 'inverse' section for the '{inv_type}' inverse; identify one "
                              "with piezo-identify")
-        inv = inv_cls(spec.inverse, g_before=spec.gain_before_hysteresis, g_after=spec.gain_after_hysteresis)
+        try:
+            inv = build_inverse(inv_type, spec.inverse, spec.gain_before_hysteresis, spec.gain_after_hysteresis,
+                                fs=sample_rate_hz)
+        except ValueError as exc:
+            if inv_type == spec.inverse_type:
+                raise
+            raise ValueError(f"{spec.path}: the '{inv_type}' inverse cannot use its inverse section (of type "
+                             f"'{spec.inverse_type}'): {exc}; use a model file with a '{inv_type}' inverse "
+                             "(piezo-identify) or leave the inverse parameter unset") from None
         pre = PREFILTERS.get(prefilter)(spec.lead_systems, sample_rate_hz, enabled=lead, include_zoh=include_zoh)
         return cls(pre, inv)
 

@@ -142,6 +142,9 @@ FEEDBACK = _common() + [
     ParamSpec("kp", 0.8, "Proportional gain (V/µm), seed 000 §4", lo=0.0, hi=100.0, runtime=True, setter="set_params"),
     ParamSpec("ki", 500.0, "Integral gain (V/(µm s)), seed 000 §4; the UKF's initial state", lo=0.0, hi=1e6, runtime=True, setter="set_params"),
     ParamSpec("kd", 0.0, "Derivative gain (V s/µm), zero in seed 000", lo=0.0, hi=1.0, runtime=True, setter="set_params"),
+    ParamSpec("measurement_filter_alpha", 1.0, "Seed 001 Eq. 2: first-order filter of the measurement before the "
+              "error, d_f = alpha d + (1 - alpha) d_f; 1: off", lo=0.0, hi=1.0, lo_open=True, runtime=True,
+              setter="set_params"),
     ParamSpec("ukf_sigma", 1e-3, "UKF sigma (Eq. 17)", lo=1e-4, hi=1.0),
     ParamSpec("ukf_vartheta", 2.0, "UKF vartheta (Eq. 17)", lo=0.0, hi=10.0),
     ParamSpec("ukf_kappa", 2.0, "UKF kappa (kappa + n = 3)", lo=0.0, hi=10.0),

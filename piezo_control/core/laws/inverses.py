@@ -7,33 +7,63 @@ hysteresis block; the command is that divided by the DC gain of the linear block
 written for our W), and its input is the desired displacement divided by the DC gain of any linear
 block after the hysteresis (1 in seed 000; a Hammerstein stage's G(0) otherwise).
 
+``dbpnn``: seed 001's rate-dependent inverse, the DBPNN of Eq. 5 on (p, RAIO g(p, Δp)) (Eq. 3;
+``piezo_control.core.models.rate_dependent``); ``mrpi``: seed 001's MRPI inverse (Eqs. 12–14 as read
+there).  Both map the displacement to the hysteresis block's input as ``mpi`` does (identified on
+W = g_before u), and count Δp at the rate they were identified at (``sample_rate_hz`` in their
+section; ``fs``, the rate they run at, converts).
+
 ``none``: no feed-forward (u_ff = 0): ``combine: feedback_only`` or an inverse placed after the
 controller (``combine: series``).
+
+Every class is built as ``cls(spec, g_before, g_after, fs=None)``; ``fs`` is the rate ``step`` is
+called at (the rate-independent ones ignore it).  ``build_inverse`` is the one place that builds them;
+it passes ``fs`` only to a class whose constructor takes it (a plugin written before seed 001 works on).
 
 A model file's ``inverse:`` section names its class by ``type:`` (default ``mpi``); each class checks
 its own section (``check(spec)`` raises ValueError with the reason).
 """
 from __future__ import annotations
 
+import inspect
 import math
 
 import numpy as np
 
 from ..models.prandtl_ishlinskii import MPIParams, ModifiedPI
+from ..models.rate_dependent import DBPNN, DBPNNParams, MRPI, MRPIParams
 from .base import INVERSES, Inverse
+
+
+def _dc_gains(g_before: float, g_after: float) -> tuple[float, float]:
+    for name, g in (("gain of the linear blocks before the hysteresis", g_before),
+                    ("gain of the linear blocks after the hysteresis", g_after)):
+        if not math.isfinite(g) or g <= 0:
+            raise ValueError(f"the DC {name} must be positive (got {g})")
+    return float(g_before), float(g_after)
+
+
+def _fields(spec, cls, required):
+    """The section's keys as the dataclass's fields: a mapping, every required key, no unknown one."""
+    if not isinstance(spec, dict):
+        raise ValueError(f"expected a mapping with {', '.join(required)}")
+    known = set(cls.__dataclass_fields__)
+    unknown = sorted(set(spec) - known)
+    if unknown:
+        raise ValueError(f"unknown key(s) {', '.join(map(str, unknown))} (known: {', '.join(sorted(known))})")
+    missing = [k for k in required if k not in spec]
+    if missing:
+        raise ValueError(f"missing {', '.join(missing)}")
+    return dict(spec)
 
 
 @INVERSES.register("mpi")
 class MPIInverse(Inverse):
     """u = H^-1_MPI(y / g_after) / g_before (seed 000 Eqs. 3–6, Table 2 direct inverse)."""
 
-    def __init__(self, spec: dict, g_before: float = 1.0, g_after: float = 1.0):
+    def __init__(self, spec: dict, g_before: float = 1.0, g_after: float = 1.0, fs: float | None = None):
         self.params = self.check(spec)
-        for name, g in (("gain of the linear blocks before the hysteresis", g_before),
-                        ("gain of the linear blocks after the hysteresis", g_after)):
-            if not math.isfinite(g) or g <= 0:
-                raise ValueError(f"the DC {name} must be positive (got {g})")
-        self.g_before, self.g_after = float(g_before), float(g_after)
+        self.g_before, self.g_after = _dc_gains(g_before, g_after)
         self.model = ModifiedPI(self.params)
 
     @staticmethod
@@ -86,11 +116,55 @@ class MPIInverseBatch:
         return out
 
 
+class _RateDependentInverse(Inverse):
+    """u = model(y / g_after) / g_before for a seed-001 model (``model_cls`` on ``params_cls``)."""
+
+    params_cls = model_cls = None
+    required: tuple = ()
+
+    def __init__(self, spec: dict, g_before: float = 1.0, g_after: float = 1.0, fs: float | None = None):
+        self.params = self.check(spec)
+        self.g_before, self.g_after = _dc_gains(g_before, g_after)
+        self.model = self.model_cls(self.params, fs)
+
+    @classmethod
+    def check(cls, spec: dict):
+        try:
+            return cls.params_cls(**_fields(spec, cls.params_cls, cls.required)).validate()
+        except TypeError as exc:
+            raise ValueError(str(exc)) from None
+
+    def reset(self):
+        self.model.reset()
+
+    def step(self, y: float) -> float:
+        if self.g_after != 1.0:
+            y = y / self.g_after
+        return self.model.step(y) / self.g_before
+
+
+@INVERSES.register("dbpnn")
+class DBPNNInverse(_RateDependentInverse):
+    """u = DBPNN(y / g_after, RAIO g) / g_before (seed 001 Eqs. 3 and 5); rows run one by one in a batch
+    (each RAIO keeps its own extremum stack)."""
+
+    params_cls, model_cls = DBPNNParams, DBPNN
+    required = ("hidden", "weights")
+
+
+@INVERSES.register("mrpi")
+class MRPIInverse(_RateDependentInverse):
+    """u = MRPI(y / g_after) / g_before (seed 001 Eqs. 12–14 as read in models/rate_dependent.py)."""
+
+    params_cls, model_cls = MRPIParams, MRPI
+    required = ("b", "q", "alpha", "beta", "thresholds")
+
+
 @INVERSES.register("none")
 class NoInverse(Inverse):
     """u_ff = 0."""
 
-    def __init__(self, spec: dict | None = None, g_before: float = 1.0, g_after: float = 1.0):
+    def __init__(self, spec: dict | None = None, g_before: float = 1.0, g_after: float = 1.0, fs: float | None = None):
         pass
 
     @staticmethod
@@ -111,3 +185,14 @@ class _Zero:
 
     def step(self, y):
         return np.zeros(self.B)
+
+
+def build_inverse(inv_type: str, spec, g_before: float = 1.0, g_after: float = 1.0, fs: float | None = None):
+    """The registered inverse ``inv_type`` built from its model-file section (see the module's note)."""
+    cls = INVERSES.get(inv_type)
+    kw = {"g_before": g_before, "g_after": g_after}
+    params = inspect.signature(cls).parameters
+    if "fs" in params or any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        kw["fs"] = fs
+    return cls(spec, **kw)
+
