@@ -105,8 +105,8 @@ def test_invalid_frequency_raises(f):
 
 
 def test_unknown_shape_raises():
-    with pytest.raises(ValueError, match="unknown shape 'square'"):
-        gen(shape="square")
+    with pytest.raises(ValueError, match="unknown shape 'sawtooth'"):
+        gen(shape="sawtooth")
 
 
 def test_multisine_harmonics_above_nyquist_raise():
@@ -129,3 +129,33 @@ def test_reset_restarts_and_from_params():
     g.reset()
     np.testing.assert_array_equal(g.run(100), a)
     assert g.spec.steps == 4 and isinstance(g.spec.steps, int)
+
+
+def test_square_starts_low_and_holds_each_level_half_a_period():
+    fs = 2000.0
+    g = TrajectoryGenerator(TrajectorySpec(shape="square", amplitude=2.0, offset=1.0, frequency=10.0), fs)
+    y = g.run(400)
+    assert set(np.round(y, 12)) == {1.0, 5.0}
+    np.testing.assert_array_equal(y[:100], 1.0)
+    np.testing.assert_array_equal(y[100:200], 5.0)
+    np.testing.assert_array_equal(y[200:300], 1.0)
+
+
+def test_exp_chirp_is_seed001_dynamic_sinusoid():
+    """The paper's d_i(l) at 2 kHz, term by term, from the time-domain parameters."""
+    fs = 2000.0
+    spec = TrajectorySpec(shape="exp_chirp", amplitude=5.9, offset=1.8, chirp_start_hz=0.2,
+                          frequency=0.2 * math.exp(4.48) * (1 + 4.48), chirp_duration_s=4.0,
+                          envelope_rate_per_s=-0.32, offset_rate_per_s=0.04)
+    assert spec.exp_chirp_tau_s == pytest.approx(1 / (5.6e-4 * fs), rel=1e-9)
+    y = TrajectoryGenerator(spec, fs).run(8000)
+    l = np.arange(8000)
+    paper = 5.9 * np.exp(-1.6e-4 * l) * (np.sin(10 * np.pi * np.exp(5.6e-4 * l) * 2 * l * 1e-5) + 1) + 1.8 * np.exp(2e-5 * l)
+    np.testing.assert_allclose(y, paper, rtol=0, atol=1e-9)
+    # its instantaneous frequency at 4 s: ~97 Hz (issue 12)
+    assert spec.frequency == pytest.approx(96.6, abs=0.5)
+
+
+def test_exp_chirp_refuses_an_end_below_its_start():
+    with pytest.raises(ValueError, match="exp_chirp needs frequency"):
+        TrajectorySpec(shape="exp_chirp", frequency=0.1, chirp_start_hz=0.2).validate(2000.0)

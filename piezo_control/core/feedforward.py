@@ -15,8 +15,8 @@ How ``y_d(t + dt)`` is obtained from the sampled reference stream (the node sees
   history is kept and ``y_d(t + dt) = y_d(t + dt - T_period)`` is read from it with 4-point Lagrange
   interpolation — exact for any periodic signal, corners of the triangle included.  During the first
   period (and one period after a frequency change) a quadratic extrapolation is used instead.
-* chirp: quadratic extrapolation by dt evaluated at the low-frequency limit of Eq. 11.
-* step, staircase: no lead (a step cannot be anticipated causally); u_ff is the inverse model alone.
+* chirp, exp_chirp: quadratic extrapolation by dt evaluated at the low-frequency limit of Eq. 11.
+* step, staircase, square: no lead (an edge cannot be anticipated causally); u_ff is the inverse alone.
 
 Inverse hysteresis (Eqs. 3–6 with the Table 2 direct-inverse parameters): the inverse MPI maps the
 desired displacement to the intermediate variable W (seed 000 §2.4: "the d -> W relationship").  Eq. 22

@@ -112,6 +112,10 @@ TRAJECTORY = _common() + [
     ParamSpec("chirp_start_hz", 1.0, "Chirp start frequency (Hz)", lo=0.0, hi=12500.0, lo_open=True, runtime=True, setter="update"),
     ParamSpec("chirp_duration_s", 1.0, "Chirp sweep duration (s)", lo=0.0, hi=1e6, lo_open=True, runtime=True, setter="update"),
     ParamSpec("harmonics", 5, "Multisine harmonics", lo=1, hi=1000, integer=True, runtime=True, setter="update"),
+    ParamSpec("envelope_rate_per_s", 0.0, "exp_chirp: exponent of the amplitude (1/s; seed 001: -0.32)", lo=-100.0,
+              hi=100.0, runtime=True, setter="update"),
+    ParamSpec("offset_rate_per_s", 0.0, "exp_chirp: exponent of the offset (1/s; seed 001: 0.04)", lo=-100.0,
+              hi=100.0, runtime=True, setter="update"),
 ]
 
 FEEDFORWARD = _common() + [

@@ -12,6 +12,15 @@ stroke) for every shape:
   ``chirp_duration_s`` (then it holds the end frequency) — the 1–1000 Hz sweep of seed 000 §2.4.
 * multisine: ``harmonics`` cosines at k*frequency with Schroeder phases, scaled to the same span and
   starting at its minimum; periodic with period 1/frequency.
+* square: ``offset`` for the first half period, ``offset + 2A`` for the second (seed 001 Figs. 13-14).
+* exp_chirp: seed 001's dynamic sinusoid (§3.2), ``d_i(l) = 5.9 e^{-1.6e-4 l} [sin(10 pi e^{5.6e-4 l}
+  2e-5 l) + 1] + 1.8 e^{2e-5 l}`` at 2 kHz, written in time: ``y = A e^{a t} [sin(2 pi f0 t e^{t/tau}) + 1]
+  + offset e^{b t}`` with A = ``amplitude``, f0 = ``chirp_start_hz``, a = ``envelope_rate_per_s``, b =
+  ``offset_rate_per_s`` and tau such that the instantaneous frequency f0 e^{t/tau} (1 + t/tau) reaches
+  ``frequency`` at ``chirp_duration_s`` (then it holds that frequency).  The paper's: A 5.9 µm, f0 =
+  1e-4 x 2000 = 0.2 Hz, a = -1.6e-4 x 2000 = -0.32 /s, b = 2e-5 x 2000 = 0.04 /s, tau = 1 / (5.6e-4 x
+  2000) = 0.893 s, i.e. 96.6 Hz at 4 s (``frequency`` 96.6, ``chirp_duration_s`` 4).  It starts mid-way
+  (sin 0 + 1), not at its minimum, as printed; it spans [offset, offset + 2A] only at t = 0.
 
 The phase is accumulated sample by sample (phi += 2 pi f T), so a frequency change at run time is
 continuous in phase; the generator is a small stateful object with ``step()`` and ``run(n)``.
@@ -23,7 +32,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-SHAPES = ("sine", "triangle", "step", "staircase", "chirp", "multisine")
+SHAPES = ("sine", "triangle", "step", "staircase", "chirp", "multisine", "square", "exp_chirp")
 PERIODIC_SHAPES = ("sine", "triangle", "multisine")
 
 
@@ -38,11 +47,14 @@ class TrajectorySpec:
     chirp_start_hz: float = 1.0
     chirp_duration_s: float = 1.0
     harmonics: int = 5
+    envelope_rate_per_s: float = 0.0   # exp_chirp: the amplitude's exponent a [1/s]
+    offset_rate_per_s: float = 0.0     # exp_chirp: the offset's exponent b [1/s]
 
     def validate(self, sample_rate_hz: float) -> "TrajectorySpec":
         if self.shape not in SHAPES:
             raise ValueError(f"unknown shape '{self.shape}' (one of {', '.join(SHAPES)})")
-        for name in ("amplitude", "offset", "frequency", "step_time_s", "chirp_start_hz", "chirp_duration_s"):
+        for name in ("amplitude", "offset", "frequency", "step_time_s", "chirp_start_hz", "chirp_duration_s",
+                     "envelope_rate_per_s", "offset_rate_per_s"):
             v = getattr(self, name)
             if not math.isfinite(v):
                 raise ValueError(f"{name} must be finite")
@@ -59,7 +71,25 @@ class TrajectorySpec:
             raise ValueError("harmonics must be >= 1")
         if not (0 < self.chirp_start_hz < nyq) or self.chirp_duration_s <= 0:
             raise ValueError("chirp needs 0 < chirp_start_hz < Nyquist and chirp_duration_s > 0")
+        if self.shape == "exp_chirp" and not self.frequency > self.chirp_start_hz:
+            raise ValueError("exp_chirp needs frequency (the end) above chirp_start_hz")
+        for name in ("envelope_rate_per_s", "offset_rate_per_s"):
+            if abs(getattr(self, name)) > 100.0:
+                raise ValueError(f"{name} must be within +-100 /s")
         return self
+
+    @property
+    def exp_chirp_tau_s(self) -> float:
+        """tau of exp_chirp: f0 e^x (1 + x) = frequency at x = chirp_duration_s / tau."""
+        r = self.frequency / self.chirp_start_hz
+        lo, hi = 0.0, max(1.0, math.log(r))
+        for _ in range(200):                    # bisection: f(x) = e^x (1 + x) is increasing
+            mid = 0.5 * (lo + hi)
+            if math.exp(mid) * (1 + mid) < r:
+                lo = mid
+            else:
+                hi = mid
+        return self.chirp_duration_s / (0.5 * (lo + hi))
 
     @property
     def periodic(self) -> bool:
@@ -93,6 +123,7 @@ class TrajectoryGenerator:
 
     def _multisine_norm(self):
         s = self.spec
+        self._tau = s.exp_chirp_tau_s if s.shape == "exp_chirp" else None
         if s.shape == "multisine":
             ph = schroeder_phases(s.harmonics)
             x = np.linspace(0, 1, 4096, endpoint=False)
@@ -121,9 +152,29 @@ class TrajectoryGenerator:
             return off + 2 * A * (v - lo) / (hi - lo)
         raise AssertionError(s.shape)
 
+    def _exp_chirp(self, t: float) -> float:
+        """exp_chirp at t (closed-form phase up to chirp_duration_s, then the end frequency held)."""
+        s = self.spec
+        tau = self._tau
+        T = s.chirp_duration_s
+        if t <= T:
+            cyc = s.chirp_start_hz * t * math.exp(t / tau)
+        else:
+            cyc = s.chirp_start_hz * T * math.exp(T / tau) + s.frequency * (t - T)
+        return (s.amplitude * math.exp(s.envelope_rate_per_s * t) * (math.sin(2 * math.pi * cyc) + 1.0)
+                + s.offset * math.exp(s.offset_rate_per_s * t))
+
     def step(self) -> float:
         s = self.spec
         t = self.k / self.fs
+        if s.shape == "exp_chirp":
+            self.k += 1
+            return self._exp_chirp(t)
+        if s.shape == "square":
+            y = s.offset + (2 * s.amplitude if (self.phase % 1.0) >= 0.5 else 0.0)
+            self.phase += s.frequency / self.fs
+            self.k += 1
+            return y
         if s.shape == "step":
             y = s.offset + (2 * s.amplitude if t >= s.step_time_s else 0.0)
         elif s.shape == "staircase":

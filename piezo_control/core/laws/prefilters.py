@@ -149,9 +149,9 @@ class LeadPrefilter(Prefilter):
     def set_trajectory(self, shape: str, frequency_hz: float) -> None:
         """Recompute the Eq. 11 shift for the trajectory now being tracked."""
         self.shape, self.frequency_hz = shape, float(frequency_hz)
-        if shape in ("step", "staircase"):
-            shift, period = 0.0, None
-        elif shape == "chirp":
+        if shape in ("step", "staircase", "square"):
+            shift, period = 0.0, None           # an edge cannot be anticipated causally
+        elif shape in ("chirp", "exp_chirp"):
             shift, period = lead_time_shift(0.0, self.systems, self.fs, self.include_zoh), None
         else:
             shift = lead_time_shift(self.frequency_hz, self.systems, self.fs, self.include_zoh)
