@@ -24,6 +24,7 @@ from piezo_control.tools.diagnose.bench import EFFECT_NAMES, add_arguments as di
 from piezo_control.tools.independent import EFFECTS as INDEPENDENT_EFFECTS, STAGES as INDEPENDENT_STAGES
 from piezo_control.tools.diagnose.realdata import add_arguments as real_arguments, main as real_main
 from piezo_control.tools.outputs import OutputError, check_output_dir
+from piezo_control.tools.seed001 import add_arguments as seed001_arguments, main as seed001_main
 from piezo_control.tools.table3 import add_arguments as table3_arguments, main as table3_main
 
 
@@ -126,12 +127,15 @@ def _main(argv=None) -> int:
     g.add_argument("--wall-duration", type=positive, default=5.0, help="wall seconds of the clock: wall runs")
     t3 = sub.add_parser("table3", help="seed 000 Tables 3-5 on the simulated stage (offline engine)")
     table3_arguments(t3)
+    seed001_arguments(sub.add_parser("seed001", help="seed 001 Tables 1-3 and Figs. 11-14 on the simulated stage"))
     dg = diagnose_arguments(sub.add_parser("diagnose", help="piezo-diagnose on concealed effects (confusion matrix, FP rates)"))
     real_arguments(sub.add_parser("diagnose-real", help="piezo-diagnose on the real PICMA record, with injected effects"))
     stress_arguments(sub)
     a = ap.parse_args(argv)
     if a.what in ("stress", "soak"):
         return stress_run(a, ap)
+    if a.what == "seed001":
+        return seed001_main(a)
     if a.what == "table3":
         try:
             if a.out:

@@ -76,7 +76,11 @@ class RAIO:
     (Lemma 1) up to the O(Δp) term of the sample it reverses on.  Memory (§2.3.1): the extrema form an
     alternating stack from the initial point; rising past the maximum that bounds the current minimum
     wipes out both, and the branch continues from the extremum before them (falling: the same with
-    minima).  The initial point is (p(0), 0), the start of a rising branch.
+    minima).  The memory starts at the origin (0, 0) -- the rest state, §2.3.1's "(0, 0)" -- on a rising
+    branch, with Δp(0) = 0: a sequence that starts away from rest (a reference starting mid-stroke) is
+    on the branch from rest, as the identification record was (it started at rest).  Starting the
+    memory at (p(0), 0) instead would put such a sequence in a part of the (p, g) plane the network was
+    never trained on.
 
     Parameters
     ----------
@@ -119,8 +123,8 @@ class RAIO:
             raise ValueError(f"RAIO input must be finite (got {p})")
         if self.p_prev is None:
             self.p_prev = p
-            self.stack = [(p, 0.0)]
-            return 0.0
+            self.stack = [(0.0, 0.0)]
+            return self._branch(p, 0.0, 0.0, 0.0, True)
         dp = (p - self.p_prev) * self.rate_scale
         st = self.stack
         if dp != 0.0 and (dp > 0) != self.rising:

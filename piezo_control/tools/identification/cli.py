@@ -6,7 +6,9 @@ Identifies a plant model (seed 000 §2.4) from recordings and writes a ``piezo-m
 .mcap) from the recorder, a CSV with a header row (default columns t [s], u [V], d [µm], and U [V]
 when present), a headerless numeric table (.dat; columns by 1-based number), .npy (2-D) or .npz.
 The slow sine and the sweep may be two DATA or one after the other in one file.  STRUCT: ``mpi``,
-``amplifier+mpi`` or ``amplifier+mpi+pea`` (see piezo_control.tools.identification.pipeline).
+``amplifier+mpi`` or ``amplifier+mpi+pea`` (see piezo_control.tools.identification.pipeline), or seed
+001's inverses ``raio+dbpnn`` and ``mrpi`` (the first DATA fitted, the others validation; see
+piezo_control.tools.identification.rate_dependent).
 
 Errors (missing column, NaN, too few samples, non-uniform time, an input that does not excite the
 model, ...): one line ``piezo-identify: error: ...`` on stderr, exit code 1, and no model file
@@ -59,6 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--pea-limits", type=finite, nargs=2, metavar=("LO", "HI"),
                    help="PEA voltage range (V, default k1 x the input range)")
     g.add_argument("--name", help="model name (default identified-STRUCT)")
+    g = ap.add_argument_group("seed 001 (raio+dbpnn, mrpi: the first DATA fitted, the others validation)")
+    g.add_argument("--hidden", type=positive_int, default=10, help="raio+dbpnn: hidden units (default 10, Table 1)")
+    g.add_argument("--raio-d1", type=positive, default=0.12, help="raio+dbpnn: RAIO growth factor d1 (default 0.12)")
+    g.add_argument("--raio-d2", type=positive, default=0.18, help="raio+dbpnn: RAIO dilatation factor d2 (default 0.18)")
+    g.add_argument("--seed", type=int, default=0, help="raio+dbpnn: seed of the initial weights (default 0)")
     g = ap.add_argument_group("segments")
     g.add_argument("--split-at", type=positive, metavar="S", help="one-file data: the sweep starts at S seconds")
     g.add_argument("--slow-max-hz", type=positive, default=5.0, help="local frequency up to which the input is the slow sine")
@@ -75,7 +82,8 @@ def run(a) -> int:
         opts = Options(structure=a.structure, n_operators=a.operators, poly_order=a.poly_order,
                        amplifier_gain=a.amplifier_gain, input_limits=tuple(a.input_limits),
                        pea_limits=tuple(a.pea_limits) if a.pea_limits else None, split_at_s=a.split_at,
-                       slow_max_hz=a.slow_max_hz, name=a.name, progress=(not a.quiet) and sys.stderr.isatty())
+                       slow_max_hz=a.slow_max_hz, name=a.name, progress=(not a.quiet) and sys.stderr.isatty(),
+                       hidden=a.hidden, raio_d1=a.raio_d1, raio_d2=a.raio_d2, seed=a.seed)
         model, rep = identify(records, opts)
     except (DataError, ModelFileError, ValueError) as exc:
         print(f"piezo-identify: error: {exc}", file=sys.stderr)

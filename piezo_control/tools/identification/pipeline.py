@@ -50,9 +50,13 @@ from piezo_control.tools.identification.data import DataError, Record
 from piezo_control.tools.identification.linear_fit import (b1_of, dominant_pole_hz, fit_percent, fit_second_order, simulate,
                          static_block)
 from piezo_control.tools.identification.mpi_fit import fit_mpi_rows, inverse_thresholds, operator_matrix, uniform_loop_thresholds
+from piezo_control.tools.identification.rate_dependent import format_inverse_report, identify_inverse
 from piezo_control.tools.identification.segments import split_record, settled_start
 
-STRUCTURES = {"mpi": {"mpi"}, "amplifier+mpi": {"amplifier", "mpi"}, "amplifier+mpi+pea": {"amplifier", "mpi", "pea"}}
+STRUCTURES = {"mpi": {"mpi"}, "amplifier+mpi": {"amplifier", "mpi"}, "amplifier+mpi+pea": {"amplifier", "mpi", "pea"},
+              "raio+dbpnn": {"raio", "dbpnn"}, "mrpi": {"mrpi"}}
+#: seed 001's inverses (tools/identification/rate_dependent.py): the first DATA fitted, the others validation
+RATE_DEPENDENT = ("raio+dbpnn", "mrpi")
 MIN_SWEEP_HZ = 50.0
 ROWS_PER_CYCLE = 2000        # slow-sine rows kept per cycle for the MPI fits (rate-independent model)
 
@@ -86,6 +90,10 @@ class Options:
     name: str | None = None
     progress: bool = False
     sources: list = field(default_factory=list)
+    hidden: int = 10                    # raio+dbpnn: hidden units m (seed 001 Table 1: 10)
+    raio_d1: float = 0.12               # raio+dbpnn: the RAIO's growth factor (seed 001 §3)
+    raio_d2: float = 0.18               # raio+dbpnn: its dilatation factor
+    seed: int = 0                       # raio+dbpnn: the initial weights' seed
 
 
 def _so_dict(b: SecondOrder) -> dict:
@@ -149,6 +157,8 @@ def identify(records: list[Record], opts: Options) -> tuple[dict, dict]:
                                       f"amplifier input range {lo_u:g}..{hi_u:g} V (set --input-limits)")
     if opts.n_operators < 1 or opts.poly_order < 1 or opts.poly_order % 2 == 0:
         raise IdentificationError("--operators must be >= 1 and --poly-order odd >= 1")
+    if sname in RATE_DEPENDENT:
+        return _identify_rate_dependent(records, sname, opts)
     if not (math.isfinite(opts.slow_max_hz) and opts.slow_max_hz > 0):
         raise IdentificationError("--slow-max-hz must be a positive frequency")
     if opts.split_at_s is not None and not (math.isfinite(opts.split_at_s) and opts.split_at_s > 0):
@@ -358,6 +368,27 @@ def identify(records: list[Record], opts: Options) -> tuple[dict, dict]:
     return model, report
 
 
+def _identify_rate_dependent(records, sname, opts):
+    if not 1 <= opts.hidden <= 1000:
+        raise IdentificationError("--hidden must be 1..1000")
+    for name in ("raio_d1", "raio_d2"):
+        v = getattr(opts, name)
+        if not (math.isfinite(v) and v > 0):
+            raise IdentificationError(f"--{name.replace('_', '-')} must be a positive number")
+    n_min = max(8 * opts.hidden + 2, 3 * opts.n_operators, 100)
+    if records[0].n < n_min:
+        raise IdentificationError(f"{records[0].source}: {records[0].n} samples; {sname} needs at least {n_min}")
+    has_U = all(r.U is not None for r in records)
+    k1 = opts.amplifier_gain if opts.amplifier_gain is not None else _default_gain(opts)
+    model, rep = identify_inverse(records, sname, k1=k1, k1_assumed=not has_U, input_limits=opts.input_limits,
+                                  pea_limits=opts.pea_limits, n_operators=opts.n_operators, hidden=opts.hidden,
+                                  d1=opts.raio_d1, d2=opts.raio_d2, seed=opts.seed, name=opts.name, fmt=FORMAT)
+    model["identification"] = _r(model["identification"])
+    check_model(model)
+    rep["rate_dependent"] = True
+    return model, rep
+
+
 def _sweep_mask(r: Record, sp) -> np.ndarray:
     m = sp.sweep.mask(r.n)
     m[0] = False
@@ -458,6 +489,8 @@ def _provenance(rep: dict, opts: Options) -> str:
 
 def format_report(rep: dict) -> str:
     """The report piezo-identify prints."""
+    if rep.get("rate_dependent"):
+        return format_inverse_report(rep)
     L = []
     recs = rep["records"]
     L.append(f"data: {len(recs)} record(s), {sum(r['samples'] for r in recs)} samples at {rep['fs_hz']:g} Hz; "

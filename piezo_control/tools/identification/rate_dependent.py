@@ -156,6 +156,99 @@ def fit_mrpi(p, v, fs: float, n_ops: int = 10, alpha0: float = 1.0, beta0: float
                     "nfev": int(res.nfev)}
 
 
+# --- the excitations of Eqs. 10 and 11, as the text describes them -----------------------------------------
+#: the printed exponents are per sample at 5 kHz: Eq. 10 as printed decays with tau = 0.10 s and its phase
+#: l e^{-a l} turns back after 0.1 s (4.5 cycles from 120 Hz in all).  The text says "an input ... with the
+#: frequency and amplitude both being attenuated": here every printed exponent is slowed by this common
+#: factor, so that Eq. 10's record lasts ``EXCITATION_S`` and ends after three of its time constants,
+#: and the phase is the integral of a decaying frequency (f0 e^{-t/tau_f}, never turning back)
+EXCITATION_S = 4.0
+_SLOW = 1.0 / (1.94e-3 * 5000.0 * EXCITATION_S / 3.0)
+
+
+def decaying_chirp(fs: float, duration_s: float, amplitude_v: float, f0_hz: float, a_amp: float, a_freq: float):
+    """u(t) = A e^{-t/tau_a} (1 - cos(2 pi f0 tau_f (1 - e^{-t/tau_f}))), with tau = 1 / (a 5000 _SLOW) from the
+    printed per-sample exponents a; it starts at rest (0 V) where the printed sin(.) + 1 starts at A."""
+    t = np.arange(int(round(duration_s * fs))) / fs
+    tau_a, tau_f = 1.0 / (a_amp * 5000.0 * _SLOW), 1.0 / (a_freq * 5000.0 * _SLOW)
+    ph = 2 * np.pi * f0_hz * tau_f * (1.0 - np.exp(-t / tau_f))
+    return amplitude_v * np.exp(-t / tau_a) * (1.0 - np.cos(ph))
+
+
+def excitation_eq10(fs: float = 5000.0, duration_s: float = EXCITATION_S) -> np.ndarray:
+    """The training input (Eq. 10: 3.66 V, 480 pi 1e-4 rad/sample = 120 Hz at 5 kHz, both exponents 1.94e-3)."""
+    return decaying_chirp(fs, duration_s, 3.66, 480e-4 / 2 * 5000.0, 1.94e-3, 1.94e-3)
+
+
+def excitation_eq11(fs: float = 5000.0, duration_s: float = EXCITATION_S) -> np.ndarray:
+    """The validation input (Eq. 11: 3.56 V, 400 pi 1e-4 rad/sample = 100 Hz, exponents 1.74e-3 and 1.8e-3)."""
+    return decaying_chirp(fs, duration_s, 3.56, 400e-4 / 2 * 5000.0, 1.74e-3, 1.8e-3)
+
+
+# --- piezo-identify --structure raio+dbpnn | mrpi -----------------------------------------------------------
+
+def identify_inverse(records, structure: str, *, k1: float, k1_assumed: bool, input_limits, pea_limits,
+                     n_operators: int = 10, hidden: int = 10, d1: float = D1_PAPER, d2: float = D2_PAPER, seed: int = 0,
+                     name: str | None = None, fmt: str = "piezo-model/1") -> tuple[dict, dict]:
+    """A model file holding seed 001's inverse identified from records: the first is fitted (Eq. 10's
+    role), the others are validation (Eq. 11's).  The inverse maps the displacement d to the hysteresis
+    block's input W (the amplified voltage U when recorded, else k1 u, as ``mpi`` does); the model's
+    amplifier is the static gain k1 (its dynamics, like every other rate effect, are the inverse's to
+    learn).  Returns (model dict, report); the report's errors are in command volts (W / k1) and Eq. 15's
+    M_RE."""
+    import time as _time
+
+    t0 = _time.perf_counter()
+    fs = records[0].fs
+    W = [np.asarray(r.U, dtype=float) if r.U is not None else k1 * np.asarray(r.u, dtype=float) for r in records]
+    d = [np.asarray(r.d, dtype=float) for r in records]
+    if structure == "raio+dbpnn":
+        params, lm = train_dbpnn(d[0], W[0], fs, hidden=hidden, d1=d1, d2=d2, seed=seed)
+        inv = {"type": "dbpnn", **params.to_dict()}
+        fit_info = {"hidden": hidden, "d1": d1, "d2": d2, "seed": seed, "lm_iterations": lm.iterations,
+                    "lm_stop": lm.stop, "lm_mse_scaled": lm.mse}
+    elif structure == "mrpi":
+        params, info = fit_mrpi(d[0], W[0], fs, n_ops=n_operators)
+        inv = {"type": "mrpi", **params.to_dict()}
+        fit_info = {"operators": n_operators, "alpha": info["alpha"], "beta": info["beta"], "nfev": info["nfev"]}
+    else:
+        raise ValueError(f"not a seed-001 structure: {structure}")
+    evals = []
+    for r, Wk, dk in zip(records, W, d):
+        v = predict(params, dk, fs)
+        evals.append({"source": r.source, "samples": int(r.n), "rmse_v": rmse(Wk, v) / k1,
+                      "mre": max_relative_error(Wk, v)})
+    lo, hi = (float(x) for x in input_limits)
+    pea = [float(x) for x in pea_limits] if pea_limits is not None else [k1 * lo, k1 * hi]
+    rep = {"structure": structure, "fs_hz": float(fs), "U_recorded": all(r.U is not None for r in records),
+           "amplifier_gain": float(k1), "amplifier_gain_assumed": bool(k1_assumed), "fit": fit_info,
+           "training": evals[0], "validation": evals[1:], "total_s": _time.perf_counter() - t0}
+    model = {
+        "format": fmt, "name": name or f"identified-{structure}", "sample_rate_hz": float(fs),
+        "blocks": [{"type": "amplifier", "num": [float(k1)], "den": [1.0], "input_limits_v": [lo, hi]}],
+        "inverse": inv, "limits": {"amplifier_input_v": [lo, hi], "pea_v": pea},
+        "identification": rep,
+        "provenance": (f"Identified by piezo-identify --structure {structure} from "
+                       f"{', '.join(r.source for r in records)} ({fs:g} Hz; the first record fitted, the others "
+                       f"validation). Seed 001's {'DBPNN (Eq. 5 on the RAIO of Eq. 3, trained by the paper''s LM, Eqs. 6-8)' if structure == 'raio+dbpnn' else 'MRPI (Eqs. 12-14 as read in core/models/rate_dependent.py, least squares)'} "
+                       f"from d to W = {'U' if rep['U_recorded'] else f'k1 u with k1 = {k1:g} assumed'}; the amplifier is "
+                       f"the static gain k1. Training RMSE {evals[0]['rmse_v']:.4g} V, M_RE {100 * evals[0]['mre']:.3g} %"
+                       + "".join(f"; {e['source']}: RMSE {e['rmse_v']:.4g} V, M_RE {100 * e['mre']:.3g} %" for e in evals[1:])
+                       + "."),
+    }
+    return model, rep
+
+
+def format_inverse_report(rep: dict) -> str:
+    L = [f"{rep['structure']}: {rep['fs_hz']:g} Hz, W = {'U' if rep['U_recorded'] else 'k1 u'}, k1 = "
+         f"{rep['amplifier_gain']:g}{' (assumed)' if rep['amplifier_gain_assumed'] else ''}; "
+         + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in rep["fit"].items())]
+    for label, e in [("fitted", rep["training"])] + [("validation", e) for e in rep["validation"]]:
+        L.append(f"{label:10s} {e['source']}: RMSE {e['rmse_v']:.4g} V (command), M_RE {100 * e['mre']:.3g} % (Eq. 15)")
+    L.append(f"total {rep['total_s']:.2f} s")
+    return "\n".join(L)
+
+
 def rmse(a, b) -> float:
     """Eq. 9."""
     d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
@@ -174,5 +267,5 @@ def predict(params, p, fs: float | None = None) -> np.ndarray:
     return model.run(p)
 
 
-__all__ = ["LMResult", "fit_mrpi", "levenberg_marquardt", "max_relative_error", "nguyen_widrow", "predict", "rmse",
-           "train_dbpnn"]
+__all__ = ["EXCITATION_S", "LMResult", "decaying_chirp", "excitation_eq10", "excitation_eq11", "fit_mrpi", "levenberg_marquardt", "max_relative_error", "nguyen_widrow", "predict", "rmse",
+           "format_inverse_report", "identify_inverse", "train_dbpnn"]
