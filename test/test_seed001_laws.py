@@ -37,6 +37,10 @@ def test_measurement_filter_is_eq2_before_the_error():
         assert fb.u == pytest.approx(u_ref, abs=1e-12)
     fb.reset()
     assert fb.step(1.0, 0.0, 0.25)[2] == pytest.approx(0.75)    # restarts at the first measurement
+    fb.set_params({"measurement_filter_alpha": 1.0})
+    assert fb.step(1.0, 0.0, 0.5)[2] == pytest.approx(0.5)      # off: the raw measurement
+    fb.set_params({"measurement_filter_alpha": 0.9})
+    assert fb.step(1.0, 0.0, 0.1)[2] == pytest.approx(0.9)      # on again: restarts at this measurement
 
 
 def test_measurement_filter_default_is_off_and_the_batch_path_agrees():

@@ -136,7 +136,8 @@ class FeedbackController:
     The measurement may pass through seed 001's first-order filter (Eq. 2) before the error is formed:
     ``d_f(l) = α d(l) + (1 - α) d_f(l - 1)``, ``e = y_d - d_f`` (``measurement_filter_alpha``; 1, the
     default, is no filter, so seed 000 is unchanged).  It starts at the first measurement (d_f(0) = d(0))
-    and restarts on ``reset``; ``e`` as returned (and published) is the error the controller sees.
+    and restarts on ``reset`` and when it is switched on at run time (from α = 1); ``e`` as returned (and
+    published) is the error the controller sees.
 
     Parameters
     ----------
@@ -208,6 +209,8 @@ class FeedbackController:
         self.gains = gains_from(new)              # raises before anything changes
         alpha = measurement_filter_alpha(new)
         self.params = new
+        if alpha == 1.0:
+            self.d_f = None                       # off: switched on again later, it restarts at that measurement
         self.alpha = alpha
         self.controller.set_params(new)
 
