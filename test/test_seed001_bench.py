@@ -77,7 +77,8 @@ def test_quick_bench_writes_the_contract(tmp_path):
     assert {o["name"] for o in res["orderings"]} >= {"Table 3: M_RE PID > MRPI hybrid > DBPNN hybrid"}
     assert all(set(o) >= {"name", "holds", "values"} for o in res["orderings"])
     for name in ("seed001.md", "seed001_inverse_vs_frequency.png", "seed001_tracking_exp_chirp.png",
-                 "seed001_tracking_square.png", "model_seed001_dbpnn.yaml", "model_seed001_mrpi.yaml"):
+                 "seed001_tracking_square.png", "model_seed001_dbpnn.yaml", "model_seed001_mrpi.yaml", "eq10.csv",
+                 "eq11.csv"):
         assert (out / name).stat().st_size > 0, name
     assert res["wall_s"] < 120
 

@@ -18,8 +18,8 @@ What runs, as a user would (nothing is copied from the simulated truth):
    which |y_d - d| stays within 2 % of the step (the median over the edges after the first).
 
 The outputs (``--out DIR``): ``seed001.json`` (the contract: records, orderings, wall_s), ``seed001.md``,
-PNG figures, and the identified model files (the configurations ``config/seed001_<scheme>.yaml`` use the
-copies in ``config/`` made this way, ``write_models``).
+PNG figures, the identified model files (``config/model_seed001_*.yaml`` are these, at seed 0, used by
+``config/seed001_<scheme>.yaml``) and the identification records ``eq10.csv``, ``eq11.csv`` (t, u, d).
 """
 from __future__ import annotations
 
@@ -233,7 +233,7 @@ def run_bench(quick: bool = False, seed: int = 0, workdir=None, progress: bool =
             rec("fig11_frequency", "sine", f, name, "rmse", v, "V", None)
     return {"records": records, "orderings": orderings, "wall_s": time.perf_counter() - t_all, "quick": bool(quick),
             "seed": int(seed), "_runs": runs, "_freq": freq, "_paths": paths, "_work": work,
-            "_models": {"dbpnn": ident["dbpnn"], "mrpi": ident["mrpi"]}}
+            "_models": {"dbpnn": ident["dbpnn"], "mrpi": ident["mrpi"]}, "_records": (train, val)}
 
 
 # --- reports ------------------------------------------------------------------------------------------
@@ -327,6 +327,10 @@ def write_outputs(res: dict, out_dir) -> Path:
         for s in ("dbpnn", "mrpi"):
             shutil.copy(res["_paths"][s], tmp / res["_paths"][s].name)
             names.append(res["_paths"][s].name)
+        for rec in res["_records"]:              # the identification data, for piezo-identify by hand
+            np.savetxt(tmp / rec.source, np.column_stack([rec.t, rec.u, rec.d]), delimiter=",", header="t,u,d",
+                       comments="", fmt="%.10g")
+            names.append(rec.source)
         if not out.exists():
             os.rename(tmp, out)
             return out
