@@ -248,3 +248,14 @@ def test_mrpi_params_are_validated_with_a_reason():
 def test_max_relative_error_is_eq15():
     v = np.array([0.0, 1.0, 4.0, 2.0])
     assert max_relative_error(v, v + np.array([0, 0.2, -0.4, 0])) == pytest.approx(0.4 / 4.0)
+
+
+def test_fit_mrpi_is_finite_and_reproducible_where_alpha_and_q1_trade_off():
+    """On a stage without Eq. 14's rate form, α -> 0 makes the r_1 = 0 operator p itself (b2 p's column):
+    the fit must stay finite and give the same model from data rounded to 10 digits (a CSV)."""
+    p, v = _rate_dependent_pair(5000.0, 1.0)
+    a, _ = fit_mrpi(p, v, 5000.0)
+    b, _ = fit_mrpi(np.array([float(f"{x:.10g}") for x in p]), np.array([float(f"{x:.10g}") for x in v]), 5000.0)
+    assert max(abs(x) for x in a.q + a.b) < 1e4
+    np.testing.assert_allclose(a.q, b.q, rtol=1e-4, atol=1e-4 * max(abs(x) for x in a.q))
+    assert a.alpha == pytest.approx(b.alpha, rel=1e-3, abs=1e-6)

@@ -12,7 +12,8 @@
   no step of any length lowers E).  The weights start from a seeded Nguyen–Widrow draw (MATLAB's
   default ``initnw``; the print says "randomly"), so the same data and seed give the same weights.
 * ``fit_mrpi``: the MRPI inverse of Eqs. 12–14 by least squares: α, β outer (bounded
-  ``least_squares``), b and q linear inner (``lstsq`` for fixed α, β), the thresholds from ||p||_∞.
+  ``least_squares``), b and q linear inner (for fixed α, β; a tiny ridge keeps b2 and q1 from cancelling,
+  see ``fit_mrpi``), the thresholds from ||p||_∞.
 
 Both learn the *inverse*: the displacement p [µm] in, the hysteresis block's input v [V] out.
 """
@@ -31,6 +32,7 @@ MU0 = 1.0e-3          # Step 1
 MU_UP, MU_DOWN = 10.0, 0.1   # Eq. 8
 MAX_ITER = 150        # Step 1: γ
 MU_MAX = 1.0e10       # MATLAB trainlm's mu_max (module note)
+MRPI_RIDGE = 1e-8   # fit_mrpi: ridge of the linear inner problem (unit-norm columns)
 
 
 @dataclass
@@ -141,9 +143,17 @@ def fit_mrpi(p, v, fs: float, n_ops: int = 10, alpha0: float = 1.0, beta0: float
     r = mrpi_thresholds(n_ops, float(np.max(np.abs(p))))
 
     def inner(ab):
+        # near α = β = 0 the r_1 = 0 operator is p itself, the same column as b2 p (Eq. 13): plain least
+        # squares then uses their difference, ~α|Δp|, as a regressor, α drifts to 0 and b2 = -q1 to 1e6, and
+        # the numbers depend on the data's last digits.  A ridge of MRPI_RIDGE on unit-norm columns picks a
+        # finite point of that valley (reproducible to the data's precision); on data an MRPI with α = 1.5
+        # generated it still recovers α, β, q (test_seed001_models)
         H = mrpi_operators(p, r, ab[0], ab[1])
         A = np.column_stack([p ** 3, p, H])
-        coef, *_ = np.linalg.lstsq(A, v, rcond=None)
+        sc = np.linalg.norm(A, axis=0)
+        sc[sc == 0] = 1.0
+        As = A / sc
+        coef = np.linalg.solve(As.T @ As + MRPI_RIDGE * np.eye(As.shape[1]), As.T @ v) / sc
         return coef, v - A @ coef
 
     res = optimize.least_squares(lambda ab: inner(ab)[1], [alpha0, beta0],
