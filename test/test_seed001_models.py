@@ -259,3 +259,12 @@ def test_fit_mrpi_is_finite_and_reproducible_where_alpha_and_q1_trade_off():
     assert max(abs(x) for x in a.q + a.b) < 1e4
     np.testing.assert_allclose(a.q, b.q, rtol=1e-4, atol=1e-4 * max(abs(x) for x in a.q))
     assert a.alpha == pytest.approx(b.alpha, rel=1e-3, abs=1e-6)
+
+
+def test_minpack_training_is_the_comparison_and_a_bad_method_is_refused():
+    p, v = _rate_dependent_pair(5000.0, 1.0)
+    par, res = train_dbpnn(p, v, 5000.0, hidden=4, seed=1, max_iter=40, method="minpack")
+    assert len(par.weights) == 17 and res.iterations <= 41
+    assert rmse(v, predict(par, p, 5000.0)) < 0.1 * np.ptp(v)
+    with pytest.raises(ValueError, match="unknown training method"):
+        train_dbpnn(p, v, 5000.0, hidden=4, method="adam")

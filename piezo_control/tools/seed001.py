@@ -41,7 +41,7 @@ from piezo_control.core.scenario import load_scenario
 from piezo_control.tools.identification.data import Record
 from piezo_control.tools.identification.pipeline import Options as IdentifyOptions, identify
 from piezo_control.tools.identification.rate_dependent import (excitation_eq10, excitation_eq11,
-                                                               max_relative_error, predict, rmse)
+                                                               max_relative_error, predict, rmse, train_dbpnn)
 
 STAGE = "stage_seed001.yaml"
 ID_FS = 5000.0              # §3: identification sampled at 5 kHz
@@ -195,6 +195,11 @@ def run_bench(quick: bool = False, seed: int = 0, workdir=None, progress: bool =
         t1[m] = rep["validation"][0]["rmse_v"]
         rec("1", "eq11", None, f"dbpnn_m{m}", "rmse", t1[m], "V", PAPER["table1"].get(m))
         rec("1", "eq10", None, f"dbpnn_m{m}", "rmse_training", rep["training"]["rmse_v"], "V", None)
+    # the comparison: MINPACK's LM (scipy least_squares 'lm') from the same start and as many
+    # evaluations as the paper's iterations, m = 10
+    mp_par, mp_res = train_dbpnn(train.d, K1 * train.u, train.fs, hidden=10, seed=seed, method="minpack")
+    rec("1", "eq11", None, "dbpnn_m10_minpack", "rmse", rmse(K1 * val.u, predict(mp_par, val.d, val.fs)) / K1, "V",
+        PAPER["table1"][10])
     best = min(t1, key=t1.get)
     orderings.append({"name": "Table 1: the RMSE is lowest near 10 hidden units (7-13)", "holds": best in (7, 10, 13),
                       "values": {str(k): v for k, v in t1.items()}})

@@ -108,11 +108,20 @@ def levenberg_marquardt(x1, x2, v, m: int, c0, mu0: float = MU0, max_iter: int =
     return LMResult(c, E, lam, hist, stop)
 
 
+def minpack_lm(x1, x2, v, m: int, c0, max_nfev: int = MAX_ITER) -> LMResult:
+    """The comparison the issue asks for: ``scipy.optimize.least_squares(method='lm')`` (MINPACK's
+    trust-region LM) with the analytic Jacobian, from the same start, ``max_nfev`` evaluations."""
+    res = optimize.least_squares(lambda c: network(c, m, x1, x2)[0] - v, np.asarray(c0, dtype=float),
+                                 jac=lambda c: network_jacobian(c, m, x1, x2), method="lm", max_nfev=max_nfev)
+    return LMResult(res.x, float(np.mean(res.fun ** 2)), int(res.nfev), [], res.message)
+
+
 def train_dbpnn(p, v, fs: float, hidden: int = 10, d1: float = D1_PAPER, d2: float = D2_PAPER, seed: int = 0,
-                max_iter: int = MAX_ITER, mu0: float = MU0) -> tuple[DBPNNParams, LMResult]:
+                max_iter: int = MAX_ITER, mu0: float = MU0, method: str = "paper") -> tuple[DBPNNParams, LMResult]:
     """The DBPNN inverse (Eq. 5) trained on a record: displacement ``p`` [µm] -> ``v`` [V], at ``fs``.
 
-    Returns the model-file parameters and the LM result (E in the scaled units)."""
+    ``method``: ``paper`` (Eqs. 6-8 as printed, ``levenberg_marquardt``) or ``minpack`` (``minpack_lm``,
+    ``max_iter`` evaluations).  Returns the model-file parameters and the LM result (E in scaled units)."""
     p = np.asarray(p, dtype=float)
     v = np.asarray(v, dtype=float)
     if p.shape != v.shape or p.ndim != 1 or p.size < 8 * hidden + 2:
@@ -123,7 +132,13 @@ def train_dbpnn(p, v, fs: float, hidden: int = 10, d1: float = D1_PAPER, d2: flo
     (po, ps), (go, gs), (vo, vs) = _minmax(p), _minmax(g), _minmax(v)
     x1, x2, y = (p - po) * ps, (g - go) * gs, (v - vo) * vs
     rng = np.random.default_rng(seed)
-    res = levenberg_marquardt(x1, x2, y, hidden, nguyen_widrow(hidden, 2, rng), mu0=mu0, max_iter=max_iter)
+    c0 = nguyen_widrow(hidden, 2, rng)
+    if method == "paper":
+        res = levenberg_marquardt(x1, x2, y, hidden, c0, mu0=mu0, max_iter=max_iter)
+    elif method == "minpack":
+        res = minpack_lm(x1, x2, y, hidden, c0, max_nfev=max_iter)
+    else:
+        raise ValueError(f"unknown training method '{method}' (paper or minpack)")
     params = DBPNNParams(hidden=hidden, weights=list(res.c), d1=d1, d2=d2, x_offset=[po, go], x_scale=[ps, gs],
                          v_offset=vo, v_scale=1.0 / vs, sample_rate_hz=float(fs)).validate()
     return params, res
@@ -277,5 +292,5 @@ def predict(params, p, fs: float | None = None) -> np.ndarray:
     return model.run(p)
 
 
-__all__ = ["EXCITATION_S", "LMResult", "decaying_chirp", "excitation_eq10", "excitation_eq11", "fit_mrpi", "levenberg_marquardt", "max_relative_error", "nguyen_widrow", "predict", "rmse",
+__all__ = ["EXCITATION_S", "LMResult", "minpack_lm", "decaying_chirp", "excitation_eq10", "excitation_eq11", "fit_mrpi", "levenberg_marquardt", "max_relative_error", "nguyen_widrow", "predict", "rmse",
            "format_inverse_report", "identify_inverse", "train_dbpnn"]
