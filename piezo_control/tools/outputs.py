@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 
@@ -106,3 +108,26 @@ def output_files(*paths):
             for t in tmps:
                 with contextlib.suppress(OSError):
                     t.unlink()
+
+
+@contextlib.contextmanager
+def staged_dir(out):
+    """Write a set of files into ``out`` all or nothing: yields a temporary directory beside ``out`` for the
+    block to fill; when it returns, ``out`` is the temporary directory renamed (``out`` did not exist) or
+    receives every file written there (``out`` is a directory); if anything fails, ``out`` is unchanged."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        yield tmp
+        if not out.exists():
+            os.rename(tmp, out)
+            return
+        if not out.is_dir():
+            raise NotADirectoryError(f"{out} exists and is not a directory")
+        for f in sorted(tmp.iterdir()):
+            os.replace(f, out / f.name)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 import sys
 import tempfile
@@ -39,6 +38,7 @@ from piezo_control.core.modelfile import ModelFileError, dump_model, load_model
 from piezo_control.core.plant import Plant
 from piezo_control.core.scenario import load_scenario
 from piezo_control.tools.identification.data import Record
+from piezo_control.tools.outputs import staged_dir
 from piezo_control.tools.identification.pipeline import Options as IdentifyOptions, identify
 from piezo_control.tools.identification.rate_dependent import (excitation_eq10, excitation_eq11,
                                                                max_relative_error, predict, rmse, train_dbpnn)
@@ -321,32 +321,18 @@ def public(res: dict) -> dict:
 
 
 def write_outputs(res: dict, out_dir) -> Path:
-    """seed001.json, seed001.md, the figures and the two model files into out_dir, all or nothing."""
-    out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
+    """seed001.json, seed001.md, the figures, the two model files and the identification records into
+    out_dir, all or nothing (``outputs.staged_dir``)."""
+    with staged_dir(out_dir) as tmp:
         (tmp / "seed001.json").write_text(json.dumps(public(res), indent=1) + "\n")
         (tmp / "seed001.md").write_text(format_markdown(res))
-        names = ["seed001.json", "seed001.md"] + plot(res, tmp)
+        plot(res, tmp)
         for s in ("dbpnn", "mrpi"):
             shutil.copy(res["_paths"][s], tmp / res["_paths"][s].name)
-            names.append(res["_paths"][s].name)
         for rec in res["_records"]:              # the identification data, for piezo-identify by hand
             np.savetxt(tmp / rec.source, np.column_stack([rec.t, rec.u, rec.d]), delimiter=",", header="t,u,d",
                        comments="", fmt="%.10g")
-            names.append(rec.source)
-        if not out.exists():
-            os.rename(tmp, out)
-            return out
-        if not out.is_dir():
-            raise NotADirectoryError(f"{out} exists and is not a directory")
-        for name in names:
-            os.replace(tmp / name, out / name)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
-    return out
+    return Path(out_dir)
 
 
 def add_arguments(ap):

@@ -15,10 +15,7 @@ samples (tested); ``--engine scalar`` runs them one by one with ``run_scenario``
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +28,7 @@ from piezo_control.core.engine import run_scenario
 from piezo_control.core.metrics import hysteresis_width, mae, maxe, rmse
 from piezo_control.core.modelfile import ModelFileError
 from piezo_control.core.scenario import load_scenario
+from piezo_control.tools.outputs import staged_dir
 
 DEFAULT_DURATION_S = 0.3
 DEFAULT_SKIP_S = 0.1
@@ -333,26 +331,12 @@ def plot(res: Result, path):
 
 
 def write_outputs(res: Result, out_dir) -> Path:
-    """table3.json, table3.md, table3.png into out_dir, all or nothing: everything is written into a
-    temporary directory beside out_dir first, then moved in."""
-    out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
+    """table3.json, table3.md, table3.png into out_dir, all or nothing (``outputs.staged_dir``)."""
+    with staged_dir(out_dir) as tmp:
         (tmp / "table3.json").write_text(json.dumps(res.records(), indent=1) + "\n")
         (tmp / "table3.md").write_text(format_markdown(res))
         plot(res, tmp / "table3.png")
-        if not out.exists():
-            os.rename(tmp, out)
-            return out
-        if not out.is_dir():
-            raise NotADirectoryError(f"{out} exists and is not a directory")
-        for name in ("table3.json", "table3.md", "table3.png"):
-            os.replace(tmp / name, out / name)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
-    return out
+    return Path(out_dir)
 
 
 def add_arguments(ap):

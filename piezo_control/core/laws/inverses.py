@@ -57,8 +57,21 @@ def _fields(spec, cls, required):
     return dict(spec)
 
 
+class _ScaledInverse(Inverse):
+    """u = model(y / g_after) / g_before: ``model`` maps the displacement the hysteresis block must give to
+    that block's input (``self.model``: reset(), step())."""
+
+    def reset(self):
+        self.model.reset()
+
+    def step(self, y: float) -> float:
+        if self.g_after != 1.0:
+            y = y / self.g_after
+        return self.model.step(y) / self.g_before
+
+
 @INVERSES.register("mpi")
-class MPIInverse(Inverse):
+class MPIInverse(_ScaledInverse):
     """u = H^-1_MPI(y / g_after) / g_before (seed 000 Eqs. 3–6, Table 2 direct inverse)."""
 
     def __init__(self, spec: dict, g_before: float = 1.0, g_after: float = 1.0, fs: float | None = None):
@@ -77,14 +90,6 @@ class MPIInverse(Inverse):
             raise ValueError(f"missing {exc.args[0]}") from None
         except TypeError as exc:
             raise ValueError(str(exc)) from None
-
-    def reset(self):
-        self.model.reset()
-
-    def step(self, y: float) -> float:
-        if self.g_after != 1.0:
-            y = y / self.g_after
-        return self.model.step(y) / self.g_before
 
     @classmethod
     def batch(cls, rows):
@@ -116,7 +121,7 @@ class MPIInverseBatch:
         return out
 
 
-class _RateDependentInverse(Inverse):
+class _RateDependentInverse(_ScaledInverse):
     """u = model(y / g_after) / g_before for a seed-001 model (``model_cls`` on ``params_cls``)."""
 
     params_cls = model_cls = None
@@ -133,14 +138,6 @@ class _RateDependentInverse(Inverse):
             return cls.params_cls(**_fields(spec, cls.params_cls, cls.required)).validate()
         except TypeError as exc:
             raise ValueError(str(exc)) from None
-
-    def reset(self):
-        self.model.reset()
-
-    def step(self, y: float) -> float:
-        if self.g_after != 1.0:
-            y = y / self.g_after
-        return self.model.step(y) / self.g_before
 
 
 @INVERSES.register("dbpnn")
