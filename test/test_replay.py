@@ -12,10 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from conftest import stop_process
 from piezo_control.ros import replay
-from piezo_control.tools.bag import BagWriter, read_bag
+from piezo_control.tools.bag import CUSTOM_DATA_KEY, BagWriter, bag_info, read_bag
 from piezo_control.core.scenario import load_scenario
 from piezo_control.core.engine import run_scenario
 from piezo_control.tools.bag import write_recording
@@ -213,9 +214,13 @@ def test_rate_max_into_a_recorder_gives_back_the_recorded_bag(ros_env, small_bag
         stop_process(rec)
     assert "bag complete" in rec.stdout.read()
     src, got = read_bag(small_bag), read_bag(bagdir)
+    # the replay announced what it sent on every topic (the status protocol): the recorder's report is checked
+    # against those counts, not only against what it happened to see
+    rep = yaml.safe_load(bag_info(bagdir)["custom_data"][CUSTOM_DATA_KEY])
     for topic, s in src.items():
         np.testing.assert_array_equal(got[topic].values, s.values, err_msg=topic)
         np.testing.assert_array_equal(got[topic].t_ns, s.t_ns, err_msg=topic)
+        assert rep["topics"][topic]["sent"] == len(s.values) and rep["topics"][topic]["sent_final"], topic
 
 
 class Listener:

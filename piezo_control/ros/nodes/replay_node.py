@@ -6,7 +6,10 @@ across topics.  rate 0 means as fast as possible (chunks of CHUNK_S wall seconds
 SIGINT and the executor stay responsive).  Messages go out as raw CDR (Float64Out) on LOOP_QOS
 (reliable, volatile) with a history as deep as the replay of a topic (replay_qos), so a reliable reader
 that falls behind gets every message repaired; at the end the node waits for the readers'
-acknowledgements before it reports done.
+acknowledgements before it reports done.  It takes part in the graph's status protocol (role
+``replay``): with ``--wait-for-subscribers`` it starts only once every recorder on the domain says its
+readers have matched this node's writers, and at the end it announces how many messages it sent on
+each topic, which the recorder checks its bag against (a short bag is reported, never called complete).
 
 LiveDriveNode is the controller side of the lock-step handshake with a real ``plant`` process
 (clock: sim): the plant publishes d_k, the node answers with u_k, the plant steps and publishes d_k+1.
@@ -68,6 +71,13 @@ class ReplayNode(Node):
         per_topic = np.bincount(stream.index, minlength=len(stream.topics) + 1)[:len(stream.topics)]
         qos = replay_qos(int(per_topic.max()) if len(per_topic) else 0)
         self.pubs = [Float64Out(self.create_publisher(Float64, t, qos)) for t in stream.topics]
+        # the graph's status protocol (piezo_control.ros.graph): this node announces the topics it writes,
+        # so a recorder can say when its readers have matched them (the start below waits for that) and
+        # checks its bag against the counts announced at the end
+        self.link = GraphLink(self, ("replay",))
+        self.link.strict = False              # it takes no loop role: nothing to conflict with
+        for t, out in zip(stream.topics, self.pubs):
+            self.link.add_pub(t, out.publisher, qos, out)
         sends = [p.send for p in self.pubs]
         self.clock_pub = None
         if stream.has_clock:
@@ -100,6 +110,12 @@ class ReplayNode(Node):
         if not all(p.get_subscription_count() >= self.wait_n for p in self.pubs):
             self._matched_at = None
             return False
+        # a recorder says from its side when its readers have matched this node's writers (its status is
+        # "ready" and lists this node): the writer side alone can see a reader the reader has not matched yet
+        recorders = [p for p in self.link.alive() if "recorder" in p.roles]
+        if any(p.state != "ready" or self.link.nonce not in p.peers for p in recorders):
+            self._matched_at = None
+            return False
         if self._matched_at is None:           # give the DDS endpoints a moment to finish matching
             self._matched_at = time.monotonic()
         # the writer sees the reader before the reader has matched the writer: a reliable sample sent in
@@ -116,6 +132,8 @@ class ReplayNode(Node):
                 return
             self.started = True
             self.t_start = now
+            self.link.set_state("running")      # publishing now: a running graph does not take these writers
+                                                # for a newcomer's (graph.newcomer_writers)
             if self.wait_n:
                 self.log(f"[piezo-replay] {self.wait_n} subscriber(s) on every topic: starting", flush=True)
         if self.rate <= 0:
@@ -180,6 +198,11 @@ class ReplayNode(Node):
         self.t_last = self.t_last or time.perf_counter()
         if not self.done.done():
             self.done.set_result(self.published)
+
+    def destroy_node(self):
+        # the final per-topic counts, after every reader acknowledged: a recorder checks its bag against them
+        self.link.finish(timeout_s=2.0)
+        return super().destroy_node()
 
     # --- summary ---------------------------------------------------------------------------------
     def summary(self) -> dict:
