@@ -259,9 +259,16 @@ def test_wall_clock_graph_runs_on_timers_and_reports_periods(ros_env, tmp_path, 
     assert np.all(np.isfinite(d.values)) and np.max(np.abs(d.values)) < 20.0
     u = bag["/piezo/u"].values
     assert u.min() >= 0.0 and u.max() <= 10.0
-    # the paper's 25 kHz gains would diverge here (about 9 µm RMSE); a loaded machine that skips periods
-    # still tracks the 9 µm stroke to well under 2 µm
-    assert _wall_tracking(bag) < 2.0
+    # the paper's 25 kHz gains would diverge here (about 9 µm RMSE).  When every node kept its timer (at most
+    # 5 % of periods missed) the loop tracks the 9 µm stroke to under 1 µm (measured 0.14 composed, 0.41 in
+    # processes, on an idle machine); on a machine whose cores are taken by others the nodes run late and
+    # the loop acts on stale readings (measured 2.6 µm with two test suites on two cores), but it must not
+    # diverge: under half the divergent RMSE
+    periods = [(int(a), int(b)) for a, b in re.findall(r"wall timer 1000 Hz: (\d+) periods \((\d+) missed\)", log)]
+    assert len(periods) >= 4, log[-3000:]
+    kept_up = all(b <= 0.05 * (a + b) for a, b in periods)
+    rms = _wall_tracking(bag)
+    assert rms < (1.0 if kept_up else 4.5), (rms, periods)
 
 
 def test_feedback_holds_on_stale_measurement_in_wall_mode(ros_context):
