@@ -171,3 +171,40 @@ def test_ctrl_c_stops_piezo_bench_and_its_case_processes(tmp_path):
     assert err.strip().splitlines() == ["piezo-bench: interrupted"], err
     assert not (out / "diagnose.json").exists()
     assert _none_left(kids)
+
+
+def test_a_command_whose_teardown_blocks_after_ctrl_c_still_ends_with_its_one_line(tmp_path):
+    """The watchdog of cli_util.Interrupt: a command that catches Ctrl-C but then blocks (as a pool's teardown
+    can, on a worker killed while it held the queue's lock) is ended grace_s later with exit 130, its line
+    printed once, and its child processes killed."""
+    script = tmp_path / "blocks.py"
+    script.write_text(
+        "import multiprocessing as mp, sys, time\n"
+        "from piezo_control.tools.cli_util import Interrupt\n"
+        "def child():\n"
+        "    import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); time.sleep(600)\n"
+        "with Interrupt('blocks: interrupted', grace_s=1.0) as stop:\n"
+        "    c = mp.get_context('fork').Process(target=child, daemon=True); c.start()\n"
+        "    print(c.pid, flush=True)\n"
+        "    try:\n"
+        "        time.sleep(600)\n"
+        "    except KeyboardInterrupt:\n"
+        "        stop.say()\n"
+        "        time.sleep(600)          # the blocked teardown\n")
+    p = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    try:
+        child = int(p.stdout.readline())
+        time.sleep(0.5)
+        t0 = time.monotonic()
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=20)
+        assert time.monotonic() - t0 < 5
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130
+    assert err.strip().splitlines() == ["blocks: interrupted"], err
+    time.sleep(0.3)
+    assert not psutil.pid_exists(child) or psutil.Process(child).status() == psutil.STATUS_ZOMBIE

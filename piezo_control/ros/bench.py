@@ -19,7 +19,7 @@ from piezo_control.core.engine import GraphCores
 from piezo_control.core.modelfile import resolve_config_path
 from piezo_control.core.scenario import load_scenario
 from piezo_control.ros.stress import add_arguments as stress_arguments, parse_period_reports, run as stress_run
-from piezo_control.tools.cli_util import ArgumentParser, positive
+from piezo_control.tools.cli_util import ArgumentParser, Interrupt, positive
 from piezo_control.tools.diagnose.bench import EFFECT_NAMES, add_arguments as diagnose_arguments, main as diagnose_main
 from piezo_control.tools.independent import EFFECTS as INDEPENDENT_EFFECTS, STAGES as INDEPENDENT_STAGES
 from piezo_control.tools.diagnose.realdata import add_arguments as real_arguments, main as real_main
@@ -112,11 +112,12 @@ def _check_diagnose_args(ap, a):
 
 
 def main(argv=None) -> int:
-    try:
-        return _main(argv)
-    except KeyboardInterrupt:
-        print("piezo-bench: interrupted", file=sys.stderr)
-        return 130
+    with Interrupt("piezo-bench: interrupted") as stop:
+        try:
+            return _main(argv)
+        except KeyboardInterrupt:
+            stop.say()
+            return 130
 
 
 def _main(argv=None) -> int:

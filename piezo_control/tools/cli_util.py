@@ -10,7 +10,11 @@ from __future__ import annotations
 
 import argparse
 import math
+import multiprocessing
+import os
+import signal
 import sys
+import threading
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -68,3 +72,56 @@ def nonnegative_int(text: str) -> int:
     if v < 0:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text}")
     return v
+
+
+class Interrupt:
+    """Ctrl-C for a command that forks workers: SIGINT raises KeyboardInterrupt as Python's own handler does,
+    and the command prints its one line (``say``) and exits 130.  If it has not exited ``grace_s`` later --
+    a pool's teardown can block for good on the queue lock of a worker killed in the middle of a read, and
+    with two test suites on two cores piezo-diagnose was still there 30 s after Ctrl-C -- the line is
+    printed (once), every child process is killed and the process ends with 130.  A SIGINT that was ignored
+    when the command started (a background job) stays ignored."""
+
+    def __init__(self, line: str, grace_s: float = 5.0):
+        self.line, self.grace_s = line, float(grace_s)
+        self._said = threading.Lock()
+        self._done = False
+        self._timer = None
+        self._previous = None
+
+    def __enter__(self):
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        # after a Ctrl-C the watchdog keeps running: the teardown that can block (a pool's finaliser) may
+        # come after this, at the interpreter's exit; a process that ends first takes the daemon thread along
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+        return False
+
+    def say(self):
+        """Print the line, once (whoever comes first: the command's handler or the watchdog)."""
+        with self._said:
+            if not self._done:
+                self._done = True
+                print(self.line, file=sys.stderr, flush=True)
+
+    def _handler(self, signum, frame):
+        if self._timer is None:
+            self._timer = threading.Timer(self.grace_s, self._force)
+            self._timer.daemon = True
+            self._timer.start()
+        raise KeyboardInterrupt
+
+    def _force(self):
+        for p in multiprocessing.active_children():
+            try:
+                p.kill()
+            except Exception:
+                pass
+        self.say()
+        os._exit(130)
+

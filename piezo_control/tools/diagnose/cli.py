@@ -22,7 +22,7 @@ from pathlib import Path
 
 from piezo_control.core.blocks.effects import EFFECT_NAMES
 from piezo_control.core.modelfile import ModelFileError, dump_model, load_model
-from piezo_control.tools.cli_util import ArgumentParser, nonnegative, nonnegative_int, positive, positive_int
+from piezo_control.tools.cli_util import ArgumentParser, Interrupt, nonnegative, nonnegative_int, positive, positive_int
 from piezo_control.tools.diagnose.engine import DiagnoseError, Options, diagnose
 from piezo_control.tools.diagnose.report import figures, markdown, write_json
 from piezo_control.tools.identification.data import Columns, DataError, load_record
@@ -157,13 +157,14 @@ def summary(rep: dict, out: Path) -> str:
 
 def main(argv=None) -> int:
     a = build_parser().parse_args(argv)
-    try:
-        return run(a)
-    except KeyboardInterrupt:
-        # the outputs are moved into DIR only at the very end (and a DIR made here is removed): nothing is
-        # half-written
-        print("piezo-diagnose: interrupted: nothing written", file=sys.stderr)
-        return 130
+    with Interrupt("piezo-diagnose: interrupted: nothing written") as stop:
+        try:
+            return run(a)
+        except KeyboardInterrupt:
+            # the outputs are moved into DIR only at the very end (and a DIR made here is removed): nothing is
+            # half-written
+            stop.say()
+            return 130
 
 
 if __name__ == "__main__":
