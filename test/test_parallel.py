@@ -123,15 +123,25 @@ def _ctrl_c_once_children_run(command, argv, n_children, settle_s=0.0):
             time.sleep(0.05)
         assert len(kids) >= n_children, f"{command}: the work never ran in child processes"
         time.sleep(settle_s)
-        t0 = time.monotonic()
-        os.killpg(p.pid, signal.SIGINT)
-        _, err = p.communicate(timeout=30)
-        assert time.monotonic() - t0 < 10
+        err = _ctrl_c(p, within_s=10)
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
+        _kill(p)
     return p.returncode, err, kids
+
+
+def _ctrl_c(p, within_s):
+    """SIGINT to ``p``'s process group (a terminal's Ctrl-C); it must be gone within ``within_s``.  Its stderr."""
+    t0 = time.monotonic()
+    os.killpg(p.pid, signal.SIGINT)
+    _, err = p.communicate(timeout=30)
+    assert time.monotonic() - t0 < within_s
+    return err
+
+
+def _kill(p):
+    if p.poll() is None:
+        p.kill()
+        p.wait()
 
 
 def _none_left(kids):
@@ -196,14 +206,9 @@ def test_a_command_whose_teardown_blocks_after_ctrl_c_still_ends_with_its_one_li
     try:
         child = int(p.stdout.readline())
         time.sleep(0.5)
-        t0 = time.monotonic()
-        os.killpg(p.pid, signal.SIGINT)
-        _, err = p.communicate(timeout=20)
-        assert time.monotonic() - t0 < 5
+        err = _ctrl_c(p, within_s=5)
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
+        _kill(p)
     assert p.returncode == 130
     assert err.strip().splitlines() == ["blocks: interrupted"], err
     time.sleep(0.3)

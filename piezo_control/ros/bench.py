@@ -112,12 +112,7 @@ def _check_diagnose_args(ap, a):
 
 
 def main(argv=None) -> int:
-    with Interrupt("piezo-bench: interrupted") as stop:
-        try:
-            return _main(argv)
-        except KeyboardInterrupt:
-            stop.say()
-            return 130
+    return Interrupt("piezo-bench: interrupted").run(_main, argv)
 
 
 def _main(argv=None) -> int:

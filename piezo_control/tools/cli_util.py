@@ -102,6 +102,15 @@ class Interrupt:
             signal.signal(signal.SIGINT, self._previous)
         return False
 
+    def run(self, fn, *args) -> int:
+        """``fn(*args)`` under this handler; Ctrl-C: the line, exit code 130."""
+        with self:
+            try:
+                return fn(*args)
+            except KeyboardInterrupt:
+                self.say()
+                return 130
+
     def say(self):
         """Print the line, once (whoever comes first: the command's handler or the watchdog)."""
         with self._said:

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from piezo_control.core.engine import run_scenario
+from piezo_control.core.laws import INVERSES
 from piezo_control.core.modelfile import ModelFileError, dump_model, load_model
 from piezo_control.core.plant import Plant
 from piezo_control.core.scenario import load_scenario
@@ -165,13 +166,12 @@ def inverse_error_vs_frequency(models: dict, seed: int = 0, freqs=FREQS_HZ, fs: 
 
 
 def _inverse_params(model: dict):
-    from piezo_control.core.laws import INVERSES
     inv = dict(model["inverse"])
     return INVERSES.get(inv.pop("type")).check(inv)
 
 
 # --- the whole benchmark ---------------------------------------------------------------------------------
-def run_bench(quick: bool = False, seed: int = 0, workdir=None, progress: bool = False) -> dict:
+def run_bench(quick: bool = False, seed: int = 0, workdir=None) -> dict:
     t_all = time.perf_counter()
     hidden = HIDDEN_QUICK if quick else HIDDEN
     train, val = stage_records(seed)
@@ -347,7 +347,7 @@ def main(a) -> int:
         if a.out:
             check_output_dir(a.out)
         with tempfile.TemporaryDirectory(prefix="piezo-seed001-") as work:
-            res = run_bench(a.quick, a.seed, work, progress=sys.stderr.isatty())
+            res = run_bench(a.quick, a.seed, work)
             print(format_text(res))
             if a.out:
                 out = write_outputs(res, a.out)

@@ -157,14 +157,9 @@ def summary(rep: dict, out: Path) -> str:
 
 def main(argv=None) -> int:
     a = build_parser().parse_args(argv)
-    with Interrupt("piezo-diagnose: interrupted: nothing written") as stop:
-        try:
-            return run(a)
-        except KeyboardInterrupt:
-            # the outputs are moved into DIR only at the very end (and a DIR made here is removed): nothing is
-            # half-written
-            stop.say()
-            return 130
+    # the outputs are moved into DIR only at the very end (and a DIR made here is removed): an interrupted
+    # run has written nothing
+    return Interrupt("piezo-diagnose: interrupted: nothing written").run(run, a)
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ Both learn the *inverse*: the displacement p [µm] in, the hysteresis block's in
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -221,9 +222,7 @@ def identify_inverse(records, structure: str, *, k1: float, k1_assumed: bool, in
     amplifier is the static gain k1 (its dynamics, like every other rate effect, are the inverse's to
     learn).  Returns (model dict, report); the report's errors are in command volts (W / k1) and Eq. 15's
     M_RE."""
-    import time as _time
-
-    t0 = _time.perf_counter()
+    t0 = time.perf_counter()
     fs = records[0].fs
     W = [np.asarray(r.U, dtype=float) if r.U is not None else k1 * np.asarray(r.u, dtype=float) for r in records]
     d = [np.asarray(r.d, dtype=float) for r in records]
@@ -247,7 +246,7 @@ def identify_inverse(records, structure: str, *, k1: float, k1_assumed: bool, in
     pea = [float(x) for x in pea_limits] if pea_limits is not None else [k1 * lo, k1 * hi]
     rep = {"structure": structure, "fs_hz": float(fs), "U_recorded": all(r.U is not None for r in records),
            "amplifier_gain": float(k1), "amplifier_gain_assumed": bool(k1_assumed), "fit": fit_info,
-           "training": evals[0], "validation": evals[1:], "total_s": _time.perf_counter() - t0}
+           "training": evals[0], "validation": evals[1:], "total_s": time.perf_counter() - t0}
     model = {
         "format": fmt, "name": name or f"identified-{structure}", "sample_rate_hz": float(fs),
         "blocks": [{"type": "amplifier", "num": [float(k1)], "den": [1.0], "input_limits_v": [lo, hi]}],
