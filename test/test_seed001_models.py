@@ -8,7 +8,8 @@ import pytest
 from piezo_control.core.models.prandtl_ishlinskii import run_play_operators, PlayOperatorBank
 from piezo_control.core.models.rate_dependent import (DBPNN, DBPNNParams, MRPI, MRPIParams, RAIO, mrpi_operators,
                                                        mrpi_paper, mrpi_thresholds, network, network_jacobian)
-from piezo_control.tools.identification.rate_dependent import (fit_mrpi, levenberg_marquardt, max_relative_error,
+from piezo_control.tools.identification.rate_dependent import (eis_ambiguity_rmse, fit_mrpi, levenberg_marquardt,
+                                                               max_relative_error,
                                                                nguyen_widrow, predict, rmse, train_dbpnn)
 
 
@@ -268,3 +269,20 @@ def test_minpack_training_is_the_comparison_and_a_bad_method_is_refused():
     assert rmse(v, predict(par, p, 5000.0)) < 0.1 * np.ptp(v)
     with pytest.raises(ValueError, match="unknown training method"):
         train_dbpnn(p, v, 5000.0, hidden=4, method="adam")
+
+
+def test_eis_ambiguity_is_half_the_command_gap_between_passes_at_one_point():
+    """Two identical passes of a loop (the same p, so the same (p, g) after the first) whose commands differ by
+    c: no function of (p, g) fits both, and the floor is c / 2; with no gap the floor is ~0."""
+    fs = 5000.0
+    t = np.arange(int(0.2 * fs)) / fs
+    p = np.tile(5.0 * (1.0 - np.cos(2 * np.pi * 10.0 * t)), 2)      # two passes of two 10 Hz loops, from rest
+    v = 3.0 * p
+    floor0, dist = eis_ambiguity_rmse(p, v, fs)
+    assert floor0 < 1e-3 * np.ptp(v) and dist < 1e-6
+    c = 0.8
+    v2 = v + np.where(np.arange(p.size) >= t.size, c, 0.0)
+    floor, _ = eis_ambiguity_rmse(p, v2, fs, separation_s=0.15)      # partners from the other pass only
+    assert floor == pytest.approx(c / 2.0, rel=0.02)
+    with pytest.raises(ValueError, match="too short"):
+        eis_ambiguity_rmse(p[:100], v[:100], fs, separation_s=1.0)

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import optimize
+from scipy.spatial import cKDTree
 
 from piezo_control.core.models.rate_dependent import (D1_PAPER, D2_PAPER, DBPNN, DBPNNParams, MRPI, MRPIParams,
                                                        RAIO, mrpi_operators, mrpi_thresholds, network,
@@ -143,6 +144,41 @@ def train_dbpnn(p, v, fs: float, hidden: int = 10, d1: float = D1_PAPER, d2: flo
     params = DBPNNParams(hidden=hidden, weights=list(res.c), d1=d1, d2=d2, x_offset=[po, go], x_scale=[ps, gs],
                          v_offset=vo, v_scale=1.0 / vs, sample_rate_hz=float(fs)).validate()
     return params, res
+
+
+def eis_ambiguity_rmse(p, v, fs: float, d1: float = D1_PAPER, d2: float = D2_PAPER, separation_s: float = 0.01,
+                       candidates: int = 64) -> tuple[float, float]:
+    """How far the expanded input space (p, g) of §2.4 is from determining v on a record, whatever the network.
+
+    Each sample is paired with its nearest sample in (p, g) (both scaled to [-1, 1] by the record's ranges,
+    as ``train_dbpnn`` scales them, ``scipy.spatial.cKDTree``) among those at least ``separation_s`` away in
+    time (another pass of the trajectory, not the next sample).  Two samples at one point of (p, g) with
+    commands v_i, v_j cost any single-valued function of (p, g) at least (v_i - v_j)^2 / 4 each, so
+    ``rms(v_i - v_j) / 2`` estimates the RMSE no DBPNN (any m, any training) goes below on this record --
+    an estimate: the pairs are near, not identical (the returned median distance says how near).
+
+    Returns
+    -------
+    rmse_floor : float
+        rms(v_i - v_j) / 2 over the samples that found a partner, in the units of ``v``.
+    median_distance : float
+        The pairs' median distance in the scaled (p, g) plane (1 = half the record's range).
+    """
+    p, v = np.asarray(p, dtype=float), np.asarray(v, dtype=float)
+    g = RAIO(d1, d2, fs).run(p)
+    (_, ps), (_, gs) = _minmax(p), _minmax(g)
+    X = np.column_stack([p * ps, g * gs])
+    k = min(int(candidates), len(p))
+    dist, idx = cKDTree(X).query(X, k=k)
+    far = np.abs(idx - np.arange(len(p))[:, None]) >= max(1, int(round(separation_s * fs)))
+    has = far.any(axis=1)
+    if not np.any(has):
+        raise ValueError("no sample has a partner that far apart in time: the record is too short")
+    first = np.argmax(far, axis=1)[has]
+    rows = np.flatnonzero(has)
+    j = idx[rows, first]
+    dv = v[rows] - v[j]
+    return float(np.sqrt(np.mean(dv * dv)) / 2.0), float(np.median(dist[rows, first]))
 
 
 def fit_mrpi(p, v, fs: float, n_ops: int = 10, alpha0: float = 1.0, beta0: float = 1.0,
@@ -291,5 +327,5 @@ def predict(params, p, fs: float | None = None) -> np.ndarray:
     return model.run(p)
 
 
-__all__ = ["EXCITATION_S", "LMResult", "minpack_lm", "decaying_chirp", "excitation_eq10", "excitation_eq11", "fit_mrpi", "levenberg_marquardt", "max_relative_error", "nguyen_widrow", "predict", "rmse",
+__all__ = ["EXCITATION_S", "eis_ambiguity_rmse", "LMResult", "minpack_lm", "decaying_chirp", "excitation_eq10", "excitation_eq11", "fit_mrpi", "levenberg_marquardt", "max_relative_error", "nguyen_widrow", "predict", "rmse",
            "format_inverse_report", "identify_inverse", "train_dbpnn"]
