@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from piezo_control.core.engine import run_scenario
+from piezo_control.core.modelfile import load_model
 from piezo_control.core.scenario import load_scenario
 from piezo_control.tools import seed001 as S
 from piezo_control.tools.bag import read_bag
@@ -77,9 +78,21 @@ def test_quick_bench_writes_the_contract(tmp_path):
     assert {o["name"] for o in res["orderings"]} >= {"Table 3: M_RE PID > MRPI hybrid > DBPNN hybrid"}
     assert all(set(o) >= {"name", "holds", "values"} for o in res["orderings"])
     for name in ("seed001.md", "seed001_inverse_vs_frequency.png", "seed001_tracking_exp_chirp.png",
-                 "seed001_tracking_square.png", "model_seed001_dbpnn.yaml", "model_seed001_mrpi.yaml", "eq10.csv",
-                 "eq11.csv"):
+                 "seed001_tracking_square.png", "model_seed001_dbpnn.yaml", "model_seed001_mrpi.yaml",
+                 "model_seed001_dbpnn_5khz.yaml", "model_seed001_mrpi_5khz.yaml", "model_seed001_dbpnn_2khz.yaml",
+                 "model_seed001_mrpi_2khz.yaml", "eq10.csv", "eq11.csv",
+                 "eq10_2khz.csv", "eq11_2khz.csv"):
         assert (out / name).stat().st_size > 0, name
+    # the loop runs models identified at its own rate; the paper-rate ones are kept and compared
+    # the loop runs, per structure, the model (identified at 5 or at 2 kHz) that predicts Eq. 11 at 2 kHz best
+    rate = {r["scheme"]: r["value"] for r in res["records"] if r["table"] == "fig11_rate" and r["metric"] == "rmse"}
+    assert set(rate) == {f"{m}_{k}khz_model" for m in ("dbpnn", "mrpi") for k in (2, 5)}
+    for m in ("dbpnn", "mrpi"):
+        k = 5 if rate[f"{m}_5khz_model"] < rate[f"{m}_2khz_model"] else 2
+        assert (out / f"model_seed001_{m}.yaml").read_text() == (out / f"model_seed001_{m}_{k}khz.yaml").read_text()
+        assert load_model(out / f"model_seed001_{m}_{k}khz.yaml", simulate=False)["inverse"]["sample_rate_hz"] == 1000 * k
+    floors = {r["scheme"]: r["value"] for r in res["records"] if r["metric"] == "rmse_floor"}
+    assert set(floors) == {"eis_ambiguity", "eis_ambiguity_hysteresis_only"} and all(v > 0 for v in floors.values())
     assert res["wall_s"] < 120
 
 

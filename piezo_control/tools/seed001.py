@@ -7,19 +7,34 @@ What runs, as a user would (nothing is copied from the simulated truth):
    ``tools/identification/rate_dependent.py`` (the printed exponents slowed to a 4 s record).
 2. ``piezo-identify --structure raio+dbpnn`` for m = 4, 7, 10, 13, 16 hidden units (Table 1: RMSE,
    Eq. 9, on the validation record, in command volts) and ``--structure mrpi`` (N1 = 10).  Model
-   accuracy: Eq. 15's M_RE on the validation record, DBPNN (m = 10, the paper's) against MRPI.
+   accuracy: Eq. 15's M_RE on the validation record, DBPNN (m = 10, the paper's) against MRPI.  Beside
+   Table 1, ``eis_ambiguity`` on
+   Eq. 10: the RMSE no function of the DBPNN's two inputs (p, g) goes below on that record
+   (``eis_ambiguity_rmse``: samples of other passes at nearly the same (p, g) with different commands).
 3. Tracking at 2 kHz (the paper's control rate) through the graph's cores (``run_scenario``): the
    dynamic sinusoid (``exp_chirp``, 0.2 -> 96.6 Hz over 4 s) with plain PID, MRPI hybrid and DBPNN
    hybrid (u = inverse(y_d) + PID), Table 2's gains converted from per sample (Ki x fs, Kd / fs), the
    measurement filter of Eq. 2 with α = 0.9.  Table 3's M_RE (Eq. 15 applied to the tracking error:
    max |y_d - d| over the reference's span) is taken after ``SETTLE_S``: the printed d_i starts
    mid-stroke (sin 0 + 1), a step from the stage's rest that no controller follows in one sample.
+   Each structure is identified twice, from Eqs. 10/11 sampled at 5 kHz and at the loop's 2 kHz (m = 10,
+   N1 = 10), and the loop runs the one whose prediction of Eq. 11 *at 2 kHz* has the lower RMSE (a
+   choice on validation data at the rate the model will run, not on the tracking).  Eqs. 3 and 14 count Δp per sample; the models convert it when run at another rate (Δp x
+   fs_model / fs_run), which is exact for a smooth derivative but not for Eq. 14's per-sample play
+   update at 20 samples per period: the MRPI's least squares lets b2 p and q1 H_0[p] cancel (±360),
+   leaving 360 (p - H_0[p]) ~ α|Δp|, a per-sample velocity term that the conversion does not preserve.
+   Measured (``fig11_rate``): the 5 kHz MRPI run at 2 kHz on Eq. 11 has an RMSE ~14x its own at 5 kHz,
+   and its hybrid tracks worse than PID (``mrpi_5khz_model`` in Table 3), so the MRPI identified at 2 kHz
+   is chosen; the RAIO's smooth e^{d2 Δp} converts, and the DBPNN identified at 5 kHz (4x more samples)
+   predicts the 2 kHz record better than the one identified there, so it is chosen.
 4. The square wave (Figs. 13-14): settling time t_s at each rising edge, the time after the edge from
    which |y_d - d| stays within 2 % of the step (the median over the edges after the first).
 
 The outputs (``--out DIR``): ``seed001.json`` (the contract: records, orderings, wall_s), ``seed001.md``,
-PNG figures, the identified model files (``config/model_seed001_*.yaml`` are these, at seed 0, used by
-``config/seed001_<scheme>.yaml``) and the identification records ``eq10.csv``, ``eq11.csv`` (t, u, d).
+PNG figures, the identified model files (the loop-rate ``model_seed001_{dbpnn,mrpi}.yaml`` are
+``config/model_seed001_*.yaml``, at seed 0, used by ``config/seed001_<scheme>.yaml``; ``*_5khz.yaml`` the
+paper-rate ones) and the identification records ``eq10.csv``, ``eq11.csv`` (5 kHz) and ``eq10_2khz.csv``,
+``eq11_2khz.csv`` (t, u, d).
 """
 from __future__ import annotations
 
@@ -42,7 +57,8 @@ from piezo_control.tools.identification.data import Record
 from piezo_control.tools.outputs import staged_dir
 from piezo_control.tools.identification.pipeline import Options as IdentifyOptions, identify
 from piezo_control.tools.identification.rate_dependent import (excitation_eq10, excitation_eq11,
-                                                               max_relative_error, predict, rmse, train_dbpnn)
+                                                               eis_ambiguity_rmse, max_relative_error, predict, rmse,
+                                                               train_dbpnn)
 
 STAGE = "stage_seed001.yaml"
 ID_FS = 5000.0              # §3: identification sampled at 5 kHz
@@ -90,8 +106,20 @@ def stage_records(seed: int = 0, fs: float = ID_FS, duration_s: float | None = N
         u = ex(fs) if duration_s is None else ex(fs, duration_s)
         pl = Plant(m, sample_rate_hz=fs, seed=1000 * seed + k + 1)
         d, _ = pl.run(u)
-        out.append(_record(u, d, fs, f"{name}.csv"))
+        out.append(_record(u, d, fs, f"{name}.csv" if fs == ID_FS else f"{name}_{fs / 1000:g}khz.csv"))
     return out[0], out[1]
+
+
+def hysteresis_only_record(seed: int = 0, fs: float = ID_FS) -> Record:
+    """Eq. 10 through the stage's rate-independent hysteresis alone (the static amplifier gain, then its
+    ``mpi`` block; no dynamics, rate block, creep, sensor lag or noise): where the floor of
+    ``eis_ambiguity_rmse`` comes from the RAIO's memory rather than from the rate effects."""
+    m = load_model(STAGE)
+    m["blocks"] = [{"type": "amplifier", "num": [K1], "den": [1.0], "input_limits_v": [0.0, 10.0]}] + [
+        b for b in m["blocks"] if b["type"] == "mpi"]
+    u = excitation_eq10(fs)
+    d, _ = Plant(m, sample_rate_hz=fs, seed=1000 * seed + 9).run(u)
+    return _record(u, d, fs, "eq10_hysteresis_only")
 
 
 def identify_models(train: Record, val: Record, hidden=HIDDEN, seed: int = 0) -> dict:
@@ -165,6 +193,12 @@ def inverse_error_vs_frequency(models: dict, seed: int = 0, freqs=FREQS_HZ, fs: 
     return {"frequency_hz": list(freqs), **out}
 
 
+def _rate_errors(path, val: Record) -> tuple[float, float]:
+    """A model file's inverse on a validation record at that record's rate: (RMSE [command V], M_RE)."""
+    v = predict(_inverse_params(load_model(path, simulate=False)), val.d, val.fs)
+    return rmse(K1 * val.u, v) / K1, max_relative_error(K1 * val.u, v)
+
+
 def _inverse_params(model: dict):
     inv = dict(model["inverse"])
     return INVERSES.get(inv.pop("type")).check(inv)
@@ -174,13 +208,27 @@ def _inverse_params(model: dict):
 def run_bench(quick: bool = False, seed: int = 0, workdir=None) -> dict:
     t_all = time.perf_counter()
     hidden = HIDDEN_QUICK if quick else HIDDEN
-    train, val = stage_records(seed)
+    train, val = stage_records(seed)                       # the paper's identification rate: Table 1, Fig. 11
     ident = identify_models(train, val, hidden, seed)
+    # the same excitations sampled at the loop's rate, for models identified at the rate they run at:
+    # Eqs. 3 and 14 count Δp per sample, and converting a 5 kHz model to 2 kHz need not predict as it did
+    # (the module docstring); each structure's loop model is the one that predicts Eq. 11 at the loop rate best
+    train_l, val_l = stage_records(seed, fs=LOOP_FS)
+    ident_l = identify_models(train_l, val_l, (10,), seed)
     work = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="piezo-seed001-"))
     work.mkdir(parents=True, exist_ok=True)
-    paths = {"dbpnn": work / "model_seed001_dbpnn.yaml", "mrpi": work / "model_seed001_mrpi.yaml"}
-    dump_model(ident["dbpnn"][10][0] if 10 in ident["dbpnn"] else ident["dbpnn"][hidden[len(hidden) // 2]][0], paths["dbpnn"])
-    dump_model(ident["mrpi"][0], paths["mrpi"])
+    cands = {s: {5: work / f"model_seed001_{s}_5khz.yaml", 2: work / f"model_seed001_{s}_2khz.yaml"}
+             for s in ("dbpnn", "mrpi")}
+    dump_model(ident["dbpnn"][10][0] if 10 in ident["dbpnn"] else ident["dbpnn"][hidden[len(hidden) // 2]][0],
+               cands["dbpnn"][5])
+    dump_model(ident["mrpi"][0], cands["mrpi"][5])
+    dump_model(ident_l["dbpnn"][10][0], cands["dbpnn"][2])
+    dump_model(ident_l["mrpi"][0], cands["mrpi"][2])
+    rate_err = {s: {k: _rate_errors(path, val_l) for k, path in c.items()} for s, c in cands.items()}
+    chosen = {s: min(e, key=lambda k: e[k][0]) for s, e in rate_err.items()}
+    paths = {s: work / f"model_seed001_{s}.yaml" for s in ("dbpnn", "mrpi")}
+    for s, k in chosen.items():
+        shutil.copy(cands[s][k], paths[s])
     paths["pid"] = paths["mrpi"]                       # its limits only: no inverse runs
     records, orderings = [], []
 
@@ -200,6 +248,13 @@ def run_bench(quick: bool = False, seed: int = 0, workdir=None) -> dict:
     mp_par, mp_res = train_dbpnn(train.d, K1 * train.u, train.fs, hidden=10, seed=seed, method="minpack")
     rec("1", "eq11", None, "dbpnn_m10_minpack", "rmse", rmse(K1 * val.u, predict(mp_par, val.d, val.fs)) / K1, "V",
         PAPER["table1"][10])
+    # the floor of any function of the DBPNN's inputs (p, g) on the training record (no network)
+    floor, dist = eis_ambiguity_rmse(train.d, train.u, train.fs)
+    rec("1", "eq10", None, "eis_ambiguity", "rmse_floor", floor, "V", None)
+    rec("1", "eq10", None, "eis_ambiguity", "pair_distance", dist, "-", None)
+    h = hysteresis_only_record(seed)
+    rec("1", "eq10", None, "eis_ambiguity_hysteresis_only", "rmse_floor", eis_ambiguity_rmse(h.d, h.u, h.fs)[0], "V",
+        None)
     best = min(t1, key=t1.get)
     orderings.append({"name": "Table 1: the RMSE is lowest near 10 hidden units (7-13)", "holds": best in (7, 10, 13),
                       "values": {str(k): v for k, v in t1.items()}})
@@ -212,6 +267,12 @@ def run_bench(quick: bool = False, seed: int = 0, workdir=None) -> dict:
     rec("fig11", "eq11", None, "mrpi", "beta", ident["mrpi"][1]["fit"]["beta"], "-", 2.1034)
     orderings.append({"name": "model accuracy (Eq. 11): M_RE DBPNN < MRPI", "holds": mre_m["dbpnn"] < mre_m["mrpi"],
                       "values": mre_m})
+    # the same validation input at the loop rate: each structure identified at 5 kHz (converted) and at 2 kHz
+    for s, e in rate_err.items():
+        for k, (rm, mre) in e.items():
+            rec("fig11_rate", "eq11", LOOP_FS, f"{s}_{k}khz_model", "rmse", rm, "V", None)
+            rec("fig11_rate", "eq11", LOOP_FS, f"{s}_{k}khz_model", "mre", mre, "-", None)
+        rec("fig11_rate", "eq11", LOOP_FS, s, "loop_model_identified_at_hz", 1000.0 * chosen[s], "Hz", None)
     # Table 3 (dynamic sinusoid) and Figs. 13-14 (square)
     runs, mre_t, ts = {}, {}, {}
     for s in SCHEMES:
@@ -227,18 +288,23 @@ def run_bench(quick: bool = False, seed: int = 0, workdir=None) -> dict:
         st = settling_times(q.signals["reference"], q.signals["displacement"], LOOP_FS)[1:]
         ts[s] = 1e3 * float(np.median(st)) if st and not any(math.isnan(x) for x in st) else float("nan")
         rec("fig13", "square", SQUARE["frequency"], s, "settling_time", ts[s], "ms", PAPER["settling_ms"][s])
+        if s != "pid":                                 # the same hybrid with the model not chosen
+            k = 7 - chosen[s]
+            r5 = run_scheme(s, cands[s][k], EXP_CHIRP, EXP_CHIRP["chirp_duration_s"])
+            rec("3", "exp_chirp", None, f"{s}_{k}khz_model", "mre",
+                tracking_mre(r5.signals["reference"], r5.signals["displacement"], LOOP_FS), "-", None)
     orderings.append({"name": "Table 3: M_RE PID > MRPI hybrid > DBPNN hybrid",
                       "holds": mre_t["pid"] > mre_t["mrpi"] > mre_t["dbpnn"], "values": mre_t})
     orderings.append({"name": "Figs. 13-14: settling PID > MRPI hybrid > DBPNN hybrid",
                       "holds": ts["pid"] > ts["mrpi"] > ts["dbpnn"], "values": ts})
-    freq = inverse_error_vs_frequency({"dbpnn": load_model(paths["dbpnn"], simulate=False),
-                                       "mrpi": load_model(paths["mrpi"], simulate=False)}, seed)
+    freq = inverse_error_vs_frequency({"dbpnn": load_model(cands["dbpnn"][5], simulate=False),
+                                       "mrpi": load_model(cands["mrpi"][5], simulate=False)}, seed)
     for name in ("dbpnn", "mrpi"):
         for f, v in zip(freq["frequency_hz"], freq[name]):
             rec("fig11_frequency", "sine", f, name, "rmse", v, "V", None)
     return {"records": records, "orderings": orderings, "wall_s": time.perf_counter() - t_all, "quick": bool(quick),
-            "seed": int(seed), "_runs": runs, "_freq": freq, "_paths": paths, "_work": work,
-            "_models": {"dbpnn": ident["dbpnn"], "mrpi": ident["mrpi"]}, "_records": (train, val)}
+            "seed": int(seed), "_runs": runs, "_freq": freq, "_paths": {**paths, **{f"{s}_{k}khz": v for s, c in cands.items() for k, v in c.items()}}, "_work": work,
+            "_models": {"dbpnn": ident["dbpnn"], "mrpi": ident["mrpi"]}, "_records": (train, val, train_l, val_l)}
 
 
 # --- reports ------------------------------------------------------------------------------------------
@@ -327,7 +393,7 @@ def write_outputs(res: dict, out_dir) -> Path:
         (tmp / "seed001.json").write_text(json.dumps(public(res), indent=1) + "\n")
         (tmp / "seed001.md").write_text(format_markdown(res))
         plot(res, tmp)
-        for s in ("dbpnn", "mrpi"):
+        for s in ("dbpnn", "mrpi", "dbpnn_5khz", "mrpi_5khz", "dbpnn_2khz", "mrpi_2khz"):
             shutil.copy(res["_paths"][s], tmp / res["_paths"][s].name)
         for rec in res["_records"]:              # the identification data, for piezo-identify by hand
             np.savetxt(tmp / rec.source, np.column_stack([rec.t, rec.u, rec.d]), delimiter=",", header="t,u,d",
