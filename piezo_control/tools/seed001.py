@@ -367,11 +367,18 @@ def plot(res: dict, out: Path) -> list[str]:
             axes[0].plot(t, r.signals["displacement"], lw=0.8, label=SCHEME_NAMES[s])
             axes[1].plot(t, r.signals["reference"] - r.signals["displacement"], lw=0.8, label=SCHEME_NAMES[s])
         axes[0].plot(t, res["_runs"]["pid" + key].signals["reference"], "k--", lw=0.6, label="reference")
+        if kind == "exp_chirp":     # the start step (before SETTLE_S, not scored) would set the error's scale
+            k0 = int(SETTLE_S * LOOP_FS)
+            lim = 1.1 * max(np.max(np.abs(res["_runs"][s].signals["reference"][k0:]
+                                          - res["_runs"][s].signals["displacement"][k0:])) for s in SCHEMES)
+            axes[1].set_ylim(-lim, lim)
+            axes[1].axvspan(0.0, SETTLE_S, color="0.85", label=f"first {SETTLE_S:g} s: not scored")
         axes[0].set_ylabel("displacement (µm)")
         axes[1].set_ylabel("error (µm)")
         axes[1].set_xlabel("time (s)")
         axes[0].legend(fontsize=7)
-        axes[0].set_title(f"seed 001: tracking, {kind} (Figs. {'12' if kind == 'exp_chirp' else '13-14'})")
+        axes[1].legend(fontsize=7)
+        axes[0].set_title(f"seed 001: tracking, {kind} ({'Fig. 12' if kind == 'exp_chirp' else 'Figs. 13-14'})")
         for a in axes:
             a.grid(True, alpha=0.3)
         fig.tight_layout()
