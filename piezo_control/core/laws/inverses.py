@@ -13,6 +13,10 @@ there).  Both map the displacement to the hysteresis block's input as ``mpi`` do
 W = g_before u), and count Δp at the rate they were identified at (``sample_rate_hz`` in their
 section; ``fs``, the rate they run at, converts).
 
+``mpi_one_sided``: seed 004's direct inverse, the one-sided modified PI of Eqs. 1–4 with a full
+fifth-order polynomial (``piezo_control.core.models.one_sided_pi``), displacement -> the hysteresis
+block's input like ``mpi``, in the model's units (its ``y_scale``/``v_scale``).
+
 ``none``: no feed-forward (u_ff = 0): ``combine: feedback_only`` or an inverse placed after the
 controller (``combine: series``).
 
@@ -31,6 +35,7 @@ import math
 import numpy as np
 
 from ..models.prandtl_ishlinskii import MPIParams, ModifiedPI
+from ..models.one_sided_pi import OneSidedMPI, OneSidedMPIParams
 from ..models.rate_dependent import DBPNN, DBPNNParams, MRPI, MRPIParams
 from .base import INVERSES, Inverse
 
@@ -70,6 +75,28 @@ class _ScaledInverse(Inverse):
         return self.model.step(y) / self.g_before
 
 
+class _GroupedBatch:
+    """Rows grouped by identical parameters; each group runs its model's own (B,) ``step`` from a fresh
+    state (``model_cls(params)``, as a fresh core's)."""
+
+    def __init__(self, rows, model_cls):
+        groups = {}
+        for i, r in enumerate(rows):
+            key = (repr(r.params.to_dict()), r.g_before, r.g_after)
+            groups.setdefault(key, (r, []))[1].append(i)
+        self.B = len(rows)
+        self.models = [(model_cls(r.params), np.asarray(idx), r.g_before, r.g_after) for r, idx in groups.values()]
+
+    def step(self, y):
+        out = np.empty(self.B)
+        for m, idx, gb, ga in self.models:
+            x = y[idx]
+            if ga != 1.0:
+                x = x / ga
+            out[idx] = m.step(x) / gb
+        return out
+
+
 @INVERSES.register("mpi")
 class MPIInverse(_ScaledInverse):
     """u = H^-1_MPI(y / g_after) / g_before (seed 000 Eqs. 3–6, Table 2 direct inverse)."""
@@ -93,32 +120,7 @@ class MPIInverse(_ScaledInverse):
 
     @classmethod
     def batch(cls, rows):
-        return MPIInverseBatch(rows)
-
-
-class MPIInverseBatch:
-    """Rows grouped by identical parameters; each group runs ModifiedPI's own (B,) path."""
-
-    def __init__(self, rows):
-        self.groups = {}
-        for i, r in enumerate(rows):
-            key = (repr(r.params.to_dict()), r.g_before, r.g_after)
-            self.groups.setdefault(key, (r, []))[1].append(i)
-        self.B = len(rows)
-        self.models = []
-        for _, (r, idx) in self.groups.items():
-            m = ModifiedPI(r.params)                 # fresh state, as a fresh core's
-            m.reset()
-            self.models.append((m, np.asarray(idx), r.g_before, r.g_after))
-
-    def step(self, y):
-        out = np.empty(self.B)
-        for m, idx, gb, ga in self.models:
-            x = y[idx]
-            if ga != 1.0:
-                x = x / ga
-            out[idx] = m.step(x) / gb
-        return out
+        return _GroupedBatch(rows, ModifiedPI)
 
 
 class _RateDependentInverse(_ScaledInverse):
@@ -155,6 +157,30 @@ class MRPIInverse(_RateDependentInverse):
 
     params_cls, model_cls = MRPIParams, MRPI
     required = ("b", "q", "alpha", "beta", "thresholds")
+
+
+@INVERSES.register("mpi_one_sided")
+class OneSidedMPIInverse(_ScaledInverse):
+    """u = MPI_one_sided(y / g_after) / g_before (seed 004 Eqs. 1–4); a batch runs the model's (B,) path
+    per group of identical parameters."""
+
+    required = ("weights", "beta")
+
+    def __init__(self, spec: dict, g_before: float = 1.0, g_after: float = 1.0, fs: float | None = None):
+        self.params = self.check(spec)
+        self.g_before, self.g_after = _dc_gains(g_before, g_after)
+        self.model = OneSidedMPI(self.params)
+
+    @classmethod
+    def check(cls, spec: dict) -> OneSidedMPIParams:
+        try:
+            return OneSidedMPIParams(**_fields(spec, OneSidedMPIParams, cls.required)).validate()
+        except TypeError as exc:
+            raise ValueError(str(exc)) from None
+
+    @classmethod
+    def batch(cls, rows):
+        return _GroupedBatch(rows, OneSidedMPI)
 
 
 @INVERSES.register("none")
