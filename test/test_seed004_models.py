@@ -203,3 +203,47 @@ def test_fxnlms_does_not_learn_from_non_finite_samples_and_rows_equal_scalar_run
 def test_fxnlms_bad_parameters_are_refused_with_the_reason(kw, msg):
     with pytest.raises(ValueError, match=msg):
         FxNLMS(**kw)
+
+
+# --- identification of the one-sided MPI inverse (Eq. 5) -------------------------------------------------
+
+def _quasi_static(fs=100.0, cycles=4, a=(1.0, 0.4)):
+    """0.1 Hz loops of decreasing amplitude from rest over [0, 1] (the paper's quasi-static input, with minor
+    loops so every operator is exercised)."""
+    t = np.arange(int(cycles * 10.0 * fs)) / fs
+    amp = np.interp(t, [0.0, t[-1]], list(a))
+    return amp * 0.5 * (1.0 - np.cos(2 * np.pi * 0.1 * t))
+
+
+def test_fit_recovers_table_i_up_to_the_beta5_w1_split():
+    from piezo_control.tools.identification.one_sided_pi import TABLE_I_LINEAR_SUM, fit_one_sided_mpi
+    y = _quasi_static()
+    V = OneSidedMPI(table_i()).run(y)
+    p, info = fit_one_sided_mpi(y, V, y_scale=1.0, v_scale=1.0)
+    assert info["rank"] == info["width"] and info["rmse"] < 1e-10
+    assert info["linear_sum"] == pytest.approx(TABLE_I_LINEAR_SUM, abs=1e-7)
+    np.testing.assert_allclose(p.weights[1:], table_i().weights[1:], atol=1e-7)
+    np.testing.assert_allclose(np.delete(p.beta, 4), np.delete(table_i().beta, 4), atol=1e-7)
+    # in the model's units (mm, kV) the normalisation is the record's and the model is the same map
+    p2, _ = fit_one_sided_mpi(1.6 * y, 4.0 * V, y_scale=1.6, v_scale=4.0)
+    np.testing.assert_allclose(OneSidedMPI(p2).run(1.6 * y), 4.0 * V, atol=1e-9)
+    with pytest.raises(ValueError, match="reach above 0"):
+        fit_one_sided_mpi(-y, V)
+    with pytest.raises(ValueError, match="at least"):
+        fit_one_sided_mpi(y[:20], V[:20])
+
+
+def test_fit_inverts_a_hysteresis_of_another_family():
+    """Truth not written with the model: a Bouc-Wen actuator (tools/independent.py, RK4) driven quasi-statically;
+    the one-sided MPI fitted as its inverse (displacement -> voltage) must give the voltage back to within
+    1.5 % of its range on a different drive (the paper's identification error: 0.05 kV)."""
+    from piezo_control.tools.independent import BoucWen
+    from piezo_control.tools.identification.one_sided_pi import fit_one_sided_mpi
+    fs = 100.0
+    v_fit, v_val = 5.0 * _quasi_static(fs), 5.0 * _quasi_static(fs, cycles=3, a=(0.95, 0.6))
+    bw = dict(d_p=0.25, A=0.1, beta=0.5, gamma=0.2, fs=fs)     # a piezo-like loop (0.7 % fit, 0.8 % validation)
+    y_fit, y_val = BoucWen(**bw).run(v_fit), BoucWen(**bw).run(v_val)
+    p, info = fit_one_sided_mpi(y_fit, v_fit)
+    err = OneSidedMPI(p).run(y_val) - v_val
+    assert np.sqrt(np.mean(err ** 2)) < 0.015 * np.ptp(v_val)
+    assert info["rmse"] < 0.015 * np.ptp(v_fit)
