@@ -15,8 +15,10 @@ are exactly the engine's):
 * feedback: ``FeedbackBatch`` (core/feedback.py), each controller class's ``batch`` path;
 * plant: ``Plant.batch`` (core/plant.py), each block type's ``batch`` path.
 
-A law or block without a batch path runs its rows' scalar code one by one, with a warning.  Not
-supported (``BatchUnsupported``): run-time schedules (mode switches etc.).  Use ``run_scenario`` for those.
+A law or block without a batch path runs its rows' scalar code one by one, with a warning.  A scenario
+whose prefilter adapts to the loop (``needs_measurement``, seed 004's ``fxnlms``) has no open-loop
+feed-forward: it runs on the scalar engine (``run_scenario``), the others of the call batched as usual.
+Not supported (``BatchUnsupported``): run-time schedules (mode switches etc.).  Use ``run_scenario`` for those.
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ import numpy as np
 from piezo_control.core.feedback import FeedbackBatch
 
 from piezo_control.core.plant import Plant, plant_structure
-from piezo_control.core.engine import TOPICS, GraphCores, Recording
+from piezo_control.core.engine import TOPICS, GraphCores, Recording, run_scenario
 
 
 
@@ -79,9 +81,14 @@ def run_batch(scenarios, progress: bool = False, true_displacement: bool = False
             raise BatchUnsupported("the batched engine runs fixed scenarios (no run-time schedule)")
     cores = [GraphCores(sc) for sc in scenarios]
     groups: dict = {}
-    for i, (sc, g) in enumerate(zip(scenarios, cores)):
-        groups.setdefault(_group_key(sc, g), []).append(i)
     out: list = [None] * len(scenarios)
+    for i, (sc, g) in enumerate(zip(scenarios, cores)):
+        if g.ff.needs_measurement:                 # closed-loop feed-forward: the scalar engine (module note)
+            out[i] = run_scenario(sc)
+            if true_displacement:
+                raise BatchUnsupported("true_displacement is not recorded for a loop-adapting prefilter")
+            continue
+        groups.setdefault(_group_key(sc, g), []).append(i)
     for (n, fs, *_), idx in groups.items():
         recs = _run_group([cores[i] for i in idx], n, fs, progress, true_displacement)
         for i, rec in zip(idx, recs):

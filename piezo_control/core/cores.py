@@ -7,6 +7,8 @@ post-set callback; the offline engine's ``GraphCores.set_param`` calls it too.
 """
 from __future__ import annotations
 
+import math
+
 from piezo_control.core.feedback import (FeedbackController, LEGACY_MODES, VoltageLimits,
                                          law_of, measurement_filter_alpha, mode_name)
 from piezo_control.core.feedforward import Feedforward
@@ -26,11 +28,26 @@ def make_feedforward(p: dict) -> Feedforward:
     try:
         ff = Feedforward.from_model(spec, p["sample_rate_hz"], prefilter=p.get("prefilter", "lead"),
                                     inverse=p.get("inverse") or None, lead=p["lead"],
-                                    include_zoh=p["lead_include_zoh"])
+                                    include_zoh=p["lead_include_zoh"], prefilter_options=adaptive_options(p))
     except ValueError as exc:
         raise ModelFileError(str(exc)) from None
     ff.set_trajectory(p["trajectory_shape"], p["trajectory_frequency"])
     return ff
+
+
+def adaptive_options(p: dict) -> dict:
+    """The fxnlms prefilter's options from the feedforward's ``adaptive_*`` parameters (params.py)."""
+    get = lambda k: p.get(k, spec_map("feedforward")[k].default)   # noqa: E731
+    lim = [float(x) for x in get("adaptive_output_limits")]
+    if len(lim) != 2 or (lim[0] != lim[1] and not lim[0] < lim[1]):
+        raise ModelFileError(f"adaptive_output_limits must be [lo, hi] with lo < hi, or [0, 0] for the model's "
+                             f"output_range (got {lim})")
+    rms = float(get("adaptive_divergence_rms"))
+    return {"taps": int(get("adaptive_taps")), "path_taps": int(get("adaptive_path_taps")),
+            "mu_c": float(get("adaptive_mu_c")), "mu_m": float(get("adaptive_mu_m")),
+            "regularisation": float(get("adaptive_regularisation")), "weight_max": float(get("adaptive_weight_max")),
+            "output_limits": None if lim[0] == lim[1] else lim, "divergence_rms": rms if rms > 0 else math.inf,
+            "divergence_window": int(get("adaptive_divergence_window"))}
 
 
 def resolve_law(p: dict) -> tuple[str, str]:

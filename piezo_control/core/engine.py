@@ -1,13 +1,14 @@
 """The offline engine: the graph's cores in a plain loop, in the lock-step order of the ROS graph.
 
-Sample k: trajectory -> r_k; feed-forward -> (u_ff_k, r_lead_k); feedback(r_k, u_ff_k, d_k) -> u_k, ...;
+Sample k: trajectory -> r_k; feed-forward(r_k, d_k) -> (u_ff_k, r_lead_k) (d_k only for a prefilter that
+adapts to the loop); feedback(r_k, u_ff_k, d_k) -> u_k, ...;
 plant(u_k) -> d_{k+1}.  Scheduled parameter changes apply before sample k = round(at_s * fs), which is
 where the ROS graph applies a change that arrives between samples.
 """
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -25,6 +26,7 @@ class Recording:
     fs: float
     signals: dict          # topic (without /piezo/) -> array of N samples; sample j is at t = j / fs
     wall_s: float = 0.0
+    status: dict = field(default_factory=dict)   # the laws' own one-line states at the end ("prefilter": ...)
 
     @property
     def n(self) -> int:
@@ -63,8 +65,8 @@ class GraphCores:
 
     def step(self):
         r = self.traj.step()
-        u_ff, r_lead = self.ff.step(r)
         d, U = self.d, self.U
+        u_ff, r_lead = self.ff.step(r, d)
         u, u_fb, e, ki = self.fb.step(r, u_ff, d)
         mode = self.fb.mode_code
         self.d, self.U = self.plant.step(u)
@@ -87,5 +89,6 @@ def run_scenario(sc: Scenario, progress: bool = False) -> Recording:
             g.set_param(c.node, c.param, c.value)
         out[k] = g.step()
     wall = time.perf_counter() - t0
-    return Recording(sc.fs, {name: out[:, i].copy() for i, name in enumerate(TOPICS)}, wall)
+    return Recording(sc.fs, {name: out[:, i].copy() for i, name in enumerate(TOPICS)}, wall,
+                     {"prefilter": g.ff.prefilter.status})
 

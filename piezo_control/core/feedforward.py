@@ -77,22 +77,39 @@ class Feedforward:
         self.inverse.reset()
         self.last = (0.0, 0.0)
 
-    def step(self, y_d: float):
-        """Returns (u_ff [V], y_dp [µm]); a non-finite reference holds the last output."""
+    @property
+    def needs_measurement(self) -> bool:
+        """True when the prefilter adapts to the loop: ``step`` then needs the sample's measured displacement."""
+        return bool(getattr(self.prefilter, "needs_measurement", False))
+
+    def step(self, y_d: float, d: float | None = None):
+        """Returns (u_ff [V], y_dp [µm]); a non-finite reference holds the last output.  ``d``: the measured
+        displacement of the same sample, for a prefilter that needs it (else ignored)."""
         if not math.isfinite(y_d):
             self.nonfinite_count += 1
             return self.last
-        y_dp = self.prefilter.step(y_d)
+        if self.needs_measurement:
+            if d is None:
+                raise ValueError(f"the {self.prefilter_name} prefilter needs the measured displacement")
+            y_dp = self.prefilter.step_measured(y_d, d)
+        else:
+            y_dp = self.prefilter.step(y_d)
         self.last = (self.inverse.step(y_dp), y_dp)
         return self.last
 
+    @property
+    def prefilter_name(self) -> str:
+        return getattr(self.prefilter, "type_name", type(self.prefilter).__name__)
+
     def run(self, ys) -> tuple[np.ndarray, np.ndarray]:
+        if self.needs_measurement:
+            raise ValueError(f"the {self.prefilter_name} prefilter depends on the loop: run the loop (engine)")
         out = np.array([self.step(y) for y in np.asarray(ys, dtype=float)])
         return out[:, 0], out[:, 1]
 
     @classmethod
     def from_model(cls, model, sample_rate_hz: float, prefilter: str = "lead", inverse: str | None = None,
-                   lead: bool = True, include_zoh: bool = True) -> "Feedforward":
+                   lead: bool = True, include_zoh: bool = True, prefilter_options: dict | None = None) -> "Feedforward":
         """The laws a parameter names, built from a parsed model (modelfile.ModelSpec or its dict)."""
         spec = as_spec(model)
         inv_type = inverse or spec.inverse_type
@@ -109,7 +126,11 @@ class Feedforward:
             raise ValueError(f"{spec.path}: the '{inv_type}' inverse cannot use its inverse section (of type "
                              f"'{spec.inverse_type}'): {exc}; use a model file with a '{inv_type}' inverse "
                              "(piezo-identify) or leave the inverse parameter unset") from None
-        pre = PREFILTERS.get(prefilter)(spec.lead_systems, sample_rate_hz, enabled=lead, include_zoh=include_zoh)
+        pre_cls = PREFILTERS.get(prefilter)
+        pre = pre_cls(spec.lead_systems, sample_rate_hz, enabled=lead, include_zoh=include_zoh,
+                      **(prefilter_options if getattr(pre_cls, "needs_measurement", False) and prefilter_options else {}))
+        if hasattr(pre, "set_output_limits"):
+            pre.set_output_limits(*spec.displacement_range)
         return cls(pre, inv)
 
 

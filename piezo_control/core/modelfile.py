@@ -12,6 +12,8 @@ blocks:                      # u [V] -> d [µm], in signal order
   - {type: sensor, noise_std_um: 0.004, lowpass_hz: 10000, order: 2}
 inverse: {type: mpi, thresholds: [...], weights: [...], poly: {...}}        # Table 2 form, d -> W
 limits: {amplifier_input_v: [0, 10], pea_v: [0, 150]}   # without an amplifier block: {input_v: [lo, hi]}
+units: {input: V, output: um}   # optional; the default (seed 004's stage: kV and mm)
+output_range: [0, 17.4]         # optional: the displacement the stage reaches, in the output unit
 seed: 1
 provenance: "how these numbers were obtained"
 ```
@@ -23,6 +25,10 @@ checks the rest of the section.  The amplifier block is optional: the command li
 amplifier's input range and the PEA range over its gain, or ``limits: input_v`` without one.
 ``parse_model`` gives the typed view (``ModelSpec``) the controller side uses: it reads the linear
 blocks' parameters, it never builds simulator blocks.
+
+``units`` names what the numbers are: the command (``input``, and the ``limits`` ``*_v`` ranges) and the
+displacement (``output``).  The topics stay std_msgs/Float64 in these units; ``piezo-analyze`` and the
+bag's metadata name them.  ``output_range`` bounds what an adaptive prefilter may ask of the inverse.
 
 Loading never half-succeeds: any problem raises ``ModelFileError`` with one line naming the file and
 the field.  Block-specific checks live with the blocks (piezo_control.core.blocks); this module checks the
@@ -50,6 +56,9 @@ from piezo_control.core.models.linear import SecondOrder
 from piezo_control.core.models.prandtl_ishlinskii import MPIParams
 
 FORMAT = "piezo-model/1"
+DEFAULT_UNITS = {"input": "V", "output": "um"}
+#: units a model file may name (the command's, the displacement's)
+KNOWN_UNITS = {"input": ("mV", "V", "kV"), "output": ("nm", "um", "mm", "m", "mrad", "urad", "rad")}
 
 
 class ModelFileError(ValueError):
@@ -155,6 +164,17 @@ def check_model(m: dict, where: str = "model", simulate: bool = True) -> None:
             INVERSES.get(t).check({k: v for k, v in inv.items() if k != "type"})
         except (ValueError, TypeError, KeyError) as exc:
             raise ModelFileError(f"{where}: inverse ({t}): {exc}") from None
+    units = m.get("units", DEFAULT_UNITS)
+    if not isinstance(units, dict) or set(units) - set(KNOWN_UNITS):
+        raise ModelFileError(f"{where}: units must be a mapping with input and/or output (e.g. {{input: kV, output: mm}})")
+    for k, v in units.items():
+        if v not in KNOWN_UNITS[k]:
+            raise ModelFileError(f"{where}: units.{k} must be one of {', '.join(KNOWN_UNITS[k])} (got {v!r})")
+    if "output_range" in m:
+        v = m["output_range"]
+        if not (isinstance(v, (list, tuple)) and len(v) == 2 and all(isinstance(x, (int, float)) and math.isfinite(x)
+                                                                     for x in v) and v[0] < v[1]):
+            raise ModelFileError(f"{where}: output_range must be [min, max] with min < max")
     lim = m.get("limits", {})
     if not isinstance(lim, dict):
         raise ModelFileError(f"{where}: limits must be a mapping")
@@ -243,6 +263,13 @@ class ModelSpec:
     gain_after_hysteresis: float = 1.0
     amplifier_gain: float = 1.0
     raw: dict = field(default_factory=dict, compare=False, repr=False)
+    units: dict = field(default_factory=lambda: dict(DEFAULT_UNITS))
+    output_range: tuple | None = None
+
+    @property
+    def displacement_range(self) -> tuple:
+        """(lo, hi) the stage's displacement spans (``output_range``), else (-inf, inf)."""
+        return tuple(self.output_range) if self.output_range is not None else (-math.inf, math.inf)
 
 
 def parse_model(m: dict) -> ModelSpec:
@@ -262,8 +289,11 @@ def parse_model(m: dict) -> ModelSpec:
     inv = m.get("inverse")
     inv_type = inv.get("type", "mpi") if isinstance(inv, dict) else "mpi"
     inv_params = None if inv is None else {k: v for k, v in inv.items() if k != "type"}
+    units = dict(DEFAULT_UNITS, **(m.get("units") or {}))
+    rng = m.get("output_range")
     return ModelSpec(str(where), float(m.get("sample_rate_hz", 25000)), tuple(blocks), inv_params, inv_type,
-                     limits_of(m), tuple(before), g_before, g_after, amp_gain, m)
+                     limits_of(m), tuple(before), g_before, g_after, amp_gain, m, units,
+                     None if rng is None else (float(rng[0]), float(rng[1])))
 
 
 def as_spec(model) -> ModelSpec:

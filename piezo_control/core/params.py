@@ -132,6 +132,25 @@ FEEDFORWARD = _common() + [
     ParamSpec("trajectory_frequency", 100.0, "Frequency being tracked (Hz), omega of Eq. 10; follows /trajectory",
               lo=0.0, hi=12500.0, lo_open=True, runtime=True, setter="set_trajectory"),
     ParamSpec("trajectory_node", "trajectory", "Node whose shape/frequency parameter events the lead follows"),
+    # prefilter fxnlms (seed 004 Eqs. 6-10): read at start
+    ParamSpec("adaptive_taps", 32, "fxnlms: order N of the FIR controller C(z)", lo=1, hi=4096, integer=True,
+              read_only=True),
+    ParamSpec("adaptive_path_taps", 32, "fxnlms: order N of the secondary-path estimate", lo=1, hi=4096,
+              integer=True, read_only=True),
+    ParamSpec("adaptive_mu_c", 0.004, "fxnlms: step size of C (Eq. 8; seed 004: 0.004; 0 freezes C)", lo=0.0,
+              hi=0.999, read_only=True),
+    ParamSpec("adaptive_mu_m", 0.004, "fxnlms: step size of the path estimate (Eq. 10; seed 004: 0.004)", lo=0.0,
+              hi=0.999, read_only=True),
+    ParamSpec("adaptive_regularisation", 1e-6, "fxnlms: p of the normalisation p + ||f||^2 (displacement^2)",
+              lo=0.0, hi=1e6, lo_open=True, read_only=True),
+    ParamSpec("adaptive_weight_max", 10.0, "fxnlms: bound on each weight of C", lo=0.0, hi=1e6, lo_open=True,
+              read_only=True),
+    ParamSpec("adaptive_output_limits", [0.0, 0.0], "fxnlms: [lo, hi] of the displacement C may ask of the inverse; "
+              "[0, 0]: the model file's output_range", read_only=True),
+    ParamSpec("adaptive_divergence_rms", 0.0, "fxnlms: freeze adaptation (C back to 1) when the rms tracking "
+              "error exceeds this (displacement units); 0: off", lo=0.0, hi=1e9, read_only=True),
+    ParamSpec("adaptive_divergence_window", 200, "fxnlms: the detector's averaging time (samples)", lo=1, hi=10**7,
+              integer=True, read_only=True),
 ]
 
 FEEDBACK = _common() + [

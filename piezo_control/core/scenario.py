@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import yaml
 
 from piezo_control.core.modelfile import ModelFileError, load_yaml
-from piezo_control.core.cores import check_graph
+from piezo_control.core.cores import check_graph, feedback_limits
 from piezo_control.core.params import NODE_PARAMS, spec_map
 
 GRAPH_NODES = ("trajectory", "feedforward", "feedback", "plant", "recorder")
@@ -104,8 +104,24 @@ def scenario_from_cli(items, duration_s=None) -> Scenario:
     return load_scenario(files, overrides)
 
 
+def _model_limit_defaults(fb: dict, given: set) -> None:
+    """The feedback's voltage-limit parameters not set by the user default to the model file's limits, as
+    the feedback node declares them (``FeedbackNode.default_for``); a model that does not load is left to
+    ``make_feedback`` to report."""
+    todo = [k for k in ("amplifier_input_limits_v", "pea_voltage_limits_v") if k not in given]
+    if not todo:
+        return
+    try:
+        _, lim = feedback_limits({"model": fb["model"]})
+    except (ModelFileError, ValueError, OSError):
+        return
+    for k in todo:
+        fb[k] = [float(v) for v in lim["amplifier_input_v" if k.startswith("amp") else "pea_v"]]
+
+
 def load_scenario(paths=(), overrides=()) -> Scenario:
     params = {n: {p.name: p.default for p in NODE_PARAMS[n]} for n in GRAPH_NODES}
+    given = {n: set() for n in GRAPH_NODES}       # the parameters a file or an override set
     launcher = dict(LAUNCHER_PARAMS)
     sources = []
     for path in paths:
@@ -133,11 +149,13 @@ def load_scenario(paths=(), overrides=()) -> Scenario:
                 else:
                     params.setdefault(name, {})
                     params[name][p] = _check(name, p, v, str(path))
+                    given.setdefault(name, set()).add(p)
         for p, v in wildcard.items():
             hit = False
             for n in GRAPH_NODES:
                 if p in spec_map(n):
                     params[n][p] = _check(n, p, v, f"{path} (/**)")
+                    given[n].add(p)
                     hit = True
             if not hit:
                 raise ConfigError(f"{path}: /** parameter '{p}' is not a parameter of any node")
@@ -147,11 +165,14 @@ def load_scenario(paths=(), overrides=()) -> Scenario:
             for n in GRAPH_NODES:
                 if p in spec_map(n):
                     params[n][p] = _check(n, p, v, f"override {text}")
+                    given[n].add(p)
             continue
         if node == LAUNCHER:
             launcher[p] = _check(node, p, v, f"override {text}")
         else:
             params[node][p] = _check(node, p, v, f"override {text}")
+            given.setdefault(node, set()).add(p)
+    _model_limit_defaults(params["feedback"], given["feedback"])
     # shared settings must agree across the graph
     for key in ("sample_rate_hz", "clock", "wall_rate_hz"):
         vals = {params[n][key] for n in GRAPH_NODES}

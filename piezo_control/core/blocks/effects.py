@@ -327,6 +327,39 @@ class Electrostriction(Block):
         return xs + self.c * xs * xs
 
 
+@register("maxwell_stress")
+class MaxwellStress(Block):
+    """The electrostatic drive of a dielectric elastomer: ``y = x^2 / v_ref``, even in the voltage.
+
+    The Maxwell pressure on the film is ε (V / z)^2 (seed 004 §I: "the quadratic nonlinearity related to
+    the DEA transduction principle"); written in voltage units (at x = v_ref, y = v_ref, ``v_ref`` > 0 in
+    the model's input unit) so that a hysteresis block after it keeps its thresholds in volts (or kV).
+    Before a symmetric hysteresis it makes the voltage-displacement loop asymmetric, as a DEA's is.
+    """
+
+    def __init__(self, spec: dict, fs: float, seed: int = 0):
+        self.v_ref = _finite("v_ref", spec["v_ref"], 0, 1e9, lo_open=True)
+
+    def step(self, x):
+        return x * x / self.v_ref
+
+    def run(self, xs):
+        xs = np.asarray(xs, dtype=float)
+        return xs * xs / self.v_ref
+
+    @classmethod
+    def batch(cls, rows, n_steps: int | None = None):
+        return _MaxwellBatch(np.array([r.v_ref for r in rows], dtype=float))
+
+
+class _MaxwellBatch:
+    def __init__(self, v_ref):
+        self.v_ref = v_ref
+
+    def step(self, x):
+        return x * x / self.v_ref
+
+
 def _softplus(z, k):
     return k * np.logaddexp(0.0, z / k)
 

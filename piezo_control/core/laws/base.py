@@ -3,7 +3,10 @@
 * **Inverse** (``feedforward.inverse``; the model file's ``inverse: {type: ...}``): desired displacement
   [µm] -> command [V].  ``step(y)``; ``reset()``; ``batch(rows)``.
 * **Prefilter** (``feedforward.prefilter``): reference [µm] -> the reference the inverse sees [µm] (seed
-  000's lead).  ``step(y)``; ``reset()``; ``set_trajectory(shape, f)``; ``run(ys)`` over a fresh run.
+  000's lead).  ``step(y)``; ``reset()``; ``set_trajectory(shape, f)``; ``run(ys)`` over a fresh run.  A
+  prefilter that adapts to the loop (``needs_measurement = True``: seed 004's ``fxnlms``) is stepped with
+  ``step_measured(y, d)``, d the measured displacement of the same sample (the feedback's d_k); it has no
+  ``run`` (its output depends on the loop), so the batch engine runs such a scenario on the scalar engine.
 * **Controller** (``feedback.controller``): tracking error e [µm] -> u_fb (V, or µm of virtual
   displacement when ``combine: series`` puts the inverse after it).  ``step(e)``; ``reset()``; ``ki``
   (what ``/piezo/integral_gain`` shows); ``unwind(e)`` (anti-windup: undo this sample's integration);
@@ -63,12 +66,22 @@ class Prefilter:
 
     type_name = "?"
     shift_s = 0.0
+    needs_measurement = False   # True: step_measured(y, d) with the sample's measured displacement
 
     def reset(self):
         pass
 
     def step(self, y: float) -> float:
         raise NotImplementedError
+
+    def step_measured(self, y: float, d: float) -> float:
+        """One sample with the measured displacement d (a prefilter that does not need it ignores it)."""
+        return self.step(y)
+
+    @property
+    def status(self) -> str:
+        """One line on the law's own state ("ok" unless it has something to say, e.g. a frozen adaptation)."""
+        return "ok"
 
     def set_trajectory(self, shape: str, frequency_hz: float) -> None:
         pass

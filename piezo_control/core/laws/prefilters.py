@@ -2,6 +2,9 @@
 
 ``lead``: seed 000's lead (Eqs. 10–15): the reference advanced by the phase lag of the stage's linear
 dynamics at the trajectory frequency (``piezo_control.core.feedforward``, where the equations live).
+``fxnlms``: seed 004's adaptive inverse controller C(z), an FIR filter updated by filtered-x NLMS with an
+on-line estimate of the secondary path (Eqs. 6–10; ``piezo_control.core.models.adaptive``, where the
+equations live).  The first law that reads the measured displacement (``needs_measurement``).
 ``none``: pass-through.
 """
 from __future__ import annotations
@@ -10,7 +13,9 @@ import math
 from collections import deque
 
 import numpy as np
+from scipy import signal
 
+from ..models.adaptive import MU_PAPER, P_DEFAULT, FxNLMS
 from .base import PREFILTERS, Prefilter
 
 
@@ -194,3 +199,80 @@ class NoPrefilter(Prefilter):
 
     def run(self, ys) -> np.ndarray:
         return np.asarray(ys, dtype=float).copy()
+
+
+def path_start(systems, sample_rate_hz: float, n: int) -> np.ndarray:
+    """v0 for ``FxNLMS``: h(1..n) of the cascade of ``systems`` (each with ``num``/``den``, continuous),
+    discretised with a zero-order hold (``scipy.signal.cont2discrete``): y(k) = sum_i v_i u(k-1-i)."""
+    num, den = np.array([1.0]), np.array([1.0])
+    for g in systems:
+        num, den = np.polymul(num, np.asarray(g.num, dtype=float)), np.polymul(den, np.asarray(g.den, dtype=float))
+    if den.size == 1:
+        v = np.zeros(n)
+        v[0] = num[0] / den[0]
+        return v
+    bd, ad, _ = signal.cont2discrete((num, den), 1.0 / float(sample_rate_hz), method="zoh")
+    imp = np.zeros(n + 1)
+    imp[0] = 1.0
+    h = signal.lfilter(np.ravel(bd), ad, imp)
+    return h[1:n + 1]
+
+
+#: the fxnlms prefilter's options (feedforward.adaptive_* parameters, params.py) and their defaults
+FXNLMS_OPTIONS = {"taps": 32, "path_taps": 32, "mu_c": MU_PAPER, "mu_m": MU_PAPER, "regularisation": P_DEFAULT,
+                  "weight_max": 10.0, "output_limits": None, "divergence_rms": math.inf, "divergence_window": 200}
+
+
+@PREFILTERS.register("fxnlms")
+class FxNLMSPrefilter(Prefilter):
+    """u = C(z) y_d with C adapted by filtered-x NLMS from the measured displacement (seed 004 Eqs. 6–10).
+
+    ``options`` (the feedforward's ``adaptive_*`` parameters): taps (N of C), path_taps (N of the path
+    estimate), mu_c, mu_m, regularisation (p), weight_max, output_limits ([lo, hi] of the displacement the
+    inverse accepts; default: the inverse's range, ``set_output_limits``), divergence_rms,
+    divergence_window.  Disabled (``feedforward.lead`` false), it passes the reference through and neither
+    adapts nor advances.  ``reset()`` restarts C and the path estimate from their initial weights."""
+
+    needs_measurement = True
+
+    def __init__(self, systems=(), sample_rate_hz: float = 1.0, enabled: bool = True, include_zoh: bool = True,
+                 **options):
+        unknown = sorted(set(options) - set(FXNLMS_OPTIONS))
+        if unknown:
+            raise ValueError(f"fxnlms: unknown option(s) {', '.join(unknown)} (known: {', '.join(FXNLMS_OPTIONS)})")
+        o = dict(FXNLMS_OPTIONS, **options)
+        lim = o["output_limits"]
+        lim = (-math.inf, math.inf) if lim is None or (len(lim) == 2 and lim[0] == lim[1]) else tuple(lim)
+        v0 = path_start(systems, sample_rate_hz, int(o["path_taps"])) if systems else None
+        self.core = FxNLMS(n_c=o["taps"], n_m=o["path_taps"], mu_c=o["mu_c"], mu_m=o["mu_m"], p=o["regularisation"],
+                           v0=v0, w_max=o["weight_max"], u_limits=lim, divergence_rms=o["divergence_rms"],
+                           divergence_window=o["divergence_window"])
+        self.enabled = bool(enabled)
+
+    def set_output_limits(self, lo: float, hi: float) -> None:
+        """The displacement range the inverse accepts (the model's), unless the options gave one."""
+        if self.core.u_lo == -math.inf and self.core.u_hi == math.inf:
+            if not lo < hi:
+                raise ValueError(f"fxnlms: output limits need low < high (got {lo}, {hi})")
+            self.core.u_lo, self.core.u_hi = float(lo), float(hi)
+
+    def set_enabled(self, enabled: bool) -> None:
+        self.enabled = bool(enabled)
+
+    def reset(self):
+        self.core.reset()
+
+    def step(self, y: float) -> float:
+        raise ValueError("the fxnlms prefilter adapts to the measured displacement: step it with step_measured")
+
+    def step_measured(self, y: float, d: float) -> float:
+        if not self.enabled:
+            return float(y)
+        return self.core.step(y, d)
+
+    def run(self, ys) -> np.ndarray:
+        raise ValueError("the fxnlms prefilter's output depends on the loop: it has no open-loop run")
+
+    @property
+    def status(self) -> str:
+        return self.core.status[0]

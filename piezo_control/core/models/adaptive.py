@@ -23,9 +23,15 @@ Where the print is wrong or silent, and what is done here instead:
 * The paper has no safety logic.  Here: the weights of C are clipped to ``|w_j| <= w_max``; the output
   u is clipped to ``u_limits`` (the actuator's displacement range, before the inverse); non-finite
   inputs are not learned from (the sample passes with the last output); and a divergence detector
-  (an exponentially weighted rms of e_a over ``divergence_window`` samples above ``divergence_rms``)
   freezes both updates, puts C back to its initial weights (the inverse-only behaviour) and says why
-  in ``status``.  ``reset()`` clears it.
+  in ``status`` when, over ``divergence_window`` samples (exponentially weighted), the rms of e_a
+  exceeds ``divergence_rms``, or the output was clipped at a limit more than half of the time (the
+  output bound keeps a diverged filter's error small, so the error alone would not show it; checked
+  once a window has passed).  ``reset()`` clears it.
+* Nor does it say when the updates start.  Here after n_m + n_c samples, when the path estimate's input
+  and the filtered reference are full: before that, ||f||^2 holds mostly the zeros the histories start
+  from, the normalisation divides by ~p, and on the seed-004 stage C's first weight reached 9 in 50
+  samples at μ_c = 0.004.
 
 Orders and steps are the model file's/parameters' (the paper: μ_c = μ_m = 0.004, N "chosen
 experimentally" and not printed).
@@ -98,7 +104,10 @@ class FxNLMS:
             raise ValueError(f"u_limits must be (low, high) with low < high (got {u_limits!r})")
         self.u_lo, self.u_hi = lo, hi
         self.div_rms = float(divergence_rms) if divergence_rms == math.inf else _pos("divergence_rms", divergence_rms)
-        self.div_win = _taps("divergence_window", divergence_window)
+        if isinstance(divergence_window, bool) or not isinstance(divergence_window, (int, np.integer)) \
+                or not 1 <= int(divergence_window) <= 10**7:
+            raise ValueError(f"divergence_window must be an integer in 1..10000000 (got {divergence_window!r})")
+        self.div_win = int(divergence_window)
         self.c0 = self._initial("c0", c0, self.n_c)
         self.v0 = self._initial("v0", v0, self.n_m)
         if np.any(np.abs(self.c0) > self.w_max):
@@ -132,6 +141,7 @@ class FxNLMS:
         self._f = np.zeros((B, 2 * self.n_c))      # f(k), ..., f(k-N+1)
         self._jd = self._ju = self._jf = 0
         self.e2 = np.zeros(B)                      # the detector's mean square
+        self.clipped = np.zeros(B)                 # ... and its fraction of clipped outputs
         self.frozen = np.zeros(B, dtype=bool)
         self.status = ["ok"] * B
         self.e_a = np.zeros(B)
@@ -177,16 +187,20 @@ class FxNLMS:
         if not all_ok:
             self.e_m = np.where(ok, self.e_m, 0.0)
             self.e_a = np.where(ok, self.e_a, 0.0)
-        learn = ok & ~self.frozen
+        # no update before the regressors are full (k >= n_m + n_c): with f(k) still mostly the zeros it
+        # starts from, ||f||^2 ~ 0 and the normalised step e f / (p + ||f||^2) is huge (module note)
+        learn = ok & ~self.frozen & (self.k >= self.n_m + self.n_c)
         # detector (before learning from this sample)
         a = 1.0 / self.div_win
         e2 = (1.0 - a) * self.e2 + a * self.e_a ** 2
         self.e2 = e2 if all_ok else np.where(ok, e2, self.e2)
-        bad = learn & ((np.sqrt(self.e2) > self.div_rms) | ~np.isfinite(self.e2))
+        pinned = self.clipped > 0.5 if self.k >= self.div_win else np.zeros(self.B, dtype=bool)
+        bad = learn & ((np.sqrt(self.e2) > self.div_rms) | ~np.isfinite(self.e2) | pinned)
         if bad.any():
             for b in np.flatnonzero(bad):
-                self.status[b] = (f"diverged at sample {self.k}: rms tracking error {math.sqrt(self.e2[b]):.4g} > "
-                                  f"{self.div_rms:.4g}; adaptation frozen, C back to its initial weights")
+                why = (f"the output was at its limit {100 * self.clipped[b]:.0f} % of the last {self.div_win} samples"
+                       if pinned[b] else f"rms tracking error {math.sqrt(self.e2[b]):.4g} > {self.div_rms:.4g}")
+                self.status[b] = f"diverged at sample {self.k}: {why}; adaptation frozen, C back to its initial weights"
             self.frozen |= bad
             self.w[bad] = self.c0
             learn &= ~bad
@@ -210,7 +224,9 @@ class FxNLMS:
         u = np.einsum("bi,bi->b", self.w, dh[:, :self.n_c])
         if not np.isfinite(u).all():
             u = np.where(np.isfinite(u), u, d)
-        u = np.clip(u, self.u_lo, self.u_hi)
+        uc = np.clip(u, self.u_lo, self.u_hi)
+        self.clipped = (1.0 - a) * self.clipped + a * (uc != u)
+        u = uc
         self._ju = self._push(self._u, self._ju, self.n_m, u)
         self.k += 1
         return u

@@ -36,8 +36,9 @@ def add_column_options(ap: argparse.ArgumentParser) -> None:
     g.add_argument("--amplified", metavar="COL",
                    help="amplified voltage U [V] (default 'U' / /piezo/amplified_voltage when present; 'none' to ignore)")
     g.add_argument("--sample-rate", metavar="HZ", type=positive, help="sample rate (needed without a time column)")
-    g.add_argument("--input-unit", default="V", choices=["V", "mV"])
-    g.add_argument("--output-unit", default="um", choices=["um", "nm", "mm", "m"])
+    g.add_argument("--input-unit", default="V", choices=["V", "mV", "kV"], help="the data's input unit (default V)")
+    g.add_argument("--output-unit", default="um", choices=["um", "nm", "mm", "m"],
+                   help="the data's output unit (default um)")
 
 
 def columns_of(a) -> Columns:
@@ -61,6 +62,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--pea-limits", type=finite, nargs=2, metavar=("LO", "HI"),
                    help="PEA voltage range (V, default k1 x the input range)")
     g.add_argument("--name", help="model name (default identified-STRUCT)")
+    g.add_argument("--model-units", nargs=2, metavar=("IN", "OUT"), default=None,
+                   help="mpi-one-sided-inverse: the model's units, e.g. kV mm (default: the data's units)")
+    g = ap.add_argument_group("seed 004 (mpi-one-sided-inverse: the first DATA fitted, the others validation)")
+    g.add_argument("--output-range", type=finite, nargs=2, metavar=("LO", "HI"),
+                   help="mpi-one-sided-inverse: the displacement range written to the model (model units; "
+                        "default: the fitted record's)")
     g = ap.add_argument_group("seed 001 (raio+dbpnn, mrpi: the first DATA fitted, the others validation)")
     g.add_argument("--hidden", type=positive_int, default=10, help="raio+dbpnn: hidden units (default 10, Table 1)")
     g.add_argument("--raio-d1", type=positive, default=0.12, help="raio+dbpnn: RAIO growth factor d1 (default 0.12)")
@@ -83,7 +90,9 @@ def run(a) -> int:
                        amplifier_gain=a.amplifier_gain, input_limits=tuple(a.input_limits),
                        pea_limits=tuple(a.pea_limits) if a.pea_limits else None, split_at_s=a.split_at,
                        slow_max_hz=a.slow_max_hz, name=a.name, progress=(not a.quiet) and sys.stderr.isatty(),
-                       hidden=a.hidden, raio_d1=a.raio_d1, raio_d2=a.raio_d2, seed=a.seed)
+                       hidden=a.hidden, raio_d1=a.raio_d1, raio_d2=a.raio_d2, seed=a.seed,
+                       output_range=tuple(a.output_range) if a.output_range else None,
+                       model_units=tuple(a.model_units) if a.model_units else (a.input_unit, a.output_unit))
         model, rep = identify(records, opts)
     except (DataError, ModelFileError, ValueError) as exc:
         print(f"piezo-identify: error: {exc}", file=sys.stderr)

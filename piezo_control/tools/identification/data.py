@@ -32,7 +32,7 @@ MIN_SAMPLES = 50
 CSV_DEFAULTS = {"time": "t", "input": "u", "output": "d", "amplified": "U"}
 BAG_DEFAULTS = {"input": "/piezo/u", "output": "/piezo/displacement", "amplified": "/piezo/amplified_voltage"}
 
-INPUT_UNITS = {"V": 1.0, "mV": 1e-3}
+INPUT_UNITS = {"V": 1.0, "mV": 1e-3, "kV": 1e3}
 OUTPUT_UNITS = {"um": 1.0, "µm": 1.0, "nm": 1e-3, "mm": 1e3, "m": 1e6}
 
 

@@ -44,9 +44,11 @@ import numpy as np
 from piezo_control.core.metrics import rmse
 from piezo_control.core.modelfile import FORMAT, check_model
 from piezo_control.core.models.linear import SecondOrder
+from piezo_control.core.models.one_sided_pi import OneSidedMPI
 from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI, odd_poly
 from piezo_control.core.prehistory import estimate as estimate_prehistory
-from piezo_control.tools.identification.data import DataError, Record
+from piezo_control.tools.identification.data import INPUT_UNITS, OUTPUT_UNITS, DataError, Record
+from piezo_control.tools.identification.one_sided_pi import fit_one_sided_mpi
 from piezo_control.tools.identification.linear_fit import (b1_of, dominant_pole_hz, fit_percent, fit_second_order, simulate,
                          static_block)
 from piezo_control.tools.identification.mpi_fit import fit_mpi_rows, inverse_thresholds, operator_matrix, uniform_loop_thresholds
@@ -54,7 +56,8 @@ from piezo_control.tools.identification.rate_dependent import format_inverse_rep
 from piezo_control.tools.identification.segments import split_record, settled_start
 
 STRUCTURES = {"mpi": {"mpi"}, "amplifier+mpi": {"amplifier", "mpi"}, "amplifier+mpi+pea": {"amplifier", "mpi", "pea"},
-              "raio+dbpnn": {"raio", "dbpnn"}, "mrpi": {"mrpi"}}
+              "raio+dbpnn": {"raio", "dbpnn"}, "mrpi": {"mrpi"},
+              "mpi-one-sided-inverse": {"mpi-one-sided-inverse"}}
 #: seed 001's inverses (tools/identification/rate_dependent.py): the first DATA fitted, the others validation
 RATE_DEPENDENT = ("raio+dbpnn", "mrpi")
 MIN_SWEEP_HZ = 50.0
@@ -94,6 +97,8 @@ class Options:
     raio_d1: float = 0.12               # raio+dbpnn: the RAIO's growth factor (seed 001 §3)
     raio_d2: float = 0.18               # raio+dbpnn: its dilatation factor
     seed: int = 0                       # raio+dbpnn: the initial weights' seed
+    model_units: tuple = ("V", "um")    # mpi-one-sided-inverse: the model's (input, output) units
+    output_range: tuple | None = None   # mpi-one-sided-inverse: the model's output_range (default: the record's)
 
 
 def _so_dict(b: SecondOrder) -> dict:
@@ -146,6 +151,8 @@ def identify(records: list[Record], opts: Options) -> tuple[dict, dict]:
     lo_u, hi_u = (float(v) for v in opts.input_limits)
     if not (math.isfinite(lo_u) and math.isfinite(hi_u) and lo_u < hi_u):
         raise IdentificationError("--input-limits must be LO HI with LO < HI")
+    if sname == "mpi-one-sided-inverse":
+        return _identify_one_sided(records, opts, t_all)
     if opts.pea_limits is not None:
         lo_p, hi_p = (float(v) for v in opts.pea_limits)
         if not (math.isfinite(lo_p) and math.isfinite(hi_p) and lo_p < hi_p):
@@ -389,6 +396,67 @@ def _identify_rate_dependent(records, sname, opts):
     return model, rep
 
 
+def _identify_one_sided(records, opts, t0):
+    """Seed 004's direct inverse (one-sided MPI, Eqs. 1-4) from a quasi-static record: the first DATA fitted
+    (Eq. 5), the others validation.  Everything in the model's units (``--model-units``, e.g. kV mm);
+    ``--input-limits`` are in the model's input unit."""
+    iu, ou = opts.model_units
+    if iu not in INPUT_UNITS or ou not in OUTPUT_UNITS:
+        raise IdentificationError(f"--model-units: input one of {', '.join(INPUT_UNITS)}, output one of "
+                                  f"{', '.join(k for k in OUTPUT_UNITS if k != 'µm')} (got {iu} {ou})")
+    ki, ko = INPUT_UNITS[iu], OUTPUT_UNITS[ou]
+    lo, hi = (float(v) for v in opts.input_limits)
+    V = [np.asarray(r.u, dtype=float) / ki for r in records]
+    y = [np.asarray(r.d, dtype=float) / ko for r in records]
+    for r, v in zip(records, V):
+        span = hi - lo
+        if v.min() < lo - 1e-6 * span or v.max() > hi + 1e-6 * span:
+            raise IdentificationError(f"{r.source}: input spans {v.min():.4g}..{v.max():.4g} {iu}, outside "
+                                      f"--input-limits {lo:g}..{hi:g} {iu}")
+    try:
+        params, info = fit_one_sided_mpi(y[0], V[0], n_operators=opts.n_operators)
+    except ValueError as exc:
+        raise IdentificationError(f"{records[0].source}: {exc}") from None
+    evals = []
+    for r, yk, vk in zip(records, y, V):
+        e = OneSidedMPI(params).run(yk) - vk
+        evals.append({"source": r.source, "samples": int(r.n), "rmse": float(np.sqrt(np.mean(e * e))),
+                      "max_error": float(np.max(np.abs(e)))})
+    rng = list(opts.output_range) if opts.output_range else [float(np.min(y[0])), float(np.max(y[0]))]
+    if not rng[0] < rng[1]:
+        raise IdentificationError("--output-range must be LO HI with LO < HI")
+    rep = {"structure": "mpi-one-sided-inverse", "one_sided": True, "fs_hz": float(records[0].fs),
+           "units": {"input": iu, "output": ou}, "operators": opts.n_operators, "rank": info["rank"],
+           "width": info["width"], "linear_sum": info["linear_sum"], "training": evals[0],
+           "validation": evals[1:], "total_s": time.perf_counter() - t0}
+    model = {
+        "format": FORMAT, "name": opts.name or "identified-mpi-one-sided-inverse", "sample_rate_hz": float(records[0].fs),
+        "units": {"input": iu, "output": ou}, "output_range": rng,
+        "blocks": [{"type": "linear", "name": "static", "num": [1.0], "den": [1.0]}],
+        "inverse": {"type": "mpi_one_sided", **params.to_dict()},
+        "limits": {"input_v": [lo, hi]},
+        "identification": _r(rep),
+        "provenance": (f"Identified by piezo-identify --structure mpi-one-sided-inverse from "
+                       f"{', '.join(r.source for r in records)} ({records[0].fs:g} Hz; the first record fitted, the "
+                       f"others validation): seed 004's one-sided MPI (Eqs. 1-4) as the direct inverse {ou} -> {iu}, "
+                       f"K = {opts.n_operators}, by linear least squares (Eq. 5); w_H1 folded into beta_5 (r_1 = 0, "
+                       f"core/models/one_sided_pi.py). Fitted RMSE {evals[0]['rmse']:.4g} {iu}"
+                       + "".join(f"; {e['source']}: RMSE {e['rmse']:.4g} {iu}" for e in evals[1:]) + "."),
+    }
+    check_model(model)
+    return model, rep
+
+
+def _format_one_sided(rep: dict) -> str:
+    u = rep["units"]["input"]
+    L = [f"{rep['structure']}: {rep['fs_hz']:g} Hz, units {rep['units']['input']} <- {rep['units']['output']}, "
+         f"K = {rep['operators']}, regressor rank {rep['rank']} of {rep['width']}, beta_5 + w_1 = {rep['linear_sum']:.5g}"]
+    for label, e in [("fitted", rep["training"])] + [("validation", e) for e in rep["validation"]]:
+        L.append(f"{label:10s} {e['source']}: RMSE {e['rmse']:.4g} {u}, max {e['max_error']:.4g} {u} (Eq. 5)")
+    L.append(f"total {rep['total_s']:.2f} s")
+    return "\n".join(L)
+
+
 def _sweep_mask(r: Record, sp) -> np.ndarray:
     m = sp.sweep.mask(r.n)
     m[0] = False
@@ -491,6 +559,8 @@ def format_report(rep: dict) -> str:
     """The report piezo-identify prints."""
     if rep.get("rate_dependent"):
         return format_inverse_report(rep)
+    if rep.get("one_sided"):
+        return _format_one_sided(rep)
     L = []
     recs = rep["records"]
     L.append(f"data: {len(recs)} record(s), {sum(r['samples'] for r in recs)} samples at {rep['fs_hz']:g} Hz; "
