@@ -35,7 +35,8 @@ from scipy import signal
 
 from piezo_control.core.engine import GraphCores
 from piezo_control.core.laws.prefilters import path_start
-from piezo_control.core.modelfile import ModelFileError, load_spec, resolve_config_path
+from piezo_control.core.modelfile import (LINEAR_TYPES, ModelFileError, linear_system, load_model, load_spec,
+                                         resolve_config_path)
 from piezo_control.core.scenario import load_scenario
 from piezo_control.tools.outputs import OutputError, check_output_dir, staged_dir
 
@@ -87,6 +88,12 @@ def metrics(r, d) -> dict:
             "re": float(100.0 * np.sqrt(np.sum(e * e) / np.sum(r * r)))}
 
 
+def true_dynamics(stage: str = "stage_seed004_dea.yaml") -> list:
+    """The simulated stage's linear blocks (after its hysteresis: the secondary path the estimate learns)."""
+    m = load_model(stage)
+    return [linear_system(b) for b in m["blocks"] if b["type"] in LINEAR_TYPES]
+
+
 def run(scheme: str, traj: dict, seconds: float, extra=()):
     """One run through the graph's cores; returns (signals dict, the GraphCores at the end)."""
     ov = [f"trajectory.{k}:={v}" for k, v in traj.items()]
@@ -136,6 +143,13 @@ def run_bench(quick: bool = False) -> dict:
                 status[f] = g.ff.prefilter.status
             if f in (5.0, 6.0) or (quick and f == 6.0):
                 runs[(s, f)] = (sig, g)
+    # the secondary-path estimate against the stage's true path (5 Hz, or 6 Hz in --quick)
+    fk = 5.0 if ("adaptive", 5.0) in runs else 6.0
+    core = runs[("adaptive", fk)][1].ff.prefilter.core
+    h = path_start(true_dynamics(), FS, core.n_m)
+    for tag, v in (("start", core.v0), ("end", core.v[0])):
+        rec("convergence", "sine", fk, "adaptive", f"path_error_{tag}", float(np.linalg.norm(v - h) / np.linalg.norm(h)),
+            "-", None)
     worst = {k: max(r["value"] for r in records if r["scheme"] == "adaptive" and r["metric"] == k)
              for k in ("rmse", "maxe")}
     for k, v in worst.items():
@@ -145,8 +159,10 @@ def run_bench(quick: bool = False) -> dict:
     orderings.append({"name": "the adaptive control tracks better than the inverse alone at every frequency",
                       "holds": all(re["adaptive"][f] < re["inverse"][f] for f in freqs),
                       "values": {f"{f:g} Hz": [re["adaptive"][f], re["inverse"][f]] for f in freqs}})
-    hi = [f for f in freqs if f >= 2.0]
-    orderings.append({"name": "the inverse alone degrades with frequency: RE at 10 Hz > RE at 2 Hz (ref. [22]: 66.81 > 9.80)",
+    # RE is relative to the rms of d (bias included): only runs of one amplitude compare
+    hi = [f for f in freqs if f >= 2.0 and sine_at(f)["amplitude"] == SINE["amplitude"]]
+    orderings.append({"name": "the inverse alone degrades with frequency: RE at the highest frequency with the full "
+                              "0.6 mm > RE at 2 Hz (ref. [22]: 66.81 % at 10 Hz > 9.80 % at 2 Hz)",
                       "holds": re["inverse"][max(hi)] > re["inverse"][min(hi)],
                       "values": {f"{f:g} Hz": re["inverse"][f] for f in hi}})
     orderings.append({"name": "no adaptive run froze (divergence detector)", "holds": all(v == "ok" for v in status.values()),
@@ -242,7 +258,7 @@ def plot(res: dict, out: Path) -> list[str]:
     axes[1, 0].plot(np.arange(core.n_c) / FS * 1e3, core.w[0])
     axes[1, 0].set_title("FIR controller C(z): weights at the end")
     axes[1, 0].set_xlabel("lag (ms)")
-    true = path_start(load_spec("stage_seed004_dea.yaml").lead_systems, FS, core.n_m)
+    true = path_start(true_dynamics(), FS, core.n_m)
     axes[1, 1].plot(np.arange(1, core.n_m + 1) / FS * 1e3, true, "k--", label="true path (stage)")
     axes[1, 1].plot(np.arange(1, core.n_m + 1) / FS * 1e3, core.v0, ":", label="start (nominal model)")
     axes[1, 1].plot(np.arange(1, core.n_m + 1) / FS * 1e3, core.v[0], label="estimate at the end")
