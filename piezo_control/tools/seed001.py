@@ -54,6 +54,7 @@ from piezo_control.core.modelfile import ModelFileError, dump_model, load_model
 from piezo_control.core.plant import Plant
 from piezo_control.core.scenario import load_scenario
 from piezo_control.tools.identification.data import Record
+from piezo_control.tools.bench_records import fmt, ordering_lines, public, record
 from piezo_control.tools.outputs import staged_dir
 from piezo_control.tools.identification.pipeline import Options as IdentifyOptions, identify
 from piezo_control.tools.identification.rate_dependent import (excitation_eq10, excitation_eq11,
@@ -232,10 +233,8 @@ def run_bench(quick: bool = False, seed: int = 0, workdir=None) -> dict:
     paths["pid"] = paths["mrpi"]                       # its limits only: no inverse runs
     records, orderings = [], []
 
-    def rec(table, traj, f, scheme, metric, value, unit, paper_value):
-        records.append({"table": table, "trajectory": traj, "frequency_hz": f, "scheme": scheme, "metric": metric,
-                        "value": None if value is None or not math.isfinite(value) else float(value), "unit": unit,
-                        "paper_value": paper_value})
+    def rec(*fields):
+        records.append(record(*fields))
 
     # Table 1
     t1 = {}
@@ -308,10 +307,6 @@ def run_bench(quick: bool = False, seed: int = 0, workdir=None) -> dict:
 
 
 # --- reports ------------------------------------------------------------------------------------------
-def _v(x, nd=4):
-    return "—" if x is None else (f"{x:.{nd}g}" if isinstance(x, float) else str(x))
-
-
 def format_markdown(res: dict) -> str:
     R = res["records"]
     L = ["# piezo-bench seed001: seed 001 on the simulated stage", "",
@@ -321,17 +316,14 @@ def format_markdown(res: dict) -> str:
     for r in R:
         if r["table"] == "fig11_frequency":
             continue
-        L.append(f"| {r['table']} | {r['trajectory']} | {r['scheme']} | {r['metric']} | {_v(r['value'])} | "
-                 f"{_v(r['paper_value'])} | {r['unit']} |")
+        L.append(f"| {r['table']} | {r['trajectory']} | {r['scheme']} | {r['metric']} | {fmt(r['value'])} | "
+                 f"{fmt(r['paper_value'])} | {r['unit']} |")
     L += ["", "Inverse error against frequency (RMSE of the command reconstructed from the stage's response, V):", "",
           "| f (Hz) | " + " | ".join(f"{f:g}" for f in res["_freq"]["frequency_hz"]) + " |",
           "|---|" + "---|" * len(res["_freq"]["frequency_hz"])]
     for name in ("dbpnn", "mrpi"):
         L.append(f"| {name} | " + " | ".join(f"{v:.4g}" for v in res["_freq"][name]) + " |")
-    L += ["", "Orderings:", ""]
-    for o in res["orderings"]:
-        vals = ", ".join(f"{k} {_v(v)}" for k, v in o["values"].items())
-        L.append(f"* {'holds' if o['holds'] else 'does NOT hold'}: {o['name']} ({vals})")
+    L += ["", "Orderings:", ""] + ordering_lines(res["orderings"])
     return "\n".join(L) + "\n"
 
 
@@ -387,10 +379,6 @@ def plot(res: dict, out: Path) -> list[str]:
         plt.close(fig)
         names.append(name)
     return names
-
-
-def public(res: dict) -> dict:
-    return {k: v for k, v in res.items() if not k.startswith("_")}
 
 
 def write_outputs(res: dict, out_dir) -> Path:

@@ -25,7 +25,6 @@ all or nothing.
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -38,6 +37,7 @@ from piezo_control.core.laws.prefilters import path_start
 from piezo_control.core.modelfile import (LINEAR_TYPES, ModelFileError, linear_system, load_model, load_spec,
                                          resolve_config_path)
 from piezo_control.core.scenario import load_scenario
+from piezo_control.tools.bench_records import fmt, ordering_lines, public, record
 from piezo_control.tools.outputs import OutputError, check_output_dir, staged_dir
 
 FS = 1000.0
@@ -121,10 +121,8 @@ def run_bench(quick: bool = False) -> dict:
     freqs, seconds = (FREQS_QUICK, RUN_S_QUICK) if quick else (FREQS, RUN_S)
     records, orderings, runs = [], [], {}
 
-    def rec(table, traj, f, scheme, metric, value, unit, paper_value):
-        records.append({"table": table, "trajectory": traj, "frequency_hz": f, "scheme": scheme, "metric": metric,
-                        "value": None if value is None or not math.isfinite(value) else float(value), "unit": unit,
-                        "paper_value": paper_value})
+    def rec(*fields):
+        records.append(record(*fields))
 
     re = {s: {} for s in SCHEMES}
     status = {}
@@ -184,10 +182,6 @@ def run_bench(quick: bool = False) -> dict:
 
 
 # --- reports ------------------------------------------------------------------------------------------
-def _v(x, nd=4):
-    return "—" if x is None else (f"{x:.{nd}g}" if isinstance(x, float) else str(x))
-
-
 def format_markdown(res: dict) -> str:
     freqs = res["_freqs"]
     L = ["# piezo-bench seed004: seed 004 on the simulated dielectric-elastomer stage", "",
@@ -196,19 +190,15 @@ def format_markdown(res: dict) -> str:
          f"{'quick' if res['quick'] else 'full'} run, {res['wall_s']:.1f} s.", "",
          "| f (Hz) | RE adaptive (%) | paper | RE inverse only (%) | ref. [22] |", "|---|---|---|---|---|"]
     for f in freqs:
-        L.append(f"| {f:g} | {res['_re']['adaptive'][f]:.3g} | {_v(PAPER_RE['adaptive'].get(f))} | "
-                 f"{res['_re']['inverse'][f]:.3g} | {_v(PAPER_RE['inverse'].get(f))} |")
+        L.append(f"| {f:g} | {res['_re']['adaptive'][f]:.3g} | {fmt(PAPER_RE['adaptive'].get(f))} | "
+                 f"{res['_re']['inverse'][f]:.3g} | {fmt(PAPER_RE['inverse'].get(f))} |")
     L += ["", "| table | trajectory | f (Hz) | scheme | metric | ours | paper | unit |", "|---|---|---|---|---|---|---|---|"]
     for r in res["records"]:
         if r["table"] == "fig10" and r["metric"] == "re" and r["frequency_hz"] is not None:
             continue
-        L.append(f"| {r['table']} | {r['trajectory']} | {_v(r['frequency_hz'])} | {r['scheme']} | {r['metric']} | "
-                 f"{_v(r['value'])} | {_v(r['paper_value'])} | {r['unit']} |")
-    L += ["", "Orderings:", ""]
-    for o in res["orderings"]:
-        vals = ", ".join(f"{k} {_v(v) if not isinstance(v, list) else '/'.join(f'{x:.3g}' for x in v)}"
-                         for k, v in o["values"].items())
-        L.append(f"* {'holds' if o['holds'] else 'does NOT hold'}: {o['name']} ({vals})")
+        L.append(f"| {r['table']} | {r['trajectory']} | {fmt(r['frequency_hz'])} | {r['scheme']} | {r['metric']} | "
+                 f"{fmt(r['value'])} | {fmt(r['paper_value'])} | {r['unit']} |")
+    L += ["", "Orderings:", ""] + ordering_lines(res["orderings"])
     return "\n".join(L) + "\n"
 
 
@@ -287,10 +277,6 @@ def plot(res: dict, out: Path) -> list[str]:
     plt.close(fig)
     names.append("seed004_fig6_fig12.png")
     return names
-
-
-def public(res: dict) -> dict:
-    return {k: v for k, v in res.items() if not k.startswith("_")}
 
 
 def write_outputs(res: dict, out_dir) -> Path:
