@@ -295,3 +295,56 @@ def test_a_stop_while_a_child_is_still_starting_is_quiet(ros_env, tmp_path, capf
         assert "Traceback" not in out + err, (delay_s, out + err)
         assert p.returncode in (0, -signal.SIGINT, 130), (delay_s, p.returncode, out + err)
     assert not list(tmp_path.rglob("*.partial")), list(tmp_path.rglob("*"))
+
+
+def test_the_adaptive_feedforward_started_last_beside_a_stray_displacement_reader(ros_env, tmp_path):
+    """Seed 004's fxnlms feed-forward also reads /piezo/displacement: recorder first, a stray reader on that
+    topic, the plant, feedback and trajectory, the feed-forward 3 s late.  The plant waits for it (no reading
+    goes out before it is matched), the loop does not stall at sample 0, and the bag is the offline engine's."""
+    n = 1000
+    bagdir = tmp_path / "bag"
+    cfg = yaml.safe_load((REPO / "config" / "seed004_adaptive.yaml").read_text())
+    cfg["feedforward"]["ros__parameters"].update(adaptive_taps=64, adaptive_path_taps=128)
+    cfg.pop("piezo_launch")
+    cfg["plant"]["ros__parameters"].update(max_samples=n, recorders=1)
+    cfg["recorder"] = {"ros__parameters": {"bag_dir": str(bagdir)}}
+    pfile = tmp_path / "params.yaml"
+    pfile.write_text(yaml.safe_dump(cfg))
+    procs = {}
+    try:
+        procs["recorder"] = ros2_run(ros_env, "recorder", pfile)
+        procs["stray"] = subprocess.Popen([sys.executable, "-c", STRAY, "/piezo/displacement"], env=ros_env,
+                                          stdout=subprocess.PIPE, text=True)
+        time.sleep(1.0)
+        for node in ("plant", "feedback", "trajectory"):
+            procs[node] = ros2_run(ros_env, node, pfile)
+            time.sleep(0.5)
+        time.sleep(3.0)
+        assert procs["plant"].poll() is None
+        procs["feedforward"] = ros2_run(ros_env, "feedforward", pfile)
+        logs = []
+        t0 = time.monotonic()
+        plant = procs["plant"]
+        while time.monotonic() - t0 < 120:
+            line = plant.stdout.readline()
+            logs.append(line)
+            if "done:" in line or (not line and plant.poll() is not None):
+                break
+        assert any("done:" in ln for ln in logs), "".join(logs)
+        for name in ("trajectory", "feedforward", "feedback", "plant", "stray"):
+            stop_process(procs[name])
+        assert stop_process(procs["recorder"]) == 0, procs["recorder"].stdout.read()
+    finally:
+        for p in procs.values():
+            stop_process(p)
+    bag = read_bag(bagdir)
+    sc = load_scenario([REPO / "config" / "seed004_adaptive.yaml"],
+                       [f"piezo_launch.duration_s:={n / 1000}", "feedforward.adaptive_taps:=64",
+                        "feedforward.adaptive_path_taps:=128"])
+    rec = run_scenario(sc)
+    for topic in ("reference", "reference_lead", "u_ff", "u", "displacement"):
+        y = bag[f"/piezo/{topic}"]
+        assert len(y) == n, topic
+        assert np.max(np.abs(y.values - rec.signals[topic])) <= 1e-9, topic
+    assert np.max(np.abs(rec.signals["reference_lead"] - rec.signals["reference"])) > 1e-4
+    assert report(bagdir)["complete"]
