@@ -57,6 +57,10 @@ def _inputs(d: Path):
                       ("bad_mrpi_key", {"type": "mrpi", "b": [0.0, 1.0], "q": [0.1], "alpha": 1.0, "beta": 1.0,
                                         "thresholds": [0.0], "r": [1.0]})):
         (d / f"{name}.yaml").write_text(yaml.safe_dump({**nominal, "inverse": inv}))
+    # seed 004: a one-sided MPI section and units that are wrong (the rest is the DEA's nominal model)
+    dea = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "model_seed004_dea.yaml").read_text())
+    (d / "bad_one_sided.yaml").write_text(yaml.safe_dump({**dea, "inverse": {**dea["inverse"], "beta": ["x"]}}))
+    (d / "bad_units.yaml").write_text(yaml.safe_dump({**dea, "units": {"input": "kV", "output": "furlong"}}))
     t2 = np.arange(4000) / 2000.0                       # a 1 Hz sine for piezo-identify, u in -10..0 V
     un = -5 - 5 * np.cos(2 * np.pi * t2)
     _csv(d / "negative.csv", t2, un, -1.7 * un + 0.1 * np.sin(2 * np.pi * t2))
@@ -121,6 +125,10 @@ CASES = [
     ("sim-run-bad-mrpi-model", ["piezo-sim", "run", "feedforward.model:=bad_mrpi.yaml", "--duration", "0.001",
                                 "--out", "o"]),
     ("launch-bad-mrpi-key", ["piezo-launch", "feedforward.model:=bad_mrpi_key.yaml"]),
+    ("sim-run-bad-one-sided-model", ["piezo-sim", "run", "seed004_adaptive.yaml", "feedforward.model:=bad_one_sided.yaml",
+                                     "--duration", "0.001", "--out", "o"]),
+    ("sim-run-bad-units", ["piezo-sim", "run", "seed004_adaptive.yaml", "feedforward.model:=bad_units.yaml",
+                           "--duration", "0.001", "--out", "o"]),
     # --- piezo-sim predict ------------------------------------------------------------------------------
     ("predict-no-args", ["piezo-sim", "predict"]),
     ("predict-skip-negative", PRED + ["--skip", "-1"]),
