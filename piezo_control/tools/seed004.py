@@ -102,7 +102,9 @@ def run(scheme: str, traj: dict, seconds: float, extra=()):
     ov += [f"feedforward.trajectory_shape:={traj['shape']}", f"piezo_launch.duration_s:={seconds}", *extra]
     sc = load_scenario([scheme_config(scheme)], ov)
     g = GraphCores(sc)
+    t0 = time.perf_counter()
     rows = np.array([g.step() for _ in range(sc.n_samples)])
+    g.us_per_sample = 1e6 * (time.perf_counter() - t0) / sc.n_samples
     names = ("reference", "reference_lead", "u_ff", "u", "u_fb", "error", "integral_gain", "mode", "displacement",
              "amplified_voltage")
     return {k: rows[:, i] for i, k in enumerate(names)}, g
@@ -139,6 +141,8 @@ def run_bench(quick: bool = False) -> dict:
                 rec("fig10", "sine", f, s, "amplitude", sine_at(f)["amplitude"], "mm", None)
             if s == "adaptive":
                 status[f] = g.ff.prefilter.status
+            if f == freqs[0]:                # the cost of one sample of the four cores (offline engine)
+                rec("performance", "sine", f, s, "us_per_sample", g.us_per_sample, "us", None)
             if f in (5.0, 6.0) or (quick and f == 6.0):
                 runs[(s, f)] = (sig, g)
     # the secondary-path estimate against the stage's true path (5 Hz, or 6 Hz in --quick)
