@@ -13,9 +13,9 @@ import math
 from collections import deque
 
 import numpy as np
-from scipy import signal
 
 from ..models.adaptive import MU_PAPER, P_DEFAULT, FxNLMS
+from ..models.linear import DiscreteCascade
 from .base import PREFILTERS, Prefilter
 
 
@@ -202,20 +202,12 @@ class NoPrefilter(Prefilter):
 
 
 def path_start(systems, sample_rate_hz: float, n: int) -> np.ndarray:
-    """v0 for ``FxNLMS``: h(1..n) of the cascade of ``systems`` (each with ``num``/``den``, continuous),
-    discretised with a zero-order hold (``scipy.signal.cont2discrete``): y(k) = sum_i v_i u(k-1-i)."""
-    num, den = np.array([1.0]), np.array([1.0])
-    for g in systems:
-        num, den = np.polymul(num, np.asarray(g.num, dtype=float)), np.polymul(den, np.asarray(g.den, dtype=float))
-    if den.size == 1:
-        v = np.zeros(n)
-        v[0] = num[0] / den[0]
-        return v
-    bd, ad, _ = signal.cont2discrete((num, den), 1.0 / float(sample_rate_hz), method="zoh")
-    imp = np.zeros(n + 1)
-    imp[0] = 1.0
-    h = signal.lfilter(np.ravel(bd), ad, imp)
-    return h[1:n + 1]
+    """v0 for ``FxNLMS``: h(1..n), the response of the cascade of ``systems`` to a unit pulse, through the
+    plant's own zero-order-hold discretisation (``models.linear.DiscreteCascade``, whose ``step(u_k)`` is the
+    output at k + 1): y(k) = sum_i v_i u(k-1-i)."""
+    pulse = np.zeros(n)
+    pulse[0] = 1.0
+    return DiscreteCascade(list(systems), sample_rate_hz).run(pulse)[:, -1].copy()
 
 
 #: the fxnlms prefilter's options (feedforward.adaptive_* parameters, params.py) and their defaults
@@ -241,8 +233,7 @@ class FxNLMSPrefilter(Prefilter):
         if unknown:
             raise ValueError(f"fxnlms: unknown option(s) {', '.join(unknown)} (known: {', '.join(FXNLMS_OPTIONS)})")
         o = dict(FXNLMS_OPTIONS, **options)
-        lim = o["output_limits"]
-        lim = (-math.inf, math.inf) if lim is None or (len(lim) == 2 and lim[0] == lim[1]) else tuple(lim)
+        lim = (-math.inf, math.inf) if o["output_limits"] is None else tuple(o["output_limits"])
         v0 = path_start(systems, sample_rate_hz, int(o["path_taps"])) if systems else None
         self.core = FxNLMS(n_c=o["taps"], n_m=o["path_taps"], mu_c=o["mu_c"], mu_m=o["mu_m"], p=o["regularisation"],
                            v0=v0, w_max=o["weight_max"], u_limits=lim, divergence_rms=o["divergence_rms"],
