@@ -76,11 +76,21 @@ def feedback_limits(p: dict) -> tuple[VoltageLimits, dict]:
     return _limits_of(load_spec(p["model"]))
 
 
+#: the feedback's limit parameters and the model file's ``limits`` entries they narrow
+LIMIT_PARAMS = {"amplifier_input_limits_v": "amplifier_input_v", "pea_voltage_limits_v": "pea_v"}
+
+
+def model_limit_defaults(model) -> dict:
+    """The limit parameters' defaults from a model file: its limits, as the feedback node declares them."""
+    _, lim = feedback_limits({"model": model})
+    return {name: [float(v) for v in lim[key]] for name, key in LIMIT_PARAMS.items()}
+
+
 def make_feedback(p: dict) -> FeedbackController:
     """The limits are the model file's, narrowed by the node's limit parameters (never widened)."""
     spec = load_spec(p["model"])
     limits, lim = _limits_of(spec)
-    for key, name in (("amplifier_input_v", "amplifier_input_limits_v"), ("pea_v", "pea_voltage_limits_v")):
+    for name, key in LIMIT_PARAMS.items():
         given = p.get(name)
         if given is None:
             continue

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import yaml
 
 from piezo_control.core.modelfile import ModelFileError, load_yaml
-from piezo_control.core.cores import check_graph, feedback_limits
+from piezo_control.core.cores import LIMIT_PARAMS, check_graph, model_limit_defaults
 from piezo_control.core.params import NODE_PARAMS, spec_map
 
 GRAPH_NODES = ("trajectory", "feedforward", "feedback", "plant", "recorder")
@@ -108,15 +108,15 @@ def _model_limit_defaults(fb: dict, given: set) -> None:
     """The feedback's voltage-limit parameters not set by the user default to the model file's limits, as
     the feedback node declares them (``FeedbackNode.default_for``); a model that does not load is left to
     ``make_feedback`` to report."""
-    todo = [k for k in ("amplifier_input_limits_v", "pea_voltage_limits_v") if k not in given]
+    todo = [k for k in LIMIT_PARAMS if k not in given]
     if not todo:
         return
     try:
-        _, lim = feedback_limits({"model": fb["model"]})
+        defaults = model_limit_defaults(fb["model"])
     except (ModelFileError, ValueError, OSError):
         return
     for k in todo:
-        fb[k] = [float(v) for v in lim["amplifier_input_v" if k.startswith("amp") else "pea_v"]]
+        fb[k] = defaults[k]
 
 
 def load_scenario(paths=(), overrides=()) -> Scenario:

@@ -16,7 +16,7 @@ from collections import deque
 
 from rclpy.parameter import Parameter
 
-from piezo_control.core.cores import feedback_limits, make_feedback
+from piezo_control.core.cores import LIMIT_PARAMS, make_feedback, model_limit_defaults
 from piezo_control.ros.nodes.base import PiezoNode, f64_value, run_node
 
 
@@ -60,9 +60,8 @@ class FeedbackNode(PiezoNode):
 
     def default_for(self, spec, declared):
         # the voltage limits are read-only parameters whose defaults come from the model file
-        if spec.name in ("amplifier_input_limits_v", "pea_voltage_limits_v"):
-            _, lim = feedback_limits({"model": declared["model"]})
-            return [float(v) for v in lim["amplifier_input_v" if spec.name.startswith("amp") else "pea_v"]]
+        if spec.name in LIMIT_PARAMS:
+            return model_limit_defaults(declared["model"])[spec.name]
         return spec.default
 
     def _push(self, q, raw):
