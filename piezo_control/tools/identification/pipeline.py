@@ -157,11 +157,8 @@ def identify(records: list[Record], opts: Options) -> tuple[dict, dict]:
         lo_p, hi_p = (float(v) for v in opts.pea_limits)
         if not (math.isfinite(lo_p) and math.isfinite(hi_p) and lo_p < hi_p):
             raise IdentificationError("--pea-limits must be LO HI with LO < HI")
-    for r in records:
-        span = hi_u - lo_u
-        if r.u.min() < lo_u - 1e-6 * span or r.u.max() > hi_u + 1e-6 * span:
-            raise IdentificationError(f"{r.source}: input spans {r.u.min():.4g}..{r.u.max():.4g} V, outside the "
-                                      f"amplifier input range {lo_u:g}..{hi_u:g} V (set --input-limits)")
+    _check_input_range(records, [r.u for r in records], lo_u, hi_u, "V", "the amplifier input range",
+                       " (set --input-limits)")
     if opts.n_operators < 1 or opts.poly_order < 1 or opts.poly_order % 2 == 0:
         raise IdentificationError("--operators must be >= 1 and --poly-order odd >= 1")
     if sname in RATE_DEPENDENT:
@@ -396,6 +393,15 @@ def _identify_rate_dependent(records, sname, opts):
     return model, rep
 
 
+def _check_input_range(records, inputs, lo: float, hi: float, unit: str, range_name: str, hint: str = "") -> None:
+    """Each record's input within [lo, hi] (to 1e-6 of the span), else one line naming the record."""
+    span = hi - lo
+    for r, u in zip(records, inputs):
+        if u.min() < lo - 1e-6 * span or u.max() > hi + 1e-6 * span:
+            raise IdentificationError(f"{r.source}: input spans {u.min():.4g}..{u.max():.4g} {unit}, outside "
+                                      f"{range_name} {lo:g}..{hi:g} {unit}{hint}")
+
+
 def _identify_one_sided(records, opts, t0):
     """Seed 004's direct inverse (one-sided MPI, Eqs. 1-4) from a quasi-static record: the first DATA fitted
     (Eq. 5), the others validation.  Everything in the model's units (``--model-units``, e.g. kV mm);
@@ -408,11 +414,7 @@ def _identify_one_sided(records, opts, t0):
     lo, hi = (float(v) for v in opts.input_limits)
     V = [np.asarray(r.u, dtype=float) / ki for r in records]
     y = [np.asarray(r.d, dtype=float) / ko for r in records]
-    for r, v in zip(records, V):
-        span = hi - lo
-        if v.min() < lo - 1e-6 * span or v.max() > hi + 1e-6 * span:
-            raise IdentificationError(f"{r.source}: input spans {v.min():.4g}..{v.max():.4g} {iu}, outside "
-                                      f"--input-limits {lo:g}..{hi:g} {iu}")
+    _check_input_range(records, V, lo, hi, iu, "--input-limits")
     try:
         params, info = fit_one_sided_mpi(y[0], V[0], n_operators=opts.n_operators)
     except ValueError as exc:
