@@ -86,26 +86,23 @@ def report(bagdir):
     return yaml.safe_load(bag_info(bagdir)["custom_data"][CUSTOM_DATA_KEY])
 
 
-def test_ros2_run_one_by_one_recorder_first_stray_reader_and_a_late_node(ros_env, tmp_path):
-    """Recorder first, then a stray `ros2 topic echo` on /piezo/reference, then the plant, feed-forward and
-    trajectory, and the feedback 3 s late: nothing goes out before everyone is matched, the run does not
-    stall at sample 0, and the bag holds every sample, equal to the offline engine."""
-    n = 2500
-    bagdir = tmp_path / "bag"
-    pfile = params_file(tmp_path, n, bagdir)
+def run_one_by_one(env, pfile, stray_topic, early, late):
+    """The nodes as `ros2 run` users start them: the recorder first, a stray `ros2 topic echo` on
+    ``stray_topic``, the ``early`` nodes 0.5 s apart, the ``late`` one 3 s after them (the plant must still be
+    waiting).  Waits for the plant's "done:" (it stops at max_samples; the others run until stopped), stops
+    every process SIGINT first, the recorder last (it must exit 0), and returns the plant's log lines."""
     procs = {}
     try:
-        procs["recorder"] = ros2_run(ros_env, "recorder", pfile)
-        procs["stray"] = subprocess.Popen([sys.executable, "-c", STRAY, "/piezo/reference"], env=ros_env,
+        procs["recorder"] = ros2_run(env, "recorder", pfile)
+        procs["stray"] = subprocess.Popen([sys.executable, "-c", STRAY, stray_topic], env=env,
                                           stdout=subprocess.PIPE, text=True)
         time.sleep(1.0)
-        for node in ("plant", "feedforward", "trajectory"):
-            procs[node] = ros2_run(ros_env, node, pfile)
+        for node in early:
+            procs[node] = ros2_run(env, node, pfile)
             time.sleep(0.5)
         time.sleep(3.0)
         assert procs["plant"].poll() is None
-        procs["feedback"] = ros2_run(ros_env, "feedback", pfile)
-        # the plant reports done when it reaches max_samples; the other nodes keep running until stopped
+        procs[late] = ros2_run(env, late, pfile)
         logs = []
         t0 = time.monotonic()
         plant = procs["plant"]
@@ -115,13 +112,24 @@ def test_ros2_run_one_by_one_recorder_first_stray_reader_and_a_late_node(ros_env
             if "done:" in line or (not line and plant.poll() is not None):
                 break
         assert any("done:" in ln for ln in logs), "".join(logs)
-        assert any("lock-step start" in ln for ln in logs)
         for name in ("trajectory", "feedforward", "feedback", "plant", "stray"):
             stop_process(procs[name])
         assert stop_process(procs["recorder"]) == 0, procs["recorder"].stdout.read()
     finally:
         for p in procs.values():
             stop_process(p)
+    return logs
+
+
+def test_ros2_run_one_by_one_recorder_first_stray_reader_and_a_late_node(ros_env, tmp_path):
+    """Recorder first, then a stray `ros2 topic echo` on /piezo/reference, then the plant, feed-forward and
+    trajectory, and the feedback 3 s late: nothing goes out before everyone is matched, the run does not
+    stall at sample 0, and the bag holds every sample, equal to the offline engine."""
+    n = 2500
+    bagdir = tmp_path / "bag"
+    pfile = params_file(tmp_path, n, bagdir)
+    logs = run_one_by_one(ros_env, pfile, "/piezo/reference", ("plant", "feedforward", "trajectory"), "feedback")
+    assert any("lock-step start" in ln for ln in logs)
     bag = read_bag(bagdir)
     rec = run_scenario(load_scenario([], [f"piezo_launch.duration_s:={n / 25000}"]))
     for topic, x in rec.signals.items():
@@ -310,33 +318,7 @@ def test_the_adaptive_feedforward_started_last_beside_a_stray_displacement_reade
     cfg["recorder"] = {"ros__parameters": {"bag_dir": str(bagdir)}}
     pfile = tmp_path / "params.yaml"
     pfile.write_text(yaml.safe_dump(cfg))
-    procs = {}
-    try:
-        procs["recorder"] = ros2_run(ros_env, "recorder", pfile)
-        procs["stray"] = subprocess.Popen([sys.executable, "-c", STRAY, "/piezo/displacement"], env=ros_env,
-                                          stdout=subprocess.PIPE, text=True)
-        time.sleep(1.0)
-        for node in ("plant", "feedback", "trajectory"):
-            procs[node] = ros2_run(ros_env, node, pfile)
-            time.sleep(0.5)
-        time.sleep(3.0)
-        assert procs["plant"].poll() is None
-        procs["feedforward"] = ros2_run(ros_env, "feedforward", pfile)
-        logs = []
-        t0 = time.monotonic()
-        plant = procs["plant"]
-        while time.monotonic() - t0 < 120:
-            line = plant.stdout.readline()
-            logs.append(line)
-            if "done:" in line or (not line and plant.poll() is not None):
-                break
-        assert any("done:" in ln for ln in logs), "".join(logs)
-        for name in ("trajectory", "feedforward", "feedback", "plant", "stray"):
-            stop_process(procs[name])
-        assert stop_process(procs["recorder"]) == 0, procs["recorder"].stdout.read()
-    finally:
-        for p in procs.values():
-            stop_process(p)
+    run_one_by_one(ros_env, pfile, "/piezo/displacement", ("plant", "feedback", "trajectory"), "feedforward")
     bag = read_bag(bagdir)
     sc = load_scenario([REPO / "config" / "seed004_adaptive.yaml"],
                        [f"piezo_launch.duration_s:={n / 1000}", "feedforward.adaptive_taps:=64",
