@@ -27,8 +27,9 @@ amplifier's input range and the PEA range over its gain, or ``limits: input_v`` 
 blocks' parameters, it never builds simulator blocks.
 
 ``units`` names what the numbers are: the command (``input``, and the ``limits`` ``*_v`` ranges) and the
-displacement (``output``).  The topics stay std_msgs/Float64 in these units; ``piezo-analyze`` and the
-bag's metadata name them.  ``output_range`` bounds what an adaptive prefilter may ask of the inverse.
+displacement (``output``).  The topics stay std_msgs/Float64 in these units (``piezo-analyze`` and the
+bag's metadata do not name them yet: issue 13).  ``output_range`` bounds what an adaptive prefilter may
+ask of the inverse.
 
 Loading never half-succeeds: any problem raises ``ModelFileError`` with one line naming the file and
 the field.  Block-specific checks live with the blocks (piezo_control.core.blocks); this module checks the

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from scipy import signal
 
-from piezo_control.core.engine import GraphCores
+from piezo_control.core.engine import TOPICS, GraphCores
 from piezo_control.core.laws.prefilters import path_start
 from piezo_control.core.modelfile import (LINEAR_TYPES, ModelFileError, linear_system, load_model, load_spec,
                                          resolve_config_path)
@@ -105,9 +105,7 @@ def run(scheme: str, traj: dict, seconds: float, extra=()):
     t0 = time.perf_counter()
     rows = np.array([g.step() for _ in range(sc.n_samples)])
     g.us_per_sample = 1e6 * (time.perf_counter() - t0) / sc.n_samples
-    names = ("reference", "reference_lead", "u_ff", "u", "u_fb", "error", "integral_gain", "mode", "displacement",
-             "amplified_voltage")
-    return {k: rows[:, i] for i, k in enumerate(names)}, g
+    return {k: rows[:, i] for i, k in enumerate(TOPICS)}, g
 
 
 def re_per_cycle(r, d, f: float, fs: float = FS) -> tuple[np.ndarray, np.ndarray]:

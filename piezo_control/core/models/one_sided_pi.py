@@ -135,7 +135,7 @@ class OneSidedMPI:
     """V = v_scale (g[y_n] + w_H^T H_r[y_n]), y_n = y / y_scale (Eqs. 1–4): displacement -> command."""
 
     def __init__(self, params: OneSidedMPIParams):
-        self.p = params.validate() if not isinstance(params, OneSidedMPIParams) else params
+        self.p = params.validate()
         self._r = np.asarray(self.p.thresholds, dtype=float)
         self._w = np.asarray(self.p.weights, dtype=float)
         self._poly = self.p.poly()
