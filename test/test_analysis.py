@@ -97,7 +97,11 @@ def test_cli_metrics_on_synthetic_bag(tmp_path, capsys):
     assert (s["mode"], s["start_sample"], s["end_sample"], s["evaluated_from_sample"]) == \
         ("run", 0, n, 200)
     assert s["samples"] == 1800 and s["rmse_um"] == pytest.approx(o["rmse_um"], rel=1e-12)
-    assert "RMSE" in stdout and "no mode topic /piezo/mode" in stdout
+    assert "RMSE (µm)" in stdout and "no mode topic /piezo/mode" in stdout
+    # a bag that names no units (another tool's, or one recorded before piezo.units): V and µm, said so
+    assert "units: input V, output µm (default (the bag names no units))" in stdout
+    assert doc["units"] == {"input": "V", "output": "um", "source": "default (the bag names no units)",
+                            "metrics_in": "um"}
     assert sorted(p.name for p in out.iterdir()) == ["metrics.json"]
 
 

@@ -146,7 +146,7 @@ def test_every_runtime_parameter_applies_alike_in_the_engine_and_the_node_core()
               "lead": False, "lead_include_zoh": False, "trajectory_shape": "triangle",
               "trajectory_frequency": 150.0, "mode": "FF+PID", "controller": "pid", "combine": "feedback_only",
               "kp": 0.5, "ki": 300.0, "kd": 1e-5, "measurement_filter_alpha": 0.9, "max_samples": 10,
-              "envelope_rate_per_s": -0.32, "offset_rate_per_s": 0.04,
+              "envelope_rate_per_s": -0.32, "offset_rate_per_s": 0.04, "second_amplitude": 0.5, "second_harmonic": 4,
               "watchdog_s": 3.0}
     make = {"trajectory": make_trajectory, "feedforward": make_feedforward, "feedback": make_feedback}
     walked = []

@@ -14,7 +14,7 @@ from piezo_control.core.engine import GraphCores, run_scenario
 from piezo_control.core.modelfile import ModelFileError, load_model, load_spec
 from piezo_control.core.models.one_sided_pi import OneSidedMPI, table_i
 from piezo_control.core.scenario import load_scenario
-from piezo_control.tools.bag import read_bag
+from piezo_control.tools.bag import UNITS_KEY, bag_info, read_bag
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -125,3 +125,43 @@ def test_the_adaptive_prefilter_through_the_ros_graph_equals_the_offline_engine(
         assert len(y) == rec.n
         assert np.max(np.abs(y - rec.signals[topic])) <= 1e-9, topic
     assert np.max(np.abs(rec.signals["reference_lead"] - rec.signals["reference"])) > 1e-4   # C adapted
+    # the recorder names the topics' units in the bag's metadata, from the nominal model
+    units = yaml.safe_load(bag_info(tmp_path / "bag")["custom_data"][UNITS_KEY])
+    assert (units["input"], units["output"]) == ("kV", "mm") and units["model"] == "model_seed004_dea.yaml"
+    assert units["topics"]["/piezo/u"] == "kV" and units["topics"]["/piezo/displacement"] == "mm"
+
+
+def test_the_trajectory_is_bounded_by_the_models_reach_and_the_units_must_agree():
+    sc = _scenario(seconds=0.1)
+    assert sc.params["trajectory"]["model"] == sc.params["feedforward"]["model"] == "model_seed004_dea.yaml"
+    hi = load_spec("model_seed004_dea.yaml").displacement_range[1]
+    with pytest.raises(ValueError, match=r"the sine spans \[0.2, 2\] mm, beyond the stage's reach \[0, "):
+        GraphCores(_scenario(ADAPTIVE, 0.1, "trajectory.amplitude:=0.9"))
+    g = GraphCores(_scenario(ADAPTIVE, 0.1, f"trajectory.amplitude:={(hi - 0.2) / 2}"))   # at the edge: runs
+    with pytest.raises(ValueError, match="beyond the stage's reach"):
+        g.set_param("trajectory", "offset", 0.5)
+    # a seed-000 model has no output_range: no bound, in µm as before
+    assert GraphCores(load_scenario([], ["piezo_launch.duration_s:=0.001", "trajectory.amplitude:=30.0"]))
+    with pytest.raises(ValueError, match=r"plant.model stage_seed000.yaml is in V -> um, but feedforward.model "
+                                         r"model_seed004_dea.yaml is in kV -> mm"):
+        _scenario(ADAPTIVE, 0.1, "plant.model:=stage_seed000.yaml")
+
+
+def test_piezo_sim_bags_name_their_units_and_piezo_analyze_prints_them(tmp_path):
+    p = subprocess.run([str(BIN / "piezo-sim"), "run", str(ADAPTIVE), "piezo_launch.duration_s:=2", "--out",
+                        str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    a = subprocess.run([str(BIN / "piezo-analyze"), str(tmp_path / "bag"), "--out", str(tmp_path / "an"),
+                        "--no-figures"], capture_output=True, text=True, timeout=120)
+    assert a.returncode == 0, a.stderr
+    assert "units: input kV, output mm (bag metadata (piezo.units))" in a.stdout
+    assert "RMSE (mm)" in a.stdout and "HW (mm)" in a.stdout
+    doc = yaml.safe_load((tmp_path / "an" / "metrics.json").read_text())
+    assert doc["units"] == {"input": "kV", "output": "mm", "source": "bag metadata (piezo.units)", "metrics_in": "um"}
+    # metrics.json's *_um are µm: 1000 x the RMSE in mm of the recorded topics
+    bag = read_bag(tmp_path / "bag")
+    e = bag["/piezo/reference"].values - bag["/piezo/displacement"].values
+    assert doc["overall"]["rmse_um"] == pytest.approx(1e3 * np.sqrt(np.mean(e * e)), rel=1e-9)
+    row = next(line for line in a.stdout.splitlines() if line.startswith("FF"))
+    seg = doc["segments"][0]["rmse_um"]
+    assert float(row.split()[1]) == pytest.approx(seg / 1e3, abs=1e-4)       # the table in mm

@@ -159,3 +159,49 @@ def test_exp_chirp_is_seed001_dynamic_sinusoid():
 def test_exp_chirp_refuses_an_end_below_its_start():
     with pytest.raises(ValueError, match="exp_chirp needs frequency"):
         TrajectorySpec(shape="exp_chirp", frequency=0.1, chirp_start_hz=0.2).validate(2000.0)
+
+
+def test_two_sine_is_seed004_fig11_and_spans_its_stroke():
+    """Fig. 11: 0.6 + 0.4 sin + 0.2 + 0.2 sin(3x), both sines starting at their minimum (Eq. 12's form)."""
+    fs = 1000.0
+    g = TrajectoryGenerator(TrajectorySpec(shape="two_sine", amplitude=0.4, second_amplitude=0.2, second_harmonic=3,
+                                           offset=0.2, frequency=1.0), fs)
+    y = np.array([g.step() for _ in range(2000)])
+    t = np.arange(2000) / fs
+    want = 0.4 * np.sin(2 * np.pi * t - np.pi / 2) + 0.4 + 0.2 * np.sin(6 * np.pi * t - np.pi / 2) + 0.2 + 0.2
+    np.testing.assert_allclose(y, want, atol=1e-9)
+    assert y[0] == pytest.approx(0.2, abs=1e-12) and y[500] == pytest.approx(1.4, abs=1e-9)
+    assert g.spec.span() == (0.2, pytest.approx(1.4)) and g.spec.periodic
+    assert np.mean(y) == pytest.approx(0.8, abs=1e-9)          # the biases 0.6 + 0.2
+    np.testing.assert_allclose(y[:1000], y[1000:], atol=1e-9)  # periodic in 1/frequency
+    with pytest.raises(ValueError, match="second_harmonic must be 2..1000"):
+        gen(shape="two_sine", second_harmonic=1)
+    with pytest.raises(ValueError, match="exceeds the Nyquist"):
+        gen(shape="two_sine", frequency=5000.0, second_harmonic=3)
+
+
+def test_bounds_refuse_a_trajectory_beyond_the_stage_reach_at_start_and_at_run_time():
+    kw = dict(bounds=(0.0, 1.8), unit="mm", bounds_source="output_range of m.yaml")
+    spec = TrajectorySpec(shape="sine", amplitude=0.6, offset=0.2, frequency=5.0)
+    g = TrajectoryGenerator(spec, 1000.0, **kw)
+    with pytest.raises(ValueError, match=r"the sine spans \[0.2, 2\] mm, beyond the stage's reach \[0, 1.8\] mm "
+                                         r"\(output_range of m.yaml\)"):
+        g.update(amplitude=0.9)
+    with pytest.raises(ValueError, match="beyond the stage's reach"):
+        g.check_update(offset=-0.1)
+    assert g.spec.amplitude == 0.6 and g.spec.offset == 0.2          # nothing changed
+    g.update(amplitude=0.8)                                          # [0.2, 1.8]: at the edge, allowed
+    with pytest.raises(ValueError, match="the two_sine spans"):
+        TrajectoryGenerator(replace_spec(spec, shape="two_sine", amplitude=0.6, second_amplitude=0.25), 1000.0, **kw)
+    # exp_chirp: the widest of t = 0 and the end of its sweep (its offset grows 4 %/s for 4 s)
+    e = TrajectorySpec(shape="exp_chirp", amplitude=0.5, offset=0.5, offset_rate_per_s=0.04,
+                       envelope_rate_per_s=-0.32, chirp_start_hz=0.2, frequency=96.6, chirp_duration_s=4.0)
+    lo, hi = e.span()
+    assert lo == 0.5 and hi == pytest.approx(max(1.5, 0.5 * math.exp(0.16) + 1.0 * math.exp(-1.28)))
+    # no bounds: any finite amplitude (the 20 µm ceiling of the piezo is gone; the model's reach decides)
+    assert TrajectoryGenerator(replace_spec(spec, amplitude=50.0), 1000.0).spec.amplitude == 50.0
+
+
+def replace_spec(spec, **kw):
+    from dataclasses import replace
+    return replace(spec, **kw)

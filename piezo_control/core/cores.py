@@ -20,7 +20,14 @@ from piezo_control.core.trajectories import trajectory_from_params
 
 
 def make_trajectory(p: dict):
-    return trajectory_from_params(p, p["sample_rate_hz"])
+    """The trajectory generator; with ``model`` set, bounded by the model file's ``output_range`` (the
+    stage's reach) in its output unit."""
+    if not p.get("model"):
+        return trajectory_from_params(p, p["sample_rate_hz"])
+    spec = load_spec(p["model"])
+    bounds = spec.output_range if spec.output_range is not None else None
+    return trajectory_from_params(p, p["sample_rate_hz"], bounds=bounds, unit=spec.units["output"],
+                                  bounds_source=f"output_range of {spec.path}")
 
 
 def make_feedforward(p: dict) -> Feedforward:
@@ -114,6 +121,33 @@ def make_feedback(p: dict) -> FeedbackController:
                               limits=limits, inverse=inverse)
 
 
+#: the nodes whose ``model`` parameter names a model file, and so the units of the topics they write
+MODEL_NODES = ("feedforward", "feedback", "plant", "trajectory", "recorder")
+
+
+def graph_units(params: dict) -> tuple[dict, str]:
+    """(units, model file) of a graph: the feed-forward model's ``units`` (the nominal model every node
+    works in).  Every other node's model file must name the same units: a kV/mm stage behind a V/µm
+    compensator is refused with the reason.  Model files that do not load are left to the node that
+    loads them to report."""
+    seen = {}
+    for node in MODEL_NODES:
+        model = params.get(node, {}).get("model") or ""
+        if not model:
+            continue
+        try:
+            seen[node] = (load_spec(model).units, model)
+        except (ModelFileError, ValueError, OSError):
+            continue
+    ref = seen.get("feedforward") or next(iter(seen.values()), ({"input": "V", "output": "um"}, ""))
+    for node, (units, model) in seen.items():
+        if units != ref[0]:
+            raise ValueError(f"{node}.model {model} is in {units['input']} -> {units['output']}, but "
+                             f"feedforward.model {ref[1]} is in {ref[0]['input']} -> {ref[0]['output']}: the "
+                             f"graph's topics carry one set of units")
+    return dict(ref[0]), ref[1]
+
+
 def check_graph(params: dict) -> None:
     """Cross-node checks of a whole graph's parameters (launcher, engine); ValueError with the reason."""
     fb, ff = params.get("feedback", {}), params.get("feedforward", {})
@@ -121,6 +155,7 @@ def check_graph(params: dict) -> None:
     if combine == "series" and (ff.get("inverse") or "") != "none":
         raise ValueError("feedback.combine: series puts the model's inverse after the controller: set "
                          "feedforward.inverse: none (a feed-forward inverse as well would apply it twice)")
+    graph_units(params)
 
 
 # --- run-time changes ---------------------------------------------------------------------------------

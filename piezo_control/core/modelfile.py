@@ -58,6 +58,8 @@ from piezo_control.core.models.prandtl_ishlinskii import MPIParams
 
 FORMAT = "piezo-model/1"
 DEFAULT_UNITS = {"input": "V", "output": "um"}
+#: micrometres per unit of the length units a model's output may be in (angles have none)
+LENGTH_UM = {"nm": 1e-3, "um": 1.0, "mm": 1e3, "m": 1e6}
 #: units a model file may name (the command's, the displacement's)
 KNOWN_UNITS = {"input": ("mV", "V", "kV"), "output": ("nm", "um", "mm", "m", "mrad", "urad", "rad")}
 

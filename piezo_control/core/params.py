@@ -88,6 +88,10 @@ class ParamSpec:
 # Every signal of the graph (std_msgs/Float64, under /piezo/), in the order the engine and bags list them.
 SIGNALS = ("reference", "reference_lead", "u_ff", "u", "u_fb", "error", "integral_gain", "mode",
            "displacement", "amplified_voltage")
+#: which of the model file's units each signal is in (``units: {input, output}``; None: no unit)
+SIGNAL_UNIT = {"reference": "output", "reference_lead": "output", "u_ff": "input", "u": "input", "u_fb": "input",
+               "error": "output", "integral_gain": None, "mode": None, "displacement": "output",
+               "amplified_voltage": "input"}
 TOPICS = tuple(f"/piezo/{name}" for name in SIGNALS)
 
 
@@ -103,8 +107,10 @@ def _common():
 
 TRAJECTORY = _common() + [
     ParamSpec("shape", "sine", "Trajectory shape", choices=SHAPES, runtime=True, setter="update"),
-    ParamSpec("amplitude", 4.5, "Half the stroke (µm); the trajectory spans [offset, offset + 2 amplitude]", lo=0.0, hi=20.0, runtime=True, setter="update"),
-    ParamSpec("offset", 1.5, "Lowest point of the trajectory (µm)", lo=-20.0, hi=40.0, runtime=True, setter="update"),
+    ParamSpec("amplitude", 4.5, "Half the stroke (the model's output unit, µm by default); the trajectory spans "
+              "[offset, offset + 2 amplitude], within the model's output_range when model is set", lo=0.0,
+              runtime=True, setter="update"),
+    ParamSpec("offset", 1.5, "Lowest point of the trajectory (the model's output unit)", runtime=True, setter="update"),
     ParamSpec("frequency", 100.0, "Frequency (Hz): fundamental (sine, triangle, multisine), chirp end, staircase level rate",
               lo=0.0, hi=12500.0, lo_open=True, extra=" (must be below the Nyquist frequency)", runtime=True, setter="update"),
     ParamSpec("steps", 5, "Staircase levels", lo=1, hi=1000, integer=True, runtime=True, setter="update"),
@@ -116,6 +122,12 @@ TRAJECTORY = _common() + [
               hi=100.0, runtime=True, setter="update"),
     ParamSpec("offset_rate_per_s", 0.0, "exp_chirp: exponent of the offset (1/s; seed 001: 0.04)", lo=-100.0,
               hi=100.0, runtime=True, setter="update"),
+    ParamSpec("second_amplitude", 0.0, "two_sine: half the stroke of the second sine (seed 004 Fig. 11: 0.2 mm)",
+              lo=0.0, runtime=True, setter="update"),
+    ParamSpec("second_harmonic", 3, "two_sine: the second sine's frequency over frequency (seed 004 Fig. 11: 3)",
+              lo=2, hi=1000, integer=True, runtime=True, setter="update"),
+    ParamSpec("model", "", "Model file whose output_range (the stage's reach) bounds the trajectory and whose units "
+              "it is in; unset: no bound (piezo-launch sets it to feedforward.model)", read_only=True),
 ]
 
 FEEDFORWARD = _common() + [
@@ -202,6 +214,8 @@ PLANT = _common() + [
 RECORDER = _common() + [
     ParamSpec("bag_dir", "runs/bag", "Output bag directory (rosbag2 layout, MCAP)", read_only=True),
     ParamSpec("overwrite", False, "Replace an existing bag directory", read_only=True),
+    ParamSpec("model", "", "Model file whose units the bag's metadata names (piezo.units); unset: V and µm "
+              "(piezo-launch sets it to feedforward.model)", read_only=True),
 ]
 
 NODE_PARAMS = {"trajectory": TRAJECTORY, "feedforward": FEEDFORWARD, "feedback": FEEDBACK,

@@ -173,6 +173,9 @@ def load_scenario(paths=(), overrides=()) -> Scenario:
             params[node][p] = _check(node, p, v, f"override {text}")
             given.setdefault(node, set()).add(p)
     _model_limit_defaults(params["feedback"], given["feedback"])
+    for node in ("trajectory", "recorder"):     # the stage's reach and the bag's units: the nominal model's
+        if "model" not in given[node]:
+            params[node]["model"] = params["feedforward"]["model"]
     # shared settings must agree across the graph
     for key in ("sample_rate_hz", "clock", "wall_rate_hz"):
         vals = {params[n][key] for n in GRAPH_NODES}

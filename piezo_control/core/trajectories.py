@@ -1,7 +1,9 @@
-"""Desired trajectories y_d (µm), seed 000 Eqs. 12 and 14, plus step, staircase, chirp and multisine.
+"""Desired trajectories y_d, seed 000 Eqs. 12 and 14, plus step, staircase, chirp, multisine and two sines.
 
-All shapes span ``[offset, offset + 2*amplitude]`` so that ``amplitude`` means the same thing (half the
-stroke) for every shape:
+All shapes span ``[offset, offset + 2*amplitude]`` (two_sine: plus ``2*second_amplitude``) so that
+``amplitude`` means the same thing (half the stroke) for every shape.  The values are in the model's
+output unit (µm by default, mm for seed 004's DEA); a generator given ``bounds`` (the model file's
+``output_range``, the stage's reach) refuses a trajectory that leaves them (``TrajectorySpec.span``).
 
 * sine (Eq. 12): ``y = A sin(phi - pi/2) + A + offset`` — starts at the minimum.
 * triangle (Eq. 14): the printed Eq. 14, ``2A |t/T - floor(t/T + 1/2)|``, spans only [0, A], half the
@@ -13,6 +15,11 @@ stroke) for every shape:
 * multisine: ``harmonics`` cosines at k*frequency with Schroeder phases, scaled to the same span and
   starting at its minimum; periodic with period 1/frequency.
 * square: ``offset`` for the first half period, ``offset + 2A`` for the second (seed 001 Figs. 13-14).
+* two_sine: seed 004's Fig. 11, two sines of Eq. 12's form on one phase, ``y = A sin(phi - pi/2) + A +
+  B sin(n phi - pi/2) + B + offset`` with B = ``second_amplitude`` and n = ``second_harmonic`` (an integer,
+  so the shape is periodic in 1/frequency and the lead's one-period history is exact).  It lies within
+  ``[offset, offset + 2 (A + B)]`` (both start at their minimum; for odd n both peak at half the period,
+  reaching the top).  Fig. 11: frequency 1 Hz, n = 3, A = 0.4, B = 0.2, offset 0.2 (biases 0.6 and 0.2 mm).
 * exp_chirp: seed 001's dynamic sinusoid (§3.2), ``d_i(l) = 5.9 e^{-1.6e-4 l} [sin(10 pi e^{5.6e-4 l}
   2e-5 l) + 1] + 1.8 e^{2e-5 l}`` at 2 kHz, written in time: ``y = A e^{a t} [sin(2 pi f0 t e^{t/tau}) + 1]
   + offset e^{b t}`` with A = ``amplitude``, f0 = ``chirp_start_hz``, a = ``envelope_rate_per_s``, b =
@@ -32,8 +39,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-SHAPES = ("sine", "triangle", "step", "staircase", "chirp", "multisine", "square", "exp_chirp")
-PERIODIC_SHAPES = ("sine", "triangle", "multisine")
+SHAPES = ("sine", "triangle", "step", "staircase", "chirp", "multisine", "square", "exp_chirp", "two_sine")
+PERIODIC_SHAPES = ("sine", "triangle", "multisine", "two_sine")
 
 
 @dataclass(frozen=True)
@@ -49,22 +56,28 @@ class TrajectorySpec:
     harmonics: int = 5
     envelope_rate_per_s: float = 0.0   # exp_chirp: the amplitude's exponent a [1/s]
     offset_rate_per_s: float = 0.0     # exp_chirp: the offset's exponent b [1/s]
+    second_amplitude: float = 0.0      # two_sine: B, half the second sine's stroke
+    second_harmonic: int = 3           # two_sine: n, the second sine at n x frequency
 
     def validate(self, sample_rate_hz: float) -> "TrajectorySpec":
         if self.shape not in SHAPES:
             raise ValueError(f"unknown shape '{self.shape}' (one of {', '.join(SHAPES)})")
         for name in ("amplitude", "offset", "frequency", "step_time_s", "chirp_start_hz", "chirp_duration_s",
-                     "envelope_rate_per_s", "offset_rate_per_s"):
+                     "envelope_rate_per_s", "offset_rate_per_s", "second_amplitude"):
             v = getattr(self, name)
             if not math.isfinite(v):
                 raise ValueError(f"{name} must be finite")
-        if self.amplitude < 0:
-            raise ValueError("amplitude must be >= 0")
+        if self.amplitude < 0 or self.second_amplitude < 0:
+            raise ValueError("amplitude and second_amplitude must be >= 0")
         nyq = sample_rate_hz / 2
         if not (0 < self.frequency < nyq):
             raise ValueError(f"frequency {self.frequency} Hz out of range (0, {nyq:g}) Hz for {sample_rate_hz:g} Hz sampling")
         if self.shape == "multisine" and self.harmonics * self.frequency >= nyq:
             raise ValueError(f"multisine: {self.harmonics} harmonics of {self.frequency} Hz exceed the Nyquist frequency")
+        if self.shape == "two_sine" and not 2 <= self.second_harmonic <= 1000:
+            raise ValueError("two_sine: second_harmonic must be 2..1000")
+        if self.shape == "two_sine" and self.second_harmonic * self.frequency >= nyq:
+            raise ValueError(f"two_sine: {self.second_harmonic} x {self.frequency} Hz exceeds the Nyquist frequency")
         if self.steps < 1:
             raise ValueError("steps must be >= 1")
         if self.harmonics < 1:
@@ -91,6 +104,19 @@ class TrajectorySpec:
                 hi = mid
         return self.chirp_duration_s / (0.5 * (lo + hi))
 
+    def span(self) -> tuple[float, float]:
+        """(lowest, highest) value of the shape: ``[offset, offset + 2 amplitude]`` (two_sine: ``+ 2
+        second_amplitude``); exp_chirp's envelope and offset change in time, and its span is the widest
+        of t = 0 and t = ``chirp_duration_s`` (where its growth is held: the reach it asks for at the end
+        of its sweep)."""
+        if self.shape == "exp_chirp":
+            T = self.chirp_duration_s
+            ends = [(self.offset * math.exp(self.offset_rate_per_s * t),
+                     2 * self.amplitude * math.exp(self.envelope_rate_per_s * t)) for t in (0.0, T)]
+            return min(o for o, _ in ends), max(o + a for o, a in ends)
+        top = 2 * (self.amplitude + (self.second_amplitude if self.shape == "two_sine" else 0.0))
+        return self.offset, self.offset + top
+
     @property
     def periodic(self) -> bool:
         return self.shape in PERIODIC_SHAPES
@@ -104,11 +130,27 @@ def schroeder_phases(n: int) -> np.ndarray:
 class TrajectoryGenerator:
     """y_d(k T) for k = 0, 1, 2, ... ; ``step()`` returns the next sample, ``run(n)`` a block."""
 
-    def __init__(self, spec: TrajectorySpec, sample_rate_hz: float):
+    def __init__(self, spec: TrajectorySpec, sample_rate_hz: float, bounds: tuple | None = None, unit: str = "",
+                 bounds_source: str = "the bounds"):
+        """``bounds``: (lo, hi) the trajectory must stay within (the stage's reach, the model file's
+        ``output_range``), ``unit`` its unit and ``bounds_source`` what they are, for the error message."""
         self.fs = float(sample_rate_hz)
-        self.spec = spec.validate(self.fs)
+        self.bounds = None if bounds is None else (float(bounds[0]), float(bounds[1]))
+        self.unit, self.bounds_source = unit, bounds_source
+        self.spec = self._checked(spec)
         self._multisine_norm()
         self.reset()
+
+    def _checked(self, spec: TrajectorySpec) -> TrajectorySpec:
+        spec = spec.validate(self.fs)
+        if self.bounds is not None:
+            lo, hi = spec.span()
+            if lo < self.bounds[0] or hi > self.bounds[1]:
+                u = f" {self.unit}" if self.unit else ""
+                raise ValueError(f"the {spec.shape} spans [{lo:.6g}, {hi:.6g}]{u}, beyond the stage's reach "
+                                 f"[{self.bounds[0]:.6g}, {self.bounds[1]:.6g}]{u} ({self.bounds_source}): lower "
+                                 f"amplitude or move offset")
+        return spec
 
     def reset(self):
         self.k = 0
@@ -117,8 +159,7 @@ class TrajectoryGenerator:
 
     def update(self, **changes) -> None:
         """Change parameters at run time; the phase carries on (no jump in phase)."""
-        new = replace(self.spec, **changes).validate(self.fs)
-        self.spec = new
+        self.spec = self._checked(replace(self.spec, **changes))
         self._multisine_norm()
 
     def _multisine_norm(self):
@@ -141,6 +182,11 @@ class TrajectoryGenerator:
         if s.shape in ("sine", "chirp"):
             sin = np.sin if arr else math.sin
             return A * sin(2 * math.pi * cycles - math.pi / 2) + A + off               # Eq. 12
+        if s.shape == "two_sine":
+            sin = np.sin if arr else math.sin
+            B, n = s.second_amplitude, s.second_harmonic
+            return (A * sin(2 * math.pi * cycles - math.pi / 2) + A
+                    + B * sin(2 * math.pi * n * cycles - math.pi / 2) + B + off)           # seed 004 Fig. 11
         if s.shape == "triangle":
             if arr:
                 return 4 * A * np.abs(cycles - np.floor(cycles + 0.5)) + off
@@ -211,14 +257,16 @@ class TrajectoryGenerator:
 
     def check_update(self, **changes) -> None:
         """Raise ValueError (with the reason) if ``update(**changes)`` would; change nothing."""
-        replace(self.spec, **changes).validate(self.fs)
+        self._checked(replace(self.spec, **changes))
 
 
-def trajectory_from_params(params: dict, sample_rate_hz: float) -> TrajectoryGenerator:
+def trajectory_from_params(params: dict, sample_rate_hz: float, **bounds) -> TrajectoryGenerator:
+    """The generator of the trajectory node's parameters; ``bounds`` as ``TrajectoryGenerator``'s."""
     fields = TrajectorySpec.__dataclass_fields__
     kw = {k: params[k] for k in fields if k in params}
     if "steps" in kw:
         kw["steps"] = int(kw["steps"])
-    if "harmonics" in kw:
-        kw["harmonics"] = int(kw["harmonics"])
-    return TrajectoryGenerator(TrajectorySpec(**kw), sample_rate_hz)
+    for name in ("harmonics", "second_harmonic"):
+        if name in kw:
+            kw[name] = int(kw[name])
+    return TrajectoryGenerator(TrajectorySpec(**kw), sample_rate_hz, **bounds)

@@ -45,12 +45,12 @@ from pathlib import Path
 
 import numpy as np
 
-from piezo_control.core.modelfile import ModelFileError, load_model, resolve_config_path
+from piezo_control.core.modelfile import ModelFileError, load_model, load_spec, resolve_config_path
 from piezo_control.core.params import spec_map
 from piezo_control.core.plant_factory import make_plant
 from piezo_control.ros.launcher import child_env, spawn_module, stop_process
 from piezo_control.core.metrics import rms
-from piezo_control.tools.bag import FLOAT64, BagError, BagWriter, bag_info, read_bag
+from piezo_control.tools.bag import FLOAT64, UNITS_KEY, BagError, BagWriter, bag_info, read_bag, units_custom_data
 from piezo_control.tools.cli_util import error_line, ArgumentParser, finite, nonnegative, nonnegative_int, positive
 from piezo_control.tools.outputs import check_output_dir, output_dir
 
@@ -339,17 +339,18 @@ def drive_plant(bag, out, model="stage_seed000.yaml", seed=-1, temperature=25.0,
         "sample_rate_hz": grid.fs, "timing": "sample-exact" if grid.exact else "held on the plant grid",
         "commands": int(len(u.t_ns)), "plant_samples": int(grid.n), "run_s": t_run, **cmp,
     }
-    _write_outputs(out, bagdir, overwrite, doc, series, u, d_sim, U_sim)
+    _write_outputs(out, bagdir, overwrite, doc, series, u, d_sim, U_sim, model)
     return doc
 
 
-def _write_outputs(out: Path, bagdir: Path, overwrite: bool, doc: dict, series, u, d_sim, U_sim):
+def _write_outputs(out: Path, bagdir: Path, overwrite: bool, doc: dict, series, u, d_sim, U_sim, model):
     with output_dir(out):
         fd, tmp_json = tempfile.mkstemp(prefix=".drive-", suffix=".json", dir=out)
         try:
             with os.fdopen(fd, "w", encoding="utf-8") as fh:
                 fh.write(json.dumps(doc, indent=2, allow_nan=False) + "\n")
             with BagWriter(bagdir, overwrite=overwrite) as w:
+                w.set_custom_data(UNITS_KEY, units_custom_data(load_spec(model).units, model))
                 layout = [(COMMAND, u.values, u.t_ns), (DISPLACEMENT, d_sim, u.t_ns), (VOLTAGE, U_sim, u.t_ns)]
                 layout += [(t, series[t].values, series[t].t_ns) for t in COPIED if t in series]
                 if DISPLACEMENT in series:

@@ -27,7 +27,8 @@ from mcap.records import MessageIndex
 from mcap.data_stream import RecordBuilder
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
-from piezo_control.core.params import SIGNALS
+from piezo_control.core.modelfile import DEFAULT_UNITS
+from piezo_control.core.params import SIGNAL_UNIT, SIGNALS
 
 __all__ = [
     "CUSTOM_DATA_KEY", "FLOAT64", "PARAMETER_EVENT", "CLOCK", "STRING", "MESSAGE_DEFINITIONS", "BagError", "BagWriter",
@@ -37,6 +38,7 @@ __all__ = [
 ]
 
 CUSTOM_DATA_KEY = "piezo.recording"   # metadata.yaml custom_data: the recorder's completeness report
+UNITS_KEY = "piezo.units"             # metadata.yaml custom_data: the topics' units (units_custom_data)
 FLOAT64 = "std_msgs/msg/Float64"
 PARAMETER_EVENT = "rcl_interfaces/msg/ParameterEvent"
 CLOCK = "rosgraph_msgs/msg/Clock"
@@ -1872,11 +1874,36 @@ def _recovered_metadata(scan: _Scan, mcap_name: str, topics: dict) -> dict:
     }
 
 
-def write_recording(rec, bagdir, overwrite: bool = False):
+def units_custom_data(units: dict | None = None, model: str = "") -> str:
+    """The ``piezo.units`` custom_data value: the model file's units (``input``, ``output``; the default
+    V and µm without one), the model they come from and each /piezo/ topic's unit."""
+    u = dict(DEFAULT_UNITS, **(units or {}))
+    doc = {"input": u["input"], "output": u["output"], "model": str(model) if model else "(none: the default units)",
+           "topics": {f"/piezo/{name}": (u[role] if role else "") for name, role in SIGNAL_UNIT.items()}}
+    return yaml.safe_dump(doc, sort_keys=False)
+
+
+def bag_units(custom_data: dict | None) -> dict:
+    """(input, output, source) units of a bag from its custom_data: the recorder's ``piezo.units``, or V and
+    µm (the default) for a bag that names none, with ``source`` saying which."""
+    text = (custom_data or {}).get(UNITS_KEY)
+    if text:
+        try:
+            doc = yaml.safe_load(text)
+            if isinstance(doc, dict) and isinstance(doc.get("input"), str) and isinstance(doc.get("output"), str):
+                return {"input": doc["input"], "output": doc["output"], "source": f"bag metadata ({UNITS_KEY})"}
+        except yaml.YAMLError:
+            pass
+        return {**DEFAULT_UNITS, "source": f"default (the bag's {UNITS_KEY} is unreadable)"}
+    return {**DEFAULT_UNITS, "source": "default (the bag names no units)"}
+
+
+def write_recording(rec, bagdir, overwrite: bool = False, units: dict | None = None, model: str = ""):
     """An offline-engine Recording as a bag: the same topics as the recorder writes, stamped k / fs
-    (simulated time)."""
+    (simulated time), and their units (``units_custom_data``)."""
     t_ns = (np.arange(rec.n) * (1e9 / rec.fs)).round().astype(np.int64)
     with BagWriter(bagdir, overwrite=overwrite) as w:
+        w.set_custom_data(UNITS_KEY, units_custom_data(units, model))
         for name in SIGNALS:
             w.add_topic(f"/piezo/{name}", FLOAT64)
         for name in SIGNALS:

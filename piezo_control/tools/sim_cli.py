@@ -27,6 +27,7 @@ import numpy as np
 
 from piezo_control.core.engine import run_scenario
 from piezo_control.core.metrics import rmse
+from piezo_control.core.cores import graph_units
 from piezo_control.core.modelfile import ModelFileError, load_model
 from piezo_control.core.plant import Plant
 from piezo_control.core.prehistory import estimate as estimate_prehistory
@@ -48,7 +49,8 @@ def cmd_run(a) -> int:
         check_output_dir(bag)
         rec = run_scenario(sc, progress=sys.stderr.isatty())
         with output_dir(out):
-            write_recording(rec, bag, overwrite=a.overwrite)      # an existing bag is replaced when complete
+            units, model = graph_units(sc.params)
+            write_recording(rec, bag, overwrite=a.overwrite, units=units, model=model)   # replaced when complete
     except (ModelFileError, BagError, ValueError, OSError) as exc:
         return _error(exc)
     print(f"piezo-sim: {rec.n} samples in {rec.wall_s:.2f} s ({rec.n / rec.wall_s:.0f} samples/s), bag -> {bag}")

@@ -18,6 +18,10 @@ writers' sequence numbers; the graph's nodes announce on /piezo/status how many 
 (piezo_control.ros.graph).  On SIGINT/SIGTERM the queues are drained until every announced message is in
 (or FINISH_WAIT_S passes), the comparison goes into the bag's metadata (``custom_data``,
 ``piezo.recording``) and is printed; an incomplete bag exits with code 3 and says what is missing.
+
+Units: the topics are std_msgs/Float64 in the units of the ``model`` parameter's model file (V and µm
+when unset); the bag's metadata names them (``custom_data`` ``piezo.units``: input, output, the model,
+each topic's unit), and ``piezo-analyze`` prints them.
 """
 from __future__ import annotations
 
@@ -35,7 +39,9 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
 from piezo_control.ros import graph
-from piezo_control.tools.bag import CUSTOM_DATA_KEY, FLOAT64, PARAMETER_EVENT, BagWriter, qos_yaml  # noqa: F401
+from piezo_control.core.modelfile import load_spec
+from piezo_control.tools.bag import (CUSTOM_DATA_KEY, FLOAT64, PARAMETER_EVENT, UNITS_KEY, BagWriter,  # noqa: F401
+                                     qos_yaml, units_custom_data)
 from piezo_control.core.params import TOPICS
 from piezo_control.ros.nodes.base import PiezoNode, f64_value, run_node
 
@@ -128,7 +134,11 @@ class RecorderNode(PiezoNode):
     def __init__(self, **kw):
         super().__init__(**kw)
         self.link.strict = False      # a conflict is recorded and reported, not a reason to stop recording
+        # the topics' units, from the model file (checked before the bag exists: a model that does not load
+        # stops the recorder with its reason, like every node that names one)
+        units = load_spec(self.p["model"]).units if self.p["model"] else None
         self.writer = BagWriter(Path(self.p["bag_dir"]), overwrite=self.p["overwrite"])
+        self.writer.set_custom_data(UNITS_KEY, units_custom_data(units, self.p["model"]))
         self.subs = {}
         self.best_effort = {}
         self.counts: dict[str, TopicCount] = {}

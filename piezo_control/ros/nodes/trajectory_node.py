@@ -1,4 +1,4 @@
-"""trajectory: publishes /piezo/reference (µm).
+"""trajectory: publishes /piezo/reference (in the output unit of its model parameter's file: µm by default).
 
 clock: sim — one sample per /piezo/displacement message (the plant's reading is the tick), so sample k
 of the reference answers reading k.  clock: wall — a fixed-rate wall timer.

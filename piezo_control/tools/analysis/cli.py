@@ -7,6 +7,9 @@ each segment is left out as the switching transient).  Figures: tracking.png, de
 loop_u_d.png (when the bag has the command topic), error_spectrum.png.  Nothing is written unless
 the whole analysis succeeds; the outputs are rendered in a temporary directory and then moved into
 DIR.  Errors: one line "piezo-analyze: error: ..." on stderr and exit code 1.
+
+Units: the bag's (its metadata's ``piezo.units``; V and µm for a bag that names none), printed after the table;
+the table and the figures are in them, metrics.json's ``*_um`` fields in µm (``units`` in metrics.json).
 """
 from __future__ import annotations
 
@@ -18,6 +21,7 @@ from pathlib import Path
 
 from piezo_control.tools.cli_util import error_line, ArgumentParser
 from piezo_control.tools.outputs import check_output_dir, output_dir
+from piezo_control.core.modelfile import LENGTH_UM
 from piezo_control.tools.bag import BagError
 from piezo_control.tools.analysis import figures as fig
 from piezo_control.tools.analysis.core import DEFAULT_TOPICS, AnalysisError, compute, load_run, segments  # noqa: F401
@@ -93,12 +97,12 @@ def main(argv=None) -> int:
     ap.add_argument("bag", help="bag directory (with metadata.yaml) or .mcap file")
     ap.add_argument("--out", help="output directory (default: the directory holding the bag)")
     ap.add_argument("--reference", default=DEFAULT_TOPICS["reference"],
-                    help="Float64 topic with the desired trajectory y_d, µm (default %(default)s)")
+                    help="Float64 topic with the desired trajectory y_d (default %(default)s)")
     ap.add_argument("--measured", "--displacement", dest="measured",
                     default=DEFAULT_TOPICS["measured"],
-                    help="Float64 topic with the measured displacement y, µm (default %(default)s)")
+                    help="Float64 topic with the measured displacement y (default %(default)s)")
     ap.add_argument("--command", default=DEFAULT_TOPICS["command"],
-                    help="Float64 topic with the command u, V, for loop_u_d.png; optional, "
+                    help="Float64 topic with the command u, for loop_u_d.png; optional, "
                          "'' for none (default %(default)s)")
     ap.add_argument("--mode-topic", default=DEFAULT_TOPICS["mode"],
                     help="Float64 topic with the controller mode code per sample; optional, "
@@ -115,12 +119,19 @@ def main(argv=None) -> int:
                       figures=not a.no_figures)
     except (BagError, AnalysisError, OSError, ValueError) as exc:
         return error_line("piezo-analyze", exc)
-    print(f"{'segment':14s} {'RMSE (µm)':>10s} {'MAE (µm)':>10s} {'MAXE (µm)':>10s} "
-          f"{'RE (%)':>8s} {'M_RE (%)':>8s} {'HW (µm)':>8s}")
+    un = res["units"]
+    ou = "µm" if un["output"] == "um" else un["output"]
+    k = LENGTH_UM.get(un["output"], 1.0)           # the table in the bag's unit; metrics.json in µm
+    print(f"{'segment':14s} {f'RMSE ({ou})':>10s} {f'MAE ({ou})':>10s} {f'MAXE ({ou})':>10s} "
+          f"{'RE (%)':>8s} {'M_RE (%)':>8s} {f'HW ({ou})':>8s}")
+
+    def fmt(v, spec):
+        return _fmt(None if v is None else v / k, spec)
     for s in res["segments"] or [dict(res["overall"], mode="overall")]:
-        print(f"{s['mode']:14s} {_fmt(s['rmse_um'], '10.4f')} {_fmt(s['mae_um'], '10.4f')} "
-              f"{_fmt(s['maxe_um'], '10.4f')} {_fmt(s['re_percent'], '8.3f')} "
-              f"{_fmt(s['mre_percent'], '8.3f')} {_fmt(s['hysteresis_width_um'], '8.4f')}")
+        print(f"{s['mode']:14s} {fmt(s['rmse_um'], '10.4f')} {fmt(s['mae_um'], '10.4f')} "
+              f"{fmt(s['maxe_um'], '10.4f')} {_fmt(s['re_percent'], '8.3f')} "
+              f"{_fmt(s['mre_percent'], '8.3f')} {fmt(s['hysteresis_width_um'], '8.4f')}")
+    print(f"units: input {un['input']}, output {ou} ({un['source']})")    # after the table: its lines stay put
     for note in res["notes"]:
         print(f"note: {note}")
     written = ", ".join(res["figures"]) or "no figures"

@@ -7,6 +7,11 @@ topic stamped k/fs) its samples are taken one for one; otherwise each measured s
 topic's latest sample at or before its timestamp (zero-order hold, the value in effect when the
 measurement was taken), and measured samples before the first reference sample are dropped.
 ``compute`` gives the metrics of the whole run and of each controller-mode segment.
+
+Units: the bag's metadata names them (``piezo.units``, written by the recorder and ``piezo-sim run``
+from the model file); a bag that names none is read as V and µm, and ``units.source`` says so.  The
+``*_um`` metrics are in µm whatever the bag's length unit (a bag in mm gives 1000x its numbers); for an
+output that is not a length (an angle) they are in the bag's own unit and ``units.metrics_in`` says so.
 """
 from __future__ import annotations
 
@@ -15,7 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from piezo_control.tools.bag import FLOAT64, BagError, read_bag
+from piezo_control.core.modelfile import LENGTH_UM
+from piezo_control.tools.bag import FLOAT64, BagError, bag_info, bag_units, read_bag
 from piezo_control.core.feedback import describe_mode_code
 from piezo_control.core.metrics import tracking_metrics
 
@@ -39,13 +45,19 @@ class Run:
     topics: dict                     # role -> topic name (None for absent optional topics)
     t: np.ndarray                    # s, from the first analysed sample
     t0_ns: int                       # timestamp of the first analysed sample
-    ref: np.ndarray                  # µm
-    meas: np.ndarray                 # µm
-    u: np.ndarray | None             # V (None without a command topic)
+    ref: np.ndarray                  # the bag's output unit (units["output"])
+    meas: np.ndarray                 # the bag's output unit
+    u: np.ndarray | None             # the bag's input unit (None without a command topic)
     mode: np.ndarray | None          # mode codes (NaN before the first mode message)
     sample_rate_hz: float | None     # estimated from the measured topic's timestamps
     alignment: dict = field(default_factory=dict)   # role -> "index" | "previous-sample"
     notes: list = field(default_factory=list)
+    units: dict = field(default_factory=lambda: bag_units(None))   # input, output, source (bag_units)
+
+    @property
+    def um_per_unit(self) -> float:
+        """µm per unit of the output (1 where the output is not a length: metrics stay in its unit)."""
+        return LENGTH_UM.get(self.units["output"], 1.0)
 
     def __len__(self):
         return len(self.ref)
@@ -113,9 +125,13 @@ def load_run(bag, reference=DEFAULT_TOPICS["reference"], measured=DEFAULT_TOPICS
     if fs is None:
         notes.append("timestamps do not advance: times are sample numbers, spectrum per sample")
     t = (base_t - base_t[0]) * 1e-9 if fs is not None else np.arange(len(base_t), dtype=float)
+    try:
+        units = bag_units(bag_info(bag).get("custom_data"))
+    except BagError:            # a bag without metadata.yaml (bare .mcap, a recovered one): the defaults
+        units = bag_units(None)
     return Run(bag=str(bag), topics=names, t=t, t0_ns=int(base_t[0]), ref=ref[ok].astype(float),
                meas=m.values[ok].astype(float), u=series.get("command"), mode=series.get("mode"),
-               sample_rate_hz=fs, alignment=alignment, notes=notes)
+               sample_rate_hz=fs, alignment=alignment, notes=notes, units=units)
 
 
 def _missing(bag, topic, role, data):
@@ -176,6 +192,9 @@ def compute(run: Run, skip_fraction: float = 0.1) -> tuple[dict, list[Segment]]:
         raise AnalysisError(f"skip fraction must be in [0, 1), got {skip_fraction}")
     segs = segments(run.mode, len(run), skip_fraction)
     t = run.t
+    k = run.um_per_unit
+    ref, meas = run.ref * k, run.meas * k          # the *_um metrics in µm (module docstring)
+    metrics_in = "um" if run.units["output"] in LENGTH_UM else run.units["output"]
     doc = {
         "bag": run.bag,
         "topics": run.topics,
@@ -185,8 +204,9 @@ def compute(run: Run, skip_fraction: float = 0.1) -> tuple[dict, list[Segment]]:
         "start_time_ns": run.t0_ns,
         "duration_s": float(t[-1] - t[0]) if run.sample_rate_hz else None,
         "skip_fraction": skip_fraction,
-        "error_definition": "e = reference - measured (µm)",
-        "overall": tracking_metrics(run.ref, run.meas),
+        "units": dict(run.units, metrics_in=metrics_in),
+        "error_definition": f"e = reference - measured ({metrics_in})",
+        "overall": tracking_metrics(ref, meas),
         "segments": [],
         "notes": list(run.notes),
     }
@@ -195,7 +215,7 @@ def compute(run: Run, skip_fraction: float = 0.1) -> tuple[dict, list[Segment]]:
              "start_sample": s.start, "end_sample": s.end, "evaluated_from_sample": s.eval_start,
              "start_s": float(t[s.start]), "end_s": float(t[s.end - 1]),
              "evaluated_from_s": float(t[s.eval_start])}
-        m.update(tracking_metrics(run.ref[s.eval_start:s.end], run.meas[s.eval_start:s.end]))
+        m.update(tracking_metrics(ref[s.eval_start:s.end], meas[s.eval_start:s.end]))
         doc["segments"].append(m)
     return _clean(doc), segs
 

@@ -23,6 +23,11 @@ def _dec(a: int, b: int, max_points: int = MAX_POINTS) -> slice:
     return slice(a, b, max(1, -(-(b - a) // max_points)))
 
 
+def _ou(run: Run) -> str:
+    """The output unit of the bag, as a label."""
+    return "µm" if run.units["output"] == "um" else run.units["output"]
+
+
 def _tunit(run: Run):
     return (1.0, "t (s)") if run.sample_rate_hz else (1.0, "sample")
 
@@ -56,7 +61,7 @@ def tracking(run: Run, segs: list[Segment], path: Path):
         ax0.text(run.t[s.start], 1.0, f" {s.mode}", transform=ax0.get_xaxis_transform(),
                  va="top", fontsize=8)
     ax0.set_xlabel(xl)
-    ax0.set_ylabel("µm")
+    ax0.set_ylabel(_ou(run))
     ax0.legend(fontsize=8, loc="lower right")
     for j, s in enumerate(segs):
         ax = fig.add_subplot(gs[1, j])
@@ -67,7 +72,7 @@ def tracking(run: Run, segs: list[Segment], path: Path):
         ax.set_title(s.mode, fontsize=10)
         ax.set_xlabel(xl)
         if j == 0:
-            ax.set_ylabel("µm (end of segment)")
+            ax.set_ylabel(f"{_ou(run)} (end of segment)")
         ax = fig.add_subplot(gs[2, j])
         z = _dec(s.start, s.end)
         ax.plot(run.t[z], (run.ref - run.meas)[z], lw=0.6, color="C3")
@@ -75,7 +80,7 @@ def tracking(run: Run, segs: list[Segment], path: Path):
             ax.axvspan(run.t[s.start], run.t[s.eval_start], color="0.85", lw=0)
         ax.set_xlabel(xl)
         if j == 0:
-            ax.set_ylabel("error y_d - y (µm)")
+            ax.set_ylabel(f"error y_d - y ({_ou(run)})")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -95,9 +100,9 @@ def desired_actual(run: Run, segs: list[Segment], widths: list, path: Path):
         ax.plot(run.ref[z], run.meas[z], color=f"C{j % 10}", lw=0.7)
         ax.set_title(f"{s.mode}\nwidth {w * 1e3:.1f} nm" if w is not None else f"{s.mode}\nno loop",
                      fontsize=9)
-        ax.set_xlabel("desired y_d (µm)")
+        ax.set_xlabel(f"desired y_d ({_ou(run)})")
         ax.set_aspect("equal", adjustable="box")
-    axes[0, 0].set_ylabel("actual y (µm)")
+    axes[0, 0].set_ylabel(f"actual y ({_ou(run)})")
     axes[0, 0].legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -111,8 +116,8 @@ def loop_u_d(run: Run, segs: list[Segment], path: Path):
     for j, s in enumerate(segs):
         z = _dec(s.eval_start, s.end)
         ax.plot(run.u[z], run.meas[z], color=f"C{j % 10}", lw=0.7, label=s.mode)
-    ax.set_xlabel(f"command u ({run.topics['command']}, V)")
-    ax.set_ylabel(f"displacement d ({run.topics['measured']}, µm)")
+    ax.set_xlabel(f"command u ({run.topics['command']}, {run.units['input']})")
+    ax.set_ylabel(f"displacement d ({run.topics['measured']}, {_ou(run)})")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -132,7 +137,7 @@ def error_spectrum(run: Run, segs: list[Segment], path: Path):
         f, p = welch(e, fs, nperseg=4096)
         ax.loglog(f[1:], np.sqrt(p[1:]), color=f"C{j % 10}", lw=0.8, label=s.mode)
     ax.set_xlabel("frequency (Hz)" if run.sample_rate_hz else "frequency (cycles/sample)")
-    ax.set_ylabel("error ASD (µm/√Hz)" if run.sample_rate_hz else "error ASD")
+    ax.set_ylabel(f"error ASD ({_ou(run)}/√Hz)" if run.sample_rate_hz else "error ASD")
     ax.grid(True, which="both", lw=0.3)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
