@@ -247,3 +247,55 @@ def test_fit_inverts_a_hysteresis_of_another_family():
     err = OneSidedMPI(p).run(y_val) - v_val
     assert np.sqrt(np.mean(err ** 2)) < 0.015 * np.ptp(v_val)
     assert info["rmse"] < 0.015 * np.ptp(v_fit)
+
+
+# --- the simulated DEA's hysteresis and the shipped nominal model ------------------------------------------
+
+def test_the_dea_stage_hysteresis_closes_its_loops_at_rest_and_lags_rising():
+    from piezo_control.core.blocks import build_block as make_block
+    spec = {"type": "one_sided_hysteresis", "thresholds": [0.5, 1.5], "weights": [0.2, 0.1], "linear": 0.3}
+    b = make_block(spec, 1000.0)
+    x = np.concatenate([np.linspace(0, 4, 401), np.linspace(4, 0, 401)[1:], np.linspace(0, 2.5, 251)[1:],
+                        np.linspace(2.5, 0, 251)[1:]])
+    y = b.run(x)
+    # by hand: y = 0.3 x + 0.2 max(x - 0.5, min(x, z1)) + 0.1 max(x - 1.5, min(x, z2))
+    z, want = [0.0, 0.0], []
+    for xi in x:
+        z = [max(xi - r, min(xi, zi)) for r, zi in zip((0.5, 1.5), z)]
+        want.append(0.3 * xi + 0.2 * z[0] + 0.1 * z[1])
+    np.testing.assert_allclose(y, want, atol=1e-12)
+    assert x[800] == 0.0 and y[800] == pytest.approx(0.0, abs=1e-12) and y[-1] == pytest.approx(0.0, abs=1e-12)   # no remanence
+    up, down = y[200], y[600]                       # x = 2.0 rising and falling
+    assert x[200] == pytest.approx(x[600], abs=1e-9) and up < down - 0.05
+    b.reset()
+    np.testing.assert_allclose([b.step(v) for v in x], y, atol=1e-12)
+    bb = type(b).batch([make_block(spec, 1000.0), make_block(dict(spec, linear=0.5), 1000.0)])
+    rows = np.array([bb.step(np.array([v, v])) for v in x])
+    np.testing.assert_allclose(rows[:, 0], y, atol=1e-12)
+    np.testing.assert_allclose(rows[:, 1], y + 0.2 * x, atol=1e-12)
+    for bad, msg in (({"weights": [0.2]}, "one length"), ({"thresholds": [-1.0, 1.0]}, "finite and >= 0"),
+                     ({"weights": ["a", 1]}, "lists of numbers")):
+        with pytest.raises(ValueError, match=msg):
+            make_block(dict(spec, **bad), 1000.0)
+
+
+def test_the_shipped_dea_model_is_what_its_command_writes():
+    """config/model_seed004_dea.yaml == piezo-bench seed004 --write-model (to the precision the least squares
+    determines: the inverse's output within 1e-6 kV, not the coefficients' last digits), and the stage
+    file's dynamics are STAGE_MODES."""
+    from piezo_control.core.laws.inverses import build_inverse
+    from piezo_control.core.modelfile import load_model, load_spec
+    from piezo_control.tools.seed004_model import nominal_model, stage_dynamics_match
+    shipped = load_model("model_seed004_dea.yaml")
+    made, rep = nominal_model()
+    assert made["units"] == shipped["units"] == {"input": "kV", "output": "mm"}
+    np.testing.assert_allclose(made["output_range"], shipped["output_range"], rtol=1e-9)
+    np.testing.assert_allclose(made["blocks"][0]["den"], shipped["blocks"][0]["den"], rtol=1e-9)
+    y = 0.9 + 0.8 * np.sin(np.linspace(0, 6 * np.pi, 3000) - np.pi / 2)
+    spec = load_spec("model_seed004_dea.yaml")
+    a = build_inverse(spec.inverse_type, spec.inverse)
+    b = OneSidedMPI(OneSidedMPIParams(**{k: made["inverse"][k] for k in ("weights", "beta", "thresholds", "y_scale",
+                                                                          "v_scale")}))
+    np.testing.assert_allclose([a.step(v) for v in y], b.run(y), atol=1e-6)
+    assert rep["validation"][0]["rmse"] < 0.25          # kV: the family floor on a biased loop (seed004_model.py)
+    assert stage_dynamics_match() < 5e-3

@@ -360,6 +360,68 @@ class _MaxwellBatch:
         return x * x / self.v_ref
 
 
+@register("one_sided_hysteresis")
+class OneSidedHysteresis(Block):
+    """Hysteresis whose loops close where the input comes back to 0: ``y = a x + sum_i w_i z_i`` with
+    ``z_i[k] = max(x[k] - r_i, min(x[k], z_i[k-1]))``, ``z_i = 0`` at rest.
+
+    On the way up each z_i lags the input by r_i, on the way down it follows it: the output is lower
+    rising than falling (the response lags, as a viscoelastic film's does) and every loop meets the
+    origin.  A dielectric elastomer has no remanent strain at 0 V, unlike a ferroelectric stack, whose
+    symmetric PI loops (``mpi``) leave a remanence when the voltage returns to 0; seed 004 models its
+    DEA with one-sided plays for that reason (Eqs. 2-3).  Written here elementwise, not through the
+    models' play operators, so that the simulated DEA does not share code with the one-sided MPI
+    inverse fitted to it (``core/models/one_sided_pi.py``, which works on the displacement, with a
+    polynomial, and is not this block's exact inverse).
+
+    Spec: ``thresholds`` r_i >= 0 and ``weights`` w_i >= 0 (one per threshold), in the input's unit;
+    ``linear`` a >= 0 (default 0).
+    """
+
+    def __init__(self, spec: dict, fs: float, seed: int = 0):
+        try:
+            r = np.array([float(v) for v in spec["thresholds"]])
+            w = np.array([float(v) for v in spec["weights"]])
+        except (TypeError, ValueError):
+            raise ValueError("one_sided_hysteresis: thresholds and weights must be lists of numbers") from None
+        if r.size == 0 or r.shape != w.shape:
+            raise ValueError("one_sided_hysteresis: thresholds and weights must be non-empty lists of one length")
+        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(w)) and np.all(r >= 0) and np.all(w >= 0)):
+            raise ValueError("one_sided_hysteresis: thresholds and weights must be finite and >= 0")
+        self.r, self.w = r, w
+        self.a = _finite("linear", spec.get("linear", 0.0), 0, 1e9)
+        self.reset()
+
+    def reset(self):
+        self.z = np.zeros_like(self.r)
+
+    def step(self, x):
+        self.z = np.maximum(x - self.r, np.minimum(x, self.z))
+        return self.a * x + float(self.w @ self.z)
+
+    def run(self, xs):
+        return np.array([self.step(float(x)) for x in np.asarray(xs, dtype=float)])
+
+    @classmethod
+    def batch(cls, rows, n_steps: int | None = None):
+        return _OneSidedBatch(rows)
+
+
+class _OneSidedBatch:
+    def __init__(self, rows):
+        if len({b.r.size for b in rows}) > 1:
+            raise ValueError("one_sided_hysteresis: the rows of a batch must have the same number of thresholds")
+        self.r = np.stack([b.r for b in rows])
+        self.w = np.stack([b.w for b in rows])
+        self.a = np.array([b.a for b in rows])
+        self.z = np.stack([b.z for b in rows])
+
+    def step(self, x):
+        x = np.asarray(x, dtype=float)
+        self.z = np.maximum(x[:, None] - self.r, np.minimum(x[:, None], self.z))
+        return self.a * x + np.einsum("bi,bi->b", self.w, self.z)
+
+
 def _softplus(z, k):
     return k * np.logaddexp(0.0, z / k)
 
