@@ -17,7 +17,7 @@ feedforward:
     prefilter: fxnlms
     trajectory_shape: sine
     trajectory_frequency: 5.0
-    adaptive_taps: 256
+    adaptive_taps: 512            # C(z): 0.512 s, 2 Hz resolution (Fig. 11's DC, 1 Hz and 3 Hz need it; 256 taps: 17.6 % RE)
     adaptive_path_taps: 256
     adaptive_mu_c: 0.004
     adaptive_mu_m: 0.004

@@ -43,5 +43,14 @@ def test_quick_bench_writes_the_contract(tmp_path):
     assert re[("adaptive", 6.0)]["value"] < 0.1 * re[("inverse", 6.0)]["value"]
     names = {o["name"] for o in res["orderings"]}
     assert "the adaptive control tracks better than the inverse alone at every frequency" in names
-    for name in ("seed004.md", "seed004_re_vs_frequency.png", "seed004_convergence.png", "seed004_fig6_fig12.png"):
+    for name in ("seed004.md", "seed004_re_vs_frequency.png", "seed004_convergence.png", "seed004_fig6_fig12.png",
+                 "seed004_fig11.png", "seed004_fig13.png"):
         assert (out / name).stat().st_size > 0, name
+    by = {(r["table"], r["scheme"], r["metric"]): r for r in res["records"]}
+    assert by[("fig13", "adaptive", "re")]["paper_value"] == 1.40
+    assert by[("fig13", "adaptive", "re")]["value"] == re[("adaptive", 6.0)]["value"]      # the same run (--quick: 6 Hz)
+    assert by[("fig11", "adaptive", "re")]["trajectory"] == "two_sine"
+    # the path estimate converges to what the sine can identify: the path's response at its frequency
+    assert by[("convergence", "adaptive", "path_error_at_f_end")]["value"] < \
+        by[("convergence", "adaptive", "path_error_at_f_start")]["value"]
+    assert "no adaptive run froze (divergence detector)" in names

@@ -7,13 +7,15 @@ What runs (the graph's cores, ``GraphCores``, as ``piezo-launch config/seed004_<
   dynamics with a 5 % error);
 * two schemes, no feedback controller (u = u_ff): ``inverse`` (the one-sided MPI inverse alone: the
   feed-forward baseline, seed 004 Fig. 13 and the role of its ref. [22]) and ``adaptive`` (the FIR
-  controller C(z) by filtered-x NLMS before the inverse, Eqs. 6-10, μ_c = μ_m = 0.004 as printed; N = 256
-  for both filters, the paper does not print N: at 1 kHz a 256-tap path estimate holds 99.7 % of the
-  stage's impulse response);
+  controller C(z) by filtered-x NLMS before the inverse, Eqs. 6-10, μ_c = μ_m = 0.004 as printed; the
+  paper does not print the orders: 256 taps for the path estimate (at 1 kHz, 99.7 % of the stage's
+  impulse response) and 512 for C(z), whose frequency resolution fs/N must part the reference's
+  frequencies (Fig. 11's DC, 1 Hz and 3 Hz: 256 taps, 3.9 Hz, leave it at 17.6 % RE; 512 taps 5.4 %));
 * Eq. 11's RMSE, MAXE and RE on sines of 0.5-10 Hz (Fig. 8's shape: 0.6 mm amplitude, 0.8 mm bias, the
   amplitude reduced where the stage cannot give it, ``sine_at``) over
   the last ``SCORE_S`` seconds of a ``RUN_S`` second run (steady state: the paper's figures are after
-  convergence; RE per cycle over the whole run is in the convergence figure), and Figs. 6, 8, 12 and 13.
+  convergence; RE per cycle over the whole run is in the convergence figure), and Figs. 6, 8, 11, 12 and 13
+  (Fig. 13's frequency is not printed: Fig. 8's 5 Hz; Fig. 11 on the ``two_sine`` trajectory shape).
 
 Paper values (seed 004 §IV): RE 1.37 % (6 Hz) to 4.37 % (2 Hz), RMSE at most 0.040 mm, MAXE at most 0.094 mm;
 its ref. [22]'s feed-forward: 9.80 % (2 Hz) to 66.81 % (10 Hz); Fig. 13: adaptive 1.40 %.  Figures the paper
@@ -34,11 +36,12 @@ from scipy import signal
 
 from piezo_control.core.engine import TOPICS, GraphCores
 from piezo_control.core.laws.prefilters import path_start
-from piezo_control.core.modelfile import (LINEAR_TYPES, ModelFileError, linear_system, load_model, load_spec,
-                                         resolve_config_path)
+from piezo_control.core.modelfile import (LINEAR_TYPES, ModelFileError, dump_model, linear_system, load_model,
+                                         load_spec, resolve_config_path)
 from piezo_control.core.scenario import load_scenario
 from piezo_control.tools.bench_records import fmt, ordering_lines, public, record
 from piezo_control.tools.outputs import OutputError, check_output_dir, staged_dir
+from piezo_control.tools.seed004_model import nominal_model
 
 FS = 1000.0
 SCHEMES = ("inverse", "adaptive")
@@ -47,10 +50,15 @@ FREQS = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0)
 FREQS_QUICK = (1.0, 2.0, 6.0, 10.0)
 RUN_S, RUN_S_QUICK = 40.0, 20.0
 SCORE_S = 5.0
+LONG_S = 160.0      # the 10 Hz run's length for its converged RE (full bench only)
 #: seed 004 §IV (RE in %, mm)
 PAPER_RE = {"adaptive": {6.0: 1.37, 2.0: 4.37}, "inverse": {2.0: 9.80, 10.0: 66.81}}
 PAPER_MAX = {"rmse": 0.040, "maxe": 0.094}
 SINE = {"shape": "sine", "amplitude": 0.6, "offset": 0.2}          # Fig. 8: 0.6 mm amplitude, 0.8 mm bias
+#: Fig. 11: 0.6 + 0.4 sin(2 pi t) + 0.2 + 0.2 sin(6 pi t) mm (the two_sine shape: both start at their minimum)
+FIG11 = {"shape": "two_sine", "amplitude": 0.4, "second_amplitude": 0.2, "second_harmonic": 3, "offset": 0.2,
+         "frequency": 1.0}
+RUN_S_FIG11, RUN_S_FIG11_QUICK = 80.0, 20.0
 BIAS = 0.8
 REACH = 0.8         # the share of the stage's reach a sine may ask for (sine_at)
 
@@ -108,6 +116,18 @@ def run(scheme: str, traj: dict, seconds: float, extra=()):
     return {k: rows[:, i] for i, k in enumerate(TOPICS)}, g
 
 
+def fourier_at(x, f: float, fs: float = FS) -> complex:
+    """The Fourier coefficient of x (mean removed) at f: sum (x - mean) e^(-j 2 pi f n / fs)."""
+    x = np.asarray(x, dtype=float)
+    return complex(np.sum((x - x.mean()) * np.exp(-2j * np.pi * f / fs * np.arange(x.size))))
+
+
+def fir_at(v, f: float, fs: float = FS) -> complex:
+    """The frequency response at f of a path FIR whose taps are lags 1..N (the fxnlms path estimate)."""
+    v = np.asarray(v, dtype=float)
+    return complex(np.sum(v * np.exp(-2j * np.pi * f / fs * np.arange(1, v.size + 1))))
+
+
 def re_per_cycle(r, d, f: float, fs: float = FS) -> tuple[np.ndarray, np.ndarray]:
     """RE [%] of each whole period of a periodic run: (times at the periods' ends, RE)."""
     n = int(round(fs / f))
@@ -147,9 +167,24 @@ def run_bench(quick: bool = False) -> dict:
     fk = 5.0 if ("adaptive", 5.0) in runs else 6.0
     core = runs[("adaptive", fk)][1].ff.prefilter.core
     h = path_start(true_dynamics(), FS, core.n_m)
+    # what a sine can identify of the path is its response at the sine's frequency; the path is C's output ->
+    # the displacement (inverse, hysteresis, dynamics, creep), whose describing function differs from the
+    # linear dynamics alone (the inverse is not exact): measured over the scored seconds
+    sig_k = runs[("adaptive", fk)][0]
+    h_f = (fourier_at(sig_k["displacement"][-k_score:], fk) / fourier_at(sig_k["reference_lead"][-k_score:], fk))
     for tag, v in (("start", core.v0), ("end", core.v[0])):
         rec("convergence", "sine", fk, "adaptive", f"path_error_{tag}", float(np.linalg.norm(v - h) / np.linalg.norm(h)),
             "-", None)
+        rec("convergence", "sine", fk, "adaptive", f"path_error_at_f_{tag}", float(abs(fir_at(v, fk) - h_f) / abs(h_f)),
+            "-", None)
+    rec("convergence", "sine", fk, "adaptive", "path_gain_at_f_measured", float(abs(h_f)), "-", None)
+    rec("convergence", "sine", fk, "adaptive", "path_gain_at_f_linear", float(abs(fir_at(h, fk))), "-", None)
+    if not quick:
+        # the highest frequency converges slowly (the filtered reference is small there: |M| ~ 0.25 at 10 Hz,
+        # and Eq. 10's normalisation is dominated by the bias): RE after LONG_S seconds as well
+        sig_l, _ = run("adaptive", sine_at(FREQS[-1]), LONG_S)
+        rec("fig10", "sine", FREQS[-1], "adaptive", f"re_after_{LONG_S:g}s",
+            metrics(sig_l["reference"][-k_score:], sig_l["displacement"][-k_score:])["re"], "%", None)
     worst = {k: max(r["value"] for r in records if r["scheme"] == "adaptive" and r["metric"] == k)
              for k in ("rmse", "maxe")}
     for k, v in worst.items():
@@ -165,20 +200,38 @@ def run_bench(quick: bool = False) -> dict:
                               "0.6 mm > RE at 2 Hz (ref. [22]: 66.81 % at 10 Hz > 9.80 % at 2 Hz)",
                       "holds": re["inverse"][max(hi)] > re["inverse"][min(hi)],
                       "values": {f"{f:g} Hz": re["inverse"][f] for f in hi}})
-    orderings.append({"name": "no adaptive run froze (divergence detector)", "holds": all(v == "ok" for v in status.values()),
-                      "values": {f"{f:g} Hz": v for f, v in status.items()}})
     # Fig. 6: the inverse alone, quasi-static (0.1 Hz, 0.8 mm amplitude, 0.9 mm bias)
     f6 = dict(shape="sine", amplitude=0.8, offset=0.1, frequency=0.1)
     sig6, _ = run("inverse", f6, 10.0 if quick else 20.0)
     m6 = metrics(sig6["reference"][-10000:], sig6["displacement"][-10000:])
     rec("fig6", "sine", 0.1, "inverse", "re", m6["re"], "%", None)
     runs["fig6"] = sig6
+    # Fig. 13: adaptive against the inverse alone on Fig. 8's sine (the paper prints 1.40 % for the adaptive
+    # run and no frequency: we take Fig. 8's 5 Hz, 6 Hz in --quick)
+    for s in SCHEMES:
+        rec("fig13", "sine", fk, s, "re", re[s][fk], "%", 1.40 if s == "adaptive" else None)
+    # Fig. 11: two sines (1 Hz + 3 Hz, biases 0.6 / 0.2 mm, amplitudes 0.4 / 0.2 mm), adaptive, and how slowly
+    # it converges with mu = 0.004 (RE over the first and the last SCORE_S seconds)
+    sig11, g11 = run("adaptive", FIG11, RUN_S_FIG11_QUICK if quick else RUN_S_FIG11)
+    first = metrics(sig11["reference"][:k_score], sig11["displacement"][:k_score])
+    last = metrics(sig11["reference"][-k_score:], sig11["displacement"][-k_score:])
+    rec("fig11", "two_sine", 1.0, "adaptive", "re_first", first["re"], "%", None)
+    rec("fig11", "two_sine", 1.0, "adaptive", "re", last["re"], "%", None)
+    rec("fig11", "two_sine", 1.0, "adaptive", "rmse", last["rmse"], "mm", None)
+    orderings.append({"name": f"Fig. 11: the two-sine error falls as C(z) adapts (RE over the last {SCORE_S:g} s "
+                              f"< over the first {SCORE_S:g} s)", "holds": last["re"] < first["re"],
+                      "values": {"first": first["re"], "last": last["re"]}})
+    runs["fig11"] = sig11
+    status["Fig. 11"] = g11.ff.prefilter.status
     # Fig. 12: a staircase to 1.4 mm, adaptive
     st = dict(shape="staircase", amplitude=0.6, offset=0.2, frequency=0.5, steps=4)
-    sig12, _ = run("adaptive", st, seconds)
+    sig12, g12 = run("adaptive", st, seconds)
+    status["Fig. 12"] = g12.ff.prefilter.status
     rec("fig12", "staircase", None, "adaptive", "re", metrics(sig12["reference"][-k_score:],
                                                               sig12["displacement"][-k_score:])["re"], "%", None)
     runs["fig12"] = sig12
+    orderings.append({"name": "no adaptive run froze (divergence detector)", "holds": all(v == "ok" for v in status.values()),
+                      "values": {(f"{f:g} Hz" if isinstance(f, float) else f): v for f, v in status.items()}})
     return {"records": records, "orderings": orderings, "wall_s": time.perf_counter() - t_all, "quick": bool(quick),
             "_runs": runs, "_freqs": freqs, "_re": re}
 
@@ -278,6 +331,60 @@ def plot(res: dict, out: Path) -> list[str]:
     fig.savefig(out / "seed004_fig6_fig12.png", dpi=110)
     plt.close(fig)
     names.append("seed004_fig6_fig12.png")
+    # Fig. 13: displacement and control voltage, adaptive against the inverse alone
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    w = slice(len(t) - int(3 * FS / f), len(t))
+    axes[0].plot(t[w], sig["reference"][w], "k--", lw=0.8, label="reference")
+    for sg, sc in ((sig, "adaptive"), (sig_i, "inverse")):
+        axes[0].plot(t[w], sg["displacement"][w], lw=0.8, label=SCHEME_NAMES[sc])
+        axes[1].plot(t[w], sg["u"][w], lw=0.8, label=SCHEME_NAMES[sc])
+    axes[0].set_title(f"Fig. 13: {f:g} Hz, RE {res['_re']['adaptive'][f]:.3g} % adaptive, "
+                      f"{res['_re']['inverse'][f]:.3g} % inverse alone (paper: adaptive 1.40 %)")
+    axes[0].set_ylabel("displacement (mm)")
+    axes[1].set_ylabel("control voltage u (kV)")
+    axes[1].set_xlabel("time (s)")
+    for a in axes:
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "seed004_fig13.png", dpi=110)
+    plt.close(fig)
+    names.append("seed004_fig13.png")
+    # Fig. 11: the two-sine run, its voltage, the steady state in time and in frequency
+    s11 = res["_runs"]["fig11"]
+    tt = np.arange(len(s11["reference"])) / FS
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7))
+    axes[0, 0].plot(tt, s11["reference"], "k--", lw=0.6, label="reference")
+    axes[0, 0].plot(tt, s11["displacement"], lw=0.6, label="displacement")
+    axes[0, 0].set_title("Fig. 11a: two sines (1 + 3 Hz), adaptive")
+    axes[0, 0].set_ylabel("mm")
+    axes[0, 1].plot(tt, s11["u"], lw=0.6)
+    axes[0, 1].set_title("Fig. 11b: control voltage")
+    axes[0, 1].set_ylabel("kV")
+    k3 = int(3 * FS)
+    axes[1, 0].plot(tt[-k3:], s11["reference"][-k3:], "k--", lw=0.8, label="reference")
+    axes[1, 0].plot(tt[-k3:], s11["displacement"][-k3:], lw=0.8, label="displacement")
+    axes[1, 0].set_title("Fig. 11c: steady state")
+    axes[1, 0].set_ylabel("mm")
+    k5 = int(SCORE_S * FS)
+    fr = np.fft.rfftfreq(k5, 1 / FS)
+    for key, style in (("reference", "k--"), ("displacement", "-")):
+        x = s11[key][-k5:]
+        axes[1, 1].plot(fr, 2 * np.abs(np.fft.rfft(x - x.mean())) / k5, style, lw=0.8, label=key)
+    axes[1, 1].set_xlim(0, 10)
+    axes[1, 1].set_title("Fig. 11d: steady state, amplitude spectrum")
+    axes[1, 1].set_xlabel("frequency (Hz)")
+    axes[1, 1].set_ylabel("mm")
+    for a in axes.ravel():
+        a.grid(True, alpha=0.3)
+    for a in (axes[0, 0], axes[1, 0], axes[1, 1]):
+        a.legend(fontsize=7)
+    for a in (axes[0, 0], axes[0, 1], axes[1, 0]):
+        a.set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(out / "seed004_fig11.png", dpi=110)
+    plt.close(fig)
+    names.append("seed004_fig11.png")
     return names
 
 
@@ -292,10 +399,18 @@ def write_outputs(res: dict, out_dir) -> Path:
 def add_arguments(ap):
     ap.add_argument("--out", help="write DIR/seed004.json, seed004.md and the figures")
     ap.add_argument("--quick", action="store_true", help=f"{len(FREQS_QUICK)} frequencies, {RUN_S_QUICK:g} s runs")
+    ap.add_argument("--write-model", metavar="MODEL.yaml",
+                    help="only write the nominal model config/model_seed004_dea.yaml is (tools/seed004_model.py)")
 
 
 def main(a) -> int:
     try:
+        if getattr(a, "write_model", None):
+            model, rep = nominal_model()
+            dump_model(model, a.write_model)
+            print(f"wrote {a.write_model}: fitted RMSE {rep['training']['rmse']:.4g} kV, validation "
+                  f"{rep['validation'][0]['rmse']:.4g} kV, output_range {model['output_range']}")
+            return 0
         if a.out:
             check_output_dir(a.out)
         res = run_bench(a.quick)
