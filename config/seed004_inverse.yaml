@@ -11,6 +11,7 @@ trajectory:
     amplitude: 0.6
     offset: 0.2
     frequency: 5.0
+    model: model_seed004_dea.yaml     # its output_range bounds the trajectory (piezo-launch would default it; ros2 launch does not)
 feedforward:
   ros__parameters:
     model: model_seed004_dea.yaml
@@ -25,6 +26,9 @@ feedback:
 plant:
   ros__parameters:
     model: stage_seed004_dea.yaml
+recorder:
+  ros__parameters:
+    model: model_seed004_dea.yaml     # the bag names kV and mm (custom_data piezo.units)
 piezo_launch:
   ros__parameters:
     duration_s: 30.0

@@ -315,10 +315,12 @@ def test_the_adaptive_feedforward_started_last_beside_a_stray_displacement_reade
     cfg["feedforward"]["ros__parameters"].update(adaptive_taps=64, adaptive_path_taps=128)
     cfg.pop("piezo_launch")
     cfg["plant"]["ros__parameters"].update(max_samples=n, recorders=1)
-    cfg["recorder"] = {"ros__parameters": {"bag_dir": str(bagdir)}}
+    cfg["recorder"]["ros__parameters"]["bag_dir"] = str(bagdir)        # and its model: the bag's units
     pfile = tmp_path / "params.yaml"
     pfile.write_text(yaml.safe_dump(cfg))
     run_one_by_one(ros_env, pfile, "/piezo/displacement", ("plant", "feedback", "trajectory"), "feedforward")
+    units = yaml.safe_load(bag_info(bagdir)["custom_data"]["piezo.units"])
+    assert (units["input"], units["output"]) == ("kV", "mm")          # started as ros2 run does, from the file
     bag = read_bag(bagdir)
     sc = load_scenario([REPO / "config" / "seed004_adaptive.yaml"],
                        [f"piezo_launch.duration_s:={n / 1000}", "feedforward.adaptive_taps:=64",

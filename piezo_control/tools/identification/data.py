@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from piezo_control.core.modelfile import LENGTH_UM
 from piezo_control.tools.bag import BagError, bag_info, read_bag
 
 MIN_SAMPLES = 50
@@ -33,7 +34,7 @@ CSV_DEFAULTS = {"time": "t", "input": "u", "output": "d", "amplified": "U"}
 BAG_DEFAULTS = {"input": "/piezo/u", "output": "/piezo/displacement", "amplified": "/piezo/amplified_voltage"}
 
 INPUT_UNITS = {"V": 1.0, "mV": 1e-3, "kV": 1e3}
-OUTPUT_UNITS = {"um": 1.0, "µm": 1.0, "nm": 1e-3, "mm": 1e3, "m": 1e6}
+OUTPUT_UNITS = {"um": 1.0, "µm": 1.0, **{k: v for k, v in LENGTH_UM.items() if k != "um"}}   # µm per unit
 
 
 class DataError(ValueError):
