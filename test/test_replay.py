@@ -120,6 +120,24 @@ def test_drive_plant_offline_is_plant_run_and_round_trips_the_engine(small_bag, 
     assert 1e-3 < doc7["rmse_um"] < 0.05          # only the 4 nm sensor noise differs
 
 
+def test_drive_plant_of_a_kv_mm_stage_reports_um_and_names_the_units(tmp_path, capsys):
+    """Seed 004's DEA (kV -> mm): drive.json's *_um are µm (1000 x the mm difference), the bag says kV and mm."""
+    sc = load_scenario([REPO / "config" / "seed004_inverse.yaml"], ["piezo_launch.duration_s:=0.5"])
+    src_bag = tmp_path / "src"
+    write_recording(run_scenario(sc), src_bag, units={"input": "kV", "output": "mm"}, model="model_seed004_dea.yaml")
+    assert replay.main([str(src_bag), "--drive-plant", "--model", "stage_seed004_dea.yaml", "--seed", "7",
+                        "--out", str(tmp_path / "d")]) == 0
+    assert " µm, MAXE" in capsys.readouterr().out
+    doc = json.loads((tmp_path / "d" / "drive.json").read_text())
+    sim, src = read_bag(tmp_path / "d" / "bag"), read_bag(src_bag)
+    e = sim["/piezo/displacement"].values - src["/piezo/displacement"].values
+    assert doc["rmse_um"] == pytest.approx(1e3 * np.sqrt(np.mean(e ** 2)), rel=1e-12)
+    assert 1.0 < doc["rmse_um"] < 10.0             # two draws of the 2 µm sensor noise: ~2.8 µm
+    assert doc["units"] == {"input": "kV", "output": "mm", "metrics_in": "um"}
+    units = yaml.safe_load(bag_info(tmp_path / "d" / "bag")["custom_data"]["piezo.units"])
+    assert (units["input"], units["output"], units["model"]) == ("kV", "mm", "stage_seed004_dea.yaml")
+
+
 def test_drive_plant_window(small_bag, tmp_path):
     # 10 ms .. 15 ms of the bag: 126 commands, the stage starting at rest at 10 ms
     assert replay.main([str(small_bag), "--drive-plant", "--start", "0.01", "--duration", "0.005",

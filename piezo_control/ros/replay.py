@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from piezo_control.core.modelfile import ModelFileError, load_model, load_spec, resolve_config_path
+from piezo_control.core.modelfile import LENGTH_UM, ModelFileError, load_model, load_spec, resolve_config_path
 from piezo_control.core.params import spec_map
 from piezo_control.core.plant_factory import make_plant
 from piezo_control.ros.launcher import child_env, spawn_module, stop_process
@@ -288,8 +288,9 @@ def plant_params(model, seed, temperature, fs) -> dict:
     return {k: specs[k].check(v) for k, v in p.items()}
 
 
-def compare(t_u, d_sim, rec) -> dict:
-    """RMSE/MAXE of the recorded displacement against the simulated one at the recorded stamps."""
+def compare(t_u, d_sim, rec, um_per_unit: float = 1.0) -> dict:
+    """RMSE/MAXE of the recorded displacement against the simulated one at the recorded stamps, in µm
+    (``um_per_unit``: µm per unit of the model's output, 1e3 for mm)."""
     if rec is None or not len(rec.t_ns):
         return {"compared_samples": 0, "rmse_um": None, "maxe_um": None}
     if np.array_equal(rec.t_ns, t_u):
@@ -301,7 +302,7 @@ def compare(t_u, d_sim, rec) -> dict:
     ok = np.isfinite(a) & np.isfinite(b)
     if not ok.any():
         return {"compared_samples": 0, "rmse_um": None, "maxe_um": None}
-    e = a[ok] - b[ok]
+    e = (a[ok] - b[ok]) * um_per_unit
     return {"compared_samples": int(ok.sum()), "rmse_um": rms(e), "maxe_um": float(np.abs(e).max())}
 
 
@@ -332,12 +333,14 @@ def drive_plant(bag, out, model="stage_seed000.yaml", seed=-1, temperature=25.0,
         d_grid, U_grid = simulate(plant, u_grid)
     t_run = time.perf_counter() - t_run
     d_sim, U_sim = d_grid[grid.read], U_grid[grid.read]
-    cmp = compare(u.t_ns, d_sim, series.get(DISPLACEMENT))
+    units = load_spec(model).units
+    cmp = compare(u.t_ns, d_sim, series.get(DISPLACEMENT), LENGTH_UM.get(units["output"], 1.0))
     doc = {
         "input_bag": str(bag), "bag": str(bagdir), "mode": "live" if live else "offline",
         "model": str(model), "seed": plant.seed, "temperature_c": p["temperature_c"],
         "sample_rate_hz": grid.fs, "timing": "sample-exact" if grid.exact else "held on the plant grid",
         "commands": int(len(u.t_ns)), "plant_samples": int(grid.n), "run_s": t_run, **cmp,
+        "units": {**units, "metrics_in": "um" if units["output"] in LENGTH_UM else units["output"]},
     }
     _write_outputs(out, bagdir, overwrite, doc, series, u, d_sim, U_sim, model)
     return doc
@@ -537,8 +540,9 @@ def _main_drive(a) -> int:
     if doc["rmse_um"] is None:
         print(f"[{PROG}] no recorded {DISPLACEMENT} to compare with")
     else:
-        print(f"[{PROG}] recorded vs simulated displacement: RMSE {doc['rmse_um']:.4f} µm, MAXE "
-              f"{doc['maxe_um']:.4f} µm over {doc['compared_samples']} samples")
+        mu = "µm" if doc["units"]["metrics_in"] == "um" else doc["units"]["metrics_in"]
+        print(f"[{PROG}] recorded vs simulated displacement: RMSE {doc['rmse_um']:.4f} {mu}, MAXE "
+              f"{doc['maxe_um']:.4f} {mu} over {doc['compared_samples']} samples")
     print(f"[{PROG}] bag -> {doc['bag']}; summary -> {out / 'drive.json'}")
     return 0
 

@@ -17,6 +17,7 @@ from collections import deque
 from rclpy.parameter import Parameter
 
 from piezo_control.core.cores import LIMIT_PARAMS, make_feedback, model_limit_defaults
+from piezo_control.core.modelfile import load_spec
 from piezo_control.ros.nodes.base import PiezoNode, f64_value, run_node
 
 
@@ -34,8 +35,9 @@ class FeedbackNode(PiezoNode):
             self.set_parameters(mirror)
             self.p.update(law)
         lim = self.core.limits
-        self.get_logger().info(f"command limits u in [{self.core.u_min:g}, {self.core.u_max:g}] V "
-                               f"(amplifier input {list(lim.amplifier_input_v)} V, PEA {list(lim.pea_v)} V "
+        self.unit = v = load_spec(self.p["model"]).units["input"]        # V, or kV for seed 004's DEA
+        self.get_logger().info(f"command limits u in [{self.core.u_min:g}, {self.core.u_max:g}] {v} "
+                               f"(amplifier input {list(lim.amplifier_input_v)} {v}, PEA {list(lim.pea_v)} {v} "
                                f"/ amplifier gain {lim.amplifier_gain:.4g})")
         self.pub_u = self.pub("/piezo/u")
         self.pub_ufb = self.pub("/piezo/u_fb")
@@ -92,7 +94,7 @@ class FeedbackNode(PiezoNode):
             return
         if self.age > self.p["stale_periods"]:
             self.stale_count += 1
-            self.warn_throttled("stale", f"no measurement for {self.age} periods: holding u = {self.core.u:.4g} V")
+            self.warn_throttled("stale", f"no measurement for {self.age} periods: holding u = {self.core.u:.4g} {self.unit}")
             self.pub_u.send(self.core.u)
             return
         self._compute(r, uff, d)
