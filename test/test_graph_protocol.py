@@ -195,6 +195,31 @@ def test_period_counter_quantiles_from_its_histogram(monkeypatch):
     assert len(m.hist) == len(m.EDGES) < 20000      # fixed size, whatever the run's length
 
 
+def test_periods_due_after_the_last_tick_are_missed_at_stop(monkeypatch):
+    """A starved executor runs no tick in the run's last 0.8 s: stop() counts those periods, once."""
+    import piezo_control.ros.nodes.base as base
+    clock = [0.0]
+    monkeypatch.setattr(base.time, "perf_counter", lambda: clock[0])
+    m = base.MissedPeriodCounter(0.001)
+    for _ in range(2000):                   # 2 s on time
+        m.tick()
+        clock[0] += 0.001
+    clock[0] += 0.8 - 0.0005                # ticks were due at 2.000 .. 2.799 s; none ran until the stop at 2.7995 s
+    assert m.missed == 0
+    m.stop()
+    assert m.ticks + m.missed == 2800 and m.summary()["missed"] == 800
+    clock[0] += 5.0                         # a second stop (the node's shutdown, later) counts nothing more
+    m.stop()
+    assert m.missed == 800
+    on_time = base.MissedPeriodCounter(0.001)
+    for _ in range(3):
+        on_time.tick()
+        clock[0] += 0.001
+    clock[0] -= 0.0005                      # stopped half a period after the last tick: nothing missed
+    on_time.stop()
+    assert on_time.missed == 0 and on_time.summary()["missed"] == 0
+
+
 def test_a_newcomers_announced_writers_do_not_count_as_second_writers():
     """A running graph sees a second /piezo/u writer: a newcomer that has not started (waiting, or refused
     with an error) announced it, so it does not count; a writer nobody announced does, and so does one

@@ -285,6 +285,9 @@ def _spin_wall(sc: Scenario, nodes: dict, ex, pending: list, stop, watch, procs,
             while started and pending and pending[0].at_s <= elapsed:
                 _apply(nodes, pending.pop(0), f"t = {elapsed:.3f} s", log)
             waker.wait(ex, 0.1)
+    for n in nodes.values():           # the timers stop here: the shutdowns that follow take seconds
+        if getattr(n, "missed", None) is not None:
+            n.missed.stop()
     early = _stopped_early(stop, nodes, log)
     if early is not None:
         return early

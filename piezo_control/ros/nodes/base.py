@@ -459,6 +459,7 @@ class PiezoNode(Node):
         """Called once before the node is destroyed; subclasses extend it (and call this first)."""
         missed = getattr(self, "missed", None)
         if missed is not None and missed.ticks:
+            missed.stop()           # the launcher may have stopped it already, when its spin ended
             text = period_report(self.fs, missed.summary())
             (self.get_logger().warning if missed.missed else self.get_logger().info)(text)
         unacked = self.link.finish()
@@ -494,6 +495,8 @@ class MissedPeriodCounter:
         self.window = 0              # periods after SETTLE_S
         self.window_ratio = 0.0      # their sum of actual / nominal period
         self.max_err = 0.0
+        self.trailing = 0            # periods due after the last tick, before stop()
+        self.stopped = False
 
     def tick(self) -> int:
         now = time.perf_counter()
@@ -518,6 +521,18 @@ class MissedPeriodCounter:
         self.ticks += 1
         return missed
 
+    def stop(self) -> None:
+        """The timer stops now (idempotent: the first call counts): the periods that fell due after the
+        last tick and never ran are missed too.  Without this a starved executor that ran no tick in a
+        run's last second left that second out of the report (measured: 1120 ticks + 1054 missed of a 3 s
+        run under four CPU-bound jobs on two cores)."""
+        if self.stopped or self.last is None:
+            return
+        self.stopped = True
+        now = time.perf_counter()
+        self.trailing = max(0, int((now - self.last) / self.period))
+        self.missed = max(self.missed, int((now - self.first) / self.period) + 1 - self.ticks)
+
     def _quantile(self, q: float) -> float:
         """Upper edge of the bin holding the q-quantile of the period error (percent)."""
         need = q * self.window
@@ -531,7 +546,7 @@ class MissedPeriodCounter:
     def summary(self) -> dict:
         """Period error (percent) at p50, p99 and max, and missed periods, after SETTLE_S."""
         # periods of the clock in the window minus callbacks run in it (see tick())
-        missed = max(0, int(round(self.window_ratio)) - self.window) if self.window else 0
+        missed = max(0, int(round(self.window_ratio)) - self.window) + self.trailing if self.window else 0
         return {"ticks": self.ticks, "missed_total": self.missed, "settle_s": self.SETTLE_S,
                 "periods": self.window, "missed": missed,
                 "p50_percent": self._quantile(0.50) if self.window else 0.0,
