@@ -14,6 +14,7 @@ from operator import mul
 import numpy as np
 from scipy import signal
 
+from piezo_control.core.models.bouc_wen import BoucWen, BoucWenParams, advance as bouc_wen_advance
 from piezo_control.core.models.linear import DiscreteCascade, LinearSystem
 from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI, play_step, polynomial
 from piezo_control.core.numeric import is_scalar
@@ -246,6 +247,49 @@ class MPIBatch:
         self.h = h = play_step(v, self.r, self.h)                         # Eq. 4
         p = (self.w * h).sum(axis=1)                                      # Eq. 3
         return polynomial(self.poly, p)                                   # Eq. 6
+
+
+@register("bouc_wen")
+class BoucWenHysteresis(Block):
+    """Seed 003's Bouc–Wen hysteresis (Eq. 1), exact for an input linear between samples
+    (``core/models/bouc_wen.py``).  Spec: ``d``, ``a``, ``b``, ``c`` (b > |c|), in the units of the block's
+    input and output (seed 003's stage puts a gain before it: ``config/stage_seed003.yaml``)."""
+
+    def __init__(self, spec: dict, fs: float, seed: int = 0):
+        try:
+            prm = BoucWenParams(**{k: spec[k] for k in ("d", "a", "b", "c")})
+        except KeyError as exc:
+            raise ValueError(f"bouc_wen needs d, a, b and c (missing {exc.args[0]})") from None
+        self.model = BoucWen(prm)
+
+    def reset(self):
+        self.model.reset()
+
+    def step(self, x):
+        return self.model.step(x)
+
+    def run(self, xs):
+        return self.model.run(xs)
+
+    @classmethod
+    def batch(cls, rows, n_steps: int | None = None):
+        return _BoucWenBatch(rows)
+
+
+class _BoucWenBatch:
+    """Eq. 1 for B rows, each with its own d, a, b, c (one ``advance`` for all)."""
+
+    def __init__(self, rows):
+        p = [r.model.p for r in rows]
+        self.d, self.a, self.b, self.c = (np.array([getattr(q, k) for q in p]) for k in ("d", "a", "b", "c"))
+        self.H = np.array([r.model.H for r in rows])
+        self.v = np.array([r.model.v for r in rows])
+
+    def step(self, x):
+        x = np.asarray(x, dtype=float)
+        self.H = bouc_wen_advance(self.H, x - self.v, self.a, self.b, self.c)
+        self.v = x
+        return self.d * x - self.H
 
 
 # --- creep ------------------------------------------------------------------------------------------

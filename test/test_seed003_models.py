@@ -1,0 +1,105 @@
+"""Seed 003's cores: the Bouc-Wen hysteresis of Eq. 1 (exact integration for an input linear between
+samples) and the stage file built on it with Eq. 3's G_m."""
+import math
+
+import numpy as np
+import pytest
+from scipy import signal
+from scipy.integrate import solve_ivp
+
+from piezo_control.core.blocks import build_block
+from piezo_control.core.modelfile import load_model
+from piezo_control.core.models.bouc_wen import PRINTED, BoucWen, BoucWenParams, advance
+from piezo_control.core.plant import Plant
+
+P = BoucWenParams(**PRINTED)
+
+
+def _v(t):
+    return 18 * np.sin(2 * np.pi * t - 0.5 * np.pi) + 18 + 6 * np.sin(6 * np.pi * t)
+
+
+def _dv(t):
+    return 36 * np.pi * np.cos(2 * np.pi * t - 0.5 * np.pi) + 36 * np.pi * np.cos(6 * np.pi * t)
+
+
+def test_bouc_wen_equals_a_fine_step_integration_of_eq1_in_time():
+    """Eq. 1 as an ODE in time (scipy's DOP853, 1e-12) against the exact per-sample steps at 10 kHz: equal to
+    the integrator's tolerance, with minor loops (the 3 Hz term reverses the input inside each cycle)."""
+    def rhs(t, h):
+        v = _dv(t)
+        return [P.a * v - P.b * abs(v) * h[0] - P.c * v * abs(h[0])]
+    T = np.linspace(0, 2, 201)
+    ref = solve_ivp(rhs, (0, 2), [0.0], t_eval=T, rtol=1e-12, atol=1e-14, max_step=1e-4, method="DOP853").y[0]
+    fs = 10000
+    t = np.arange(int(2 * fs) + 1) / fs
+    y = BoucWen(P).run(_v(t))
+    h = P.d * _v(t) - y
+    np.testing.assert_allclose(h[np.round(T * fs).astype(int)], ref, atol=1e-9)
+    assert np.ptp(ref) > 0.8                           # the loop is there: H spans about +-0.43
+
+
+def test_bouc_wen_is_rate_independent_exactly():
+    """A piecewise-linear path whose corners are samples: 1 kHz and 64 kHz give the same H at the common
+    samples (no step-size error), and so does the path traversed ten times as fast."""
+    corners = [0.0, 36.0, 10.0, 30.0, 5.0, 20.0, 0.0]
+    def path(n):
+        return np.concatenate([np.linspace(a, b, n, endpoint=False) for a, b in zip(corners[:-1], corners[1:])]
+                              + [[corners[-1]]])
+    coarse, fine = BoucWen(P).run(path(10)), BoucWen(P).run(path(640))
+    np.testing.assert_allclose(fine[::64], coarse, atol=1e-12)
+    # the branches saturate at H = -+a / (b + |c|) (k = b - c sign H s > 0 on the saturating branch)
+    h = P.d * path(640) - fine
+    h_sat = abs(P.a) / (P.b - P.c)
+    assert h.min() == pytest.approx(-h_sat, abs=1e-3) and h.max() == pytest.approx(h_sat, abs=1e-3)
+
+
+def test_advance_is_exact_across_a_zero_crossing_and_for_rows():
+    # from H > 0 rising, H heads for -0.428 and crosses 0: two pieces; halving the step twice gives the same H
+    h0, dv = 0.3, 4.0
+    one = advance(h0, dv, P.a, P.b, P.c)
+    two = advance(advance(h0, dv / 2, P.a, P.b, P.c), dv / 2, P.a, P.b, P.c)
+    assert one < 0 and one == pytest.approx(two, abs=1e-14)
+    # rows with their own parameters: the same numbers as each row alone
+    a = np.array([P.a, 0.4, 0.0]); b = np.array([P.b, 2.0, 1.0]); c = np.array([P.c, 0.5, 0.1])
+    H = np.array([0.1, -0.2, 0.3]); d = np.array([1.5, -0.7, 2.0])
+    rows = advance(H, d, a, b, c)
+    for i in range(3):
+        assert rows[i] == pytest.approx(advance(H[i], d[i], a[i], b[i], c[i]), abs=1e-15)
+    assert advance(0.25, 0.0, P.a, P.b, P.c) == 0.25
+
+
+def test_step_run_and_the_batch_path_agree_and_bad_parameters_are_refused():
+    spec = {"type": "bouc_wen", **PRINTED}
+    blk = build_block(spec, 10000.0)
+    v = _v(np.arange(5000) / 5000.0)
+    y = blk.run(v)
+    blk.reset()
+    np.testing.assert_allclose([blk.step(x) for x in v], y, atol=0)
+    other = build_block(dict(spec, d=1.2, a=-0.3), 10000.0)
+    bb = type(blk).batch([build_block(spec, 10000.0), other])
+    rows = np.array([bb.step(np.array([x, x])) for x in v])
+    np.testing.assert_allclose(rows[:, 0], y, atol=1e-12)
+    np.testing.assert_allclose(rows[:, 1], other.run(v), atol=1e-12)
+    for bad, msg in (({"b": 0.1, "c": -0.2}, "b must exceed |c|"), ({"a": float("nan")}, "a must be a finite"),
+                     ({"d": "x"}, "d must be a finite")):
+        with pytest.raises(ValueError, match=msg):
+            build_block(dict(spec, **bad), 10000.0)
+    with pytest.raises(ValueError, match="needs d, a, b and c"):
+        build_block({"type": "bouc_wen", "d": 1.0}, 10000.0)
+
+
+def test_the_seed003_stage_is_eq3s_second_order_at_633_hz_and_strokes_50_um():
+    m = load_model("stage_seed003.yaml")
+    g = next(b for b in m["blocks"] if b.get("name") == "g_m")
+    poles, zeros = np.roots(g["den"]), np.roots(g["num"])
+    slow = poles[np.argmin(np.abs(poles))]
+    assert abs(slow - zeros[0]) < 1e-9                 # the pole at -6.33e-4 cancels the zero
+    osc = poles[np.argmax(np.abs(poles.imag))]
+    assert abs(osc) / (2 * math.pi) == pytest.approx(632.6, abs=0.1)
+    assert -osc.real / abs(osc) == pytest.approx(0.4025, abs=1e-4)
+    w, h = signal.freqs(g["num"], g["den"], [1e-3, 2 * math.pi * 632.6])
+    assert abs(h[0]) == pytest.approx(1.0, abs=1e-3)   # unit DC
+    t = np.arange(10000) / 1e4
+    d, _ = Plant(m, sample_rate_hz=1e4, seed=1).run(75 - 75 * np.cos(2 * np.pi * t))
+    assert 49.0 < d.max() < 51.0                       # about 50 µm at 150 V (0.3 µm/V into Eq. 1's d = 1.099)
