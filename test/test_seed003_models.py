@@ -103,3 +103,45 @@ def test_the_seed003_stage_is_eq3s_second_order_at_633_hz_and_strokes_50_um():
     t = np.arange(10000) / 1e4
     d, _ = Plant(m, sample_rate_hz=1e4, seed=1).run(75 - 75 * np.cos(2 * np.pi * t))
     assert 49.0 < d.max() < 51.0                       # about 50 µm at 150 V (0.3 µm/V into Eq. 1's d = 1.099)
+
+
+# --- identification by differential evolution ------------------------------------------------------------
+
+def _truth_record(fs=1000.0, seconds=2.0):
+    """Eq. 1 with the printed parameters integrated in time by scipy (not our exact steps): a 1 Hz sine of
+    0-36 with a decaying 3 Hz term, whose minor loops determine b and c separately."""
+    def v(t):
+        return 18 * np.sin(2 * np.pi * t - 0.5 * np.pi) + 18 + 6 * np.sin(6 * np.pi * t) * np.exp(-0.3 * t)
+
+    def dv(t):
+        return 36 * np.pi * np.cos(2 * np.pi * t - 0.5 * np.pi) + np.exp(-0.3 * t) * (
+            36 * np.pi * np.cos(6 * np.pi * t) - 1.8 * np.sin(6 * np.pi * t))
+
+    def rhs(t, h):
+        x = dv(t)
+        return [P.a * x - P.b * abs(x) * h[0] - P.c * x * abs(h[0])]
+    t = np.arange(0, seconds, 1 / fs)
+    h = solve_ivp(rhs, (0, seconds), [0.0], t_eval=t, rtol=1e-10, atol=1e-12, max_step=2e-4).y[0]
+    return v(t), P.d * v(t) - h
+
+
+def test_differential_evolution_recovers_the_printed_bouc_wen_from_an_independent_integration():
+    from piezo_control.tools.identification.bouc_wen_fit import fit_bouc_wen, in_paper_units
+    v, y = _truth_record()
+    p, rep = fit_bouc_wen(v, y, seed=0)
+    for k, want in PRINTED.items():                  # noise-free: to the integrator's and the sampling's precision
+        assert getattr(p, k) == pytest.approx(want, rel=1e-3), k
+    assert rep["rmse"] < 1e-4
+    # 5 nm of sensor noise (seed 003's stage): d and a within 0.5 %, b and c within 5 %
+    noisy = y + np.random.default_rng(0).normal(0, 0.005, y.size)
+    q, rep = fit_bouc_wen(v, noisy, seed=1)
+    for k, tol in (("d", 0.005), ("a", 0.005), ("b", 0.05), ("c", 0.05)):
+        assert getattr(q, k) == pytest.approx(PRINTED[k], rel=tol), k
+    assert rep["rmse"] == pytest.approx(0.005, rel=0.1)        # down to the noise, not below it
+    # the input in volts (0.3 µm-equivalent per volt): parameters scaled by k give the same loop, and
+    # in_paper_units takes them back
+    volts = BoucWenParams(**{k: 0.3 * x for k, x in PRINTED.items()})
+    np.testing.assert_allclose(BoucWen(volts).run(v / 0.3), BoucWen(P).run(v), atol=1e-9)
+    assert in_paper_units(volts, 0.3) == pytest.approx(PRINTED)
+    with pytest.raises(ValueError, match="input must move"):
+        fit_bouc_wen(np.ones(100), np.ones(100))
