@@ -160,3 +160,26 @@ def test_table1_the_hammerstein_model_wins_increasingly_with_frequency():
     assert all(r > 1.0 for r in ratio) and ratio[0] < ratio[1] < ratio[2], ratio
     assert t["bouc_wen"][50.0][0] > 5 * t["hammerstein"][50.0][0]      # MAXAE at 50 Hz: the lag is the error
     assert t["hammerstein"][50.0][1] < 0.1                              # µm: what is left is creep and noise
+
+
+# --- the inverse --------------------------------------------------------------------------------------------
+
+def test_the_exact_inverse_composes_to_the_identity_and_eq4_as_printed_does_not():
+    from piezo_control.core.models.bouc_wen import PRINTED_INVERSE, InverseBoucWen, eq4_inverse
+    t = np.arange(20000) / 10000.0
+    y = 18 - 18 * np.cos(2 * np.pi * t) + 3 * np.sin(14 * np.pi * t)          # minor loops at 7 Hz
+    v = InverseBoucWen(P).run(y)
+    np.testing.assert_allclose(BoucWen(P).run(v), y, atol=1e-10)
+    assert np.all(np.isfinite(v)) and np.ptp(v) > 30
+    # Eq. 4 with its printed d', a', b', c' composed with the printed forward model on 0-36 µm: the
+    # issue's reading (gain 1.22, 7.8 µm), measured
+    y2 = 18 - 18 * np.cos(2 * np.pi * t)
+    out = BoucWen(P).run(eq4_inverse(BoucWenParams(**PRINTED_INVERSE), y2))
+    gain = np.polyfit(y2, out, 1)[0]
+    assert gain == pytest.approx(1.22, abs=0.01) and np.max(np.abs(out - y2)) == pytest.approx(7.8, abs=0.1)
+    # NaN: the last command held; a model whose d V - H(V) is not monotone is refused with the reason
+    inv = InverseBoucWen(P)
+    a = inv.step(5.0)
+    assert inv.step(float("nan")) == a
+    with pytest.raises(ValueError, match="must exceed the largest dH/dV"):
+        InverseBoucWen(BoucWenParams(d=0.2, a=0.9, b=1.0, c=0.1))

@@ -109,4 +109,72 @@ class BoucWen:
         return np.array([self.step(v) for v in np.asarray(vs, dtype=float)])
 
 
-__all__ = ["PRINTED", "PRINTED_INVERSE", "BoucWen", "BoucWenParams", "advance"]
+class InverseBoucWen:
+    """The exact inverse of Eq. 1: ``step(y_r)`` returns the V at which the forward model (from its state)
+    gives y_r, so that ``BoucWen(p).run(InverseBoucWen(p).run(y))`` is y (to 1e-12: a test).
+
+    Per sample, ``f(V) = d V - H(V) - y_r`` with H(V) = ``advance`` from the last state; f is increasing
+    where ``d > dH/dV = a - b s H - c |H|`` on the loop (checked at construction: d above its largest
+    value over |H| <= h_bound, linear in H, so at the corners), so the root is unique and Newton's method with the exact derivative
+    ``f'(V) = d - (a - b s H(V) - c |H(V)|)`` (the ODE's right side at the end point) converges in a
+    few iterations; the direction s is that of y_r - y_prev.
+
+    Seed 003's Eq. 4 is a different model (a Bouc–Wen driven by y_r, V = d'(y_r + H_I), with its own
+    identified d', a', b', c'): an approximate inverse.  ``eq4_inverse`` runs it, as a documented
+    reference (its printed numbers do not invert the printed forward model: a test measures how far).
+    """
+
+    def __init__(self, params: BoucWenParams, tol: float = 1e-12, max_iter: int = 50):
+        self.p = params.validate()
+        p = self.p
+        hb = p.h_bound()
+        slope = max(p.a - p.b * sd * h - p.c * abs(h) for sd in (1.0, -1.0) for h in (-hb, 0.0, hb))
+        if not p.d > slope:
+            raise ValueError(f"bouc_wen inverse: d = {p.d:g} must exceed the largest dH/dV on the loop ({slope:.4g}), "
+                             f"so that d V - H(V) is increasing and the inverse unique")
+        self.tol, self.max_iter = float(tol), int(max_iter)
+        self.reset()
+
+    def reset(self):
+        self.H, self.v, self.y = 0.0, 0.0, 0.0
+
+    def step(self, y_r: float) -> float:
+        p = self.p
+        y_r = float(y_r)
+        if not math.isfinite(y_r):
+            return self.v                               # hold the last command
+        if y_r == self.y:
+            return self.v
+        s = 1.0 if y_r > self.y else -1.0
+        v = self.v + (y_r - self.y) / p.d               # start: no hysteresis change
+        for _ in range(self.max_iter):
+            h = float(advance(self.H, v - self.v, p.a, p.b, p.c))
+            f = p.d * v - h - y_r
+            fp = p.d - (p.a - p.b * s * h - p.c * abs(h))
+            step = f / fp
+            v -= step
+            if s * (v - self.v) < 0:                    # stay on the branch the target moves along
+                v = self.v
+            if abs(step) <= self.tol * (1.0 + abs(v)):
+                break
+        self.H = float(advance(self.H, v - self.v, p.a, p.b, p.c))
+        self.v, self.y = v, p.d * v - self.H
+        return v
+
+    def run(self, ys) -> np.ndarray:
+        return np.array([self.step(y) for y in np.asarray(ys, dtype=float)])
+
+
+def eq4_inverse(params: BoucWenParams, ys) -> np.ndarray:
+    """Seed 003's Eq. 4 as printed: V = d' (y_r + H_I), dH_I = a' dy_r - b' |dy_r| H_I - c' dy_r |H_I|."""
+    p = params.validate()
+    ys = np.asarray(ys, dtype=float)
+    out, h, prev = np.empty(ys.size), 0.0, 0.0
+    for k, y in enumerate(ys):
+        h = float(advance(h, y - prev, p.a, p.b, p.c))
+        prev = y
+        out[k] = p.d * (y + h)
+    return out
+
+
+__all__ = ["PRINTED", "PRINTED_INVERSE", "BoucWen", "BoucWenParams", "InverseBoucWen", "advance", "eq4_inverse"]
