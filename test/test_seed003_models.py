@@ -67,6 +67,13 @@ def test_advance_is_exact_across_a_zero_crossing_and_for_rows():
     for i in range(3):
         assert rows[i] == pytest.approx(advance(H[i], d[i], a[i], b[i], c[i]), abs=1e-15)
     assert advance(0.25, 0.0, P.a, P.b, P.c) == 0.25
+    # the scalar path (Python floats, math) is the array path's numbers, crossings included
+    rng = np.random.default_rng(3)
+    Hs, dVs = rng.uniform(-0.6, 0.6, 2000), rng.uniform(-8, 8, 2000)
+    arr = advance(Hs, dVs, P.a, P.b, P.c)
+    sca = [advance(float(h), float(x), P.a, P.b, P.c) for h, x in zip(Hs, dVs)]
+    np.testing.assert_allclose(sca, arr, rtol=0, atol=1e-15)
+    assert np.sum(np.sign(arr) != np.sign(Hs)) > 100            # many of them cross H = 0
 
 
 def test_step_run_and_the_batch_path_agree_and_bad_parameters_are_refused():

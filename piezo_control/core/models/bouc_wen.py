@@ -59,11 +59,37 @@ class BoucWenParams:
         return abs(self.a) / (self.b - abs(self.c))
 
 
+def _advance_scalar(H: float, dV: float, a: float, b: float, c: float) -> float:
+    """``advance`` for Python floats (the same steps in ``math``; ~50x faster than numpy on scalars, and
+    tested equal to the array path)."""
+    if dV == 0.0:
+        return H
+    s = 1.0 if dV > 0 else -1.0
+    alpha = s * a
+    left = abs(dV)
+    sg = math.copysign(1.0, H) if H != 0.0 else (math.copysign(1.0, alpha) if alpha != 0.0 else 0.0)
+    if sg == 0.0:
+        return 0.0
+    k = b + s * c * sg
+    h_inf = alpha / k
+    h_new = h_inf + (H - h_inf) * math.exp(-k * left)
+    if H == 0.0 or h_new == 0.0 or math.copysign(1.0, h_new) == sg:
+        return h_new
+    x_star = -math.log(-h_inf / (H - h_inf)) / k           # crosses H = 0 there, then goes on from 0
+    sg2 = math.copysign(1.0, alpha) if alpha != 0.0 else 0.0
+    if sg2 == 0.0:
+        return 0.0
+    k2 = b + s * c * sg2
+    return (alpha / k2) * (1.0 - math.exp(-k2 * max(left - x_star, 0.0)))
+
+
 def advance(H, dV, a, b, c):
     """H after the input moves by ``dV`` (linearly), from H: Eq. 1 integrated exactly (module docstring).
 
-    Scalars or arrays of one shape (B independent rows, each with its own parameters): one
-    implementation for the scalar and the batch paths."""
+    Scalars or arrays of one shape (B independent rows, each with its own parameters); Python floats
+    take ``_advance_scalar`` (the same steps)."""
+    if all(type(x) is float for x in (H, dV, a, b, c)):
+        return _advance_scalar(H, dV, a, b, c)
     H = np.asarray(H, dtype=float)
     dV = np.asarray(dV, dtype=float)
     s = np.where(dV >= 0, 1.0, -1.0)
@@ -101,7 +127,7 @@ class BoucWen:
     def step(self, v: float) -> float:
         p = self.p
         v = float(v)
-        self.H = float(advance(self.H, v - self.v, p.a, p.b, p.c))
+        self.H = _advance_scalar(self.H, v - self.v, float(p.a), float(p.b), float(p.c))
         self.v = v
         return p.d * v - self.H
 
@@ -133,6 +159,7 @@ class InverseBoucWen:
             raise ValueError(f"bouc_wen inverse: d = {p.d:g} must exceed the largest dH/dV on the loop ({slope:.4g}), "
                              f"so that d V - H(V) is increasing and the inverse unique")
         self.tol, self.max_iter = float(tol), int(max_iter)
+        self._abc = (float(p.a), float(p.b), float(p.c))
         self.reset()
 
     def reset(self):
@@ -148,7 +175,7 @@ class InverseBoucWen:
         s = 1.0 if y_r > self.y else -1.0
         v = self.v + (y_r - self.y) / p.d               # start: no hysteresis change
         for _ in range(self.max_iter):
-            h = float(advance(self.H, v - self.v, p.a, p.b, p.c))
+            h = _advance_scalar(self.H, v - self.v, *self._abc)
             f = p.d * v - h - y_r
             fp = p.d - (p.a - p.b * s * h - p.c * abs(h))
             step = f / fp
@@ -157,7 +184,7 @@ class InverseBoucWen:
                 v = self.v
             if abs(step) <= self.tol * (1.0 + abs(v)):
                 break
-        self.H = float(advance(self.H, v - self.v, p.a, p.b, p.c))
+        self.H = _advance_scalar(self.H, v - self.v, *self._abc)
         self.v, self.y = v, p.d * v - self.H
         return v
 
@@ -171,7 +198,7 @@ def eq4_inverse(params: BoucWenParams, ys) -> np.ndarray:
     ys = np.asarray(ys, dtype=float)
     out, h, prev = np.empty(ys.size), 0.0, 0.0
     for k, y in enumerate(ys):
-        h = float(advance(h, y - prev, p.a, p.b, p.c))
+        h = _advance_scalar(h, float(y - prev), float(p.a), float(p.b), float(p.c))
         prev = y
         out[k] = p.d * (y + h)
     return out
