@@ -190,3 +190,36 @@ def test_the_exact_inverse_composes_to_the_identity_and_eq4_as_printed_does_not(
     assert inv.step(float("nan")) == a
     with pytest.raises(ValueError, match="must exceed the largest dH/dV"):
         InverseBoucWen(BoucWenParams(d=0.2, a=0.9, b=1.0, c=0.1))
+
+
+def test_piezo_identify_bouc_wen_plus_linear_from_the_stage(tmp_path):
+    """The CLI on two CSV records of the stage (quasi-static with minor loops, then a sweep): a model file
+    that loads, runs as a plant and predicts a 10 Hz sine of the stage to within its creep and noise."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    from piezo_control.tools.seed003 import drive, identification_inputs
+    fs = 10000.0
+    files = []
+    for i, u in enumerate(identification_inputs()):
+        d = drive(u, seed=i + 1)
+        f = tmp_path / f"r{i}.csv"
+        np.savetxt(f, np.column_stack([np.arange(u.size) / fs, u, d]), delimiter=",", header="t,u,d", comments="")
+        files.append(str(f))
+    out = tmp_path / "m.yaml"
+    p = subprocess.run([str(Path(sys.executable).parent / "piezo-identify"), *files, "--structure", "bouc-wen+linear",
+                        "--input-limits", "0", "150", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "Bouc-Wen (Eq. 1, per volt)" in p.stdout and "Hammerstein RMSE" in p.stdout
+    m = load_model(out)
+    assert [b["type"] for b in m["blocks"]] == ["bouc_wen", "linear"]
+    assert m["blocks"][0]["d"] == pytest.approx(1.099 * 0.3, rel=0.01)       # per volt: d x the 0.3 um/V scaling
+    t = np.arange(3000) / fs
+    u = 45 - 45 * np.cos(2 * np.pi * 10 * t)
+    pred, _ = Plant(m, sample_rate_hz=fs, seed=5).run(u)
+    true, _ = Plant(load_model("stage_seed003.yaml"), sample_rate_hz=fs, seed=5).run(u)
+    assert np.mean(np.abs(pred[1000:] - true[1000:])) < 0.1                  # µm
+    one = subprocess.run([str(Path(sys.executable).parent / "piezo-identify"), files[0], "--structure",
+                          "bouc-wen+linear", "--input-limits", "0", "150", "--out", str(tmp_path / "x.yaml")],
+                         capture_output=True, text=True, timeout=120)
+    assert one.returncode == 1 and "needs two DATA" in one.stderr and not (tmp_path / "x.yaml").exists()

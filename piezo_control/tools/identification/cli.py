@@ -8,7 +8,9 @@ when present), a headerless numeric table (.dat; columns by 1-based number), .np
 The slow sine and the sweep may be two DATA or one after the other in one file.  STRUCT: ``mpi``,
 ``amplifier+mpi`` or ``amplifier+mpi+pea`` (see piezo_control.tools.identification.pipeline), or seed
 001's inverses ``raio+dbpnn`` and ``mrpi`` (the first DATA fitted, the others validation; see
-piezo_control.tools.identification.rate_dependent).
+piezo_control.tools.identification.rate_dependent), seed 004's ``mpi-one-sided-inverse``, or seed 003's
+Hammerstein ``bouc-wen+linear`` (the first DATA a quasi-static record from rest, the second a sweep; see
+piezo_control.tools.identification.bouc_wen_fit).
 
 Errors (missing column, NaN, too few samples, non-uniform time, an input that does not excite the
 model, ...): one line ``piezo-identify: error: ...`` on stderr, exit code 1, and no model file
@@ -72,7 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--hidden", type=positive_int, default=10, help="raio+dbpnn: hidden units (default 10, Table 1)")
     g.add_argument("--raio-d1", type=positive, default=0.12, help="raio+dbpnn: RAIO growth factor d1 (default 0.12)")
     g.add_argument("--raio-d2", type=positive, default=0.18, help="raio+dbpnn: RAIO dilatation factor d2 (default 0.18)")
-    g.add_argument("--seed", type=int, default=0, help="raio+dbpnn: seed of the initial weights (default 0)")
+    g.add_argument("--seed", type=int, default=0, help="raio+dbpnn: seed of the initial weights; bouc-wen+linear: "
+                   "of the differential evolution (default 0)")
     g = ap.add_argument_group("segments")
     g.add_argument("--split-at", type=positive, metavar="S", help="one-file data: the sweep starts at S seconds")
     g.add_argument("--slow-max-hz", type=positive, default=5.0, help="local frequency up to which the input is the slow sine")

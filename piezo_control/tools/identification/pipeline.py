@@ -35,6 +35,7 @@ to ``identification.output_offset_um`` (and the provenance); a negative u -> d s
 from __future__ import annotations
 
 import datetime
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -43,12 +44,14 @@ import numpy as np
 
 from piezo_control.core.metrics import rmse
 from piezo_control.core.modelfile import FORMAT, check_model
+from piezo_control.core.models.bouc_wen import BoucWen
 from piezo_control.core.models.linear import SecondOrder
 from piezo_control.core.models.one_sided_pi import OneSidedMPI
 from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI, odd_poly
 from piezo_control.core.prehistory import estimate as estimate_prehistory
 from piezo_control.tools.identification.data import INPUT_UNITS, OUTPUT_UNITS, DataError, Record
 from piezo_control.tools.identification.one_sided_pi import fit_one_sided_mpi
+from piezo_control.tools.identification.bouc_wen_fit import fit_bouc_wen
 from piezo_control.tools.identification.linear_fit import (b1_of, dominant_pole_hz, fit_percent, fit_second_order, simulate,
                          static_block)
 from piezo_control.tools.identification.mpi_fit import fit_mpi_rows, inverse_thresholds, operator_matrix, uniform_loop_thresholds
@@ -57,7 +60,7 @@ from piezo_control.tools.identification.segments import split_record, settled_st
 
 STRUCTURES = {"mpi": {"mpi"}, "amplifier+mpi": {"amplifier", "mpi"}, "amplifier+mpi+pea": {"amplifier", "mpi", "pea"},
               "raio+dbpnn": {"raio", "dbpnn"}, "mrpi": {"mrpi"},
-              "mpi-one-sided-inverse": {"mpi-one-sided-inverse"}}
+              "mpi-one-sided-inverse": {"mpi-one-sided-inverse"}, "bouc-wen+linear": {"bouc-wen", "linear"}}
 #: seed 001's inverses (tools/identification/rate_dependent.py): the first DATA fitted, the others validation
 RATE_DEPENDENT = ("raio+dbpnn", "mrpi")
 MIN_SWEEP_HZ = 50.0
@@ -153,6 +156,8 @@ def identify(records: list[Record], opts: Options) -> tuple[dict, dict]:
         raise IdentificationError("--input-limits must be LO HI with LO < HI")
     if sname == "mpi-one-sided-inverse":
         return _identify_one_sided(records, opts, t_all)
+    if sname == "bouc-wen+linear":
+        return _identify_bouc_wen(records, opts, t_all)
     if opts.pea_limits is not None:
         lo_p, hi_p = (float(v) for v in opts.pea_limits)
         if not (math.isfinite(lo_p) and math.isfinite(hi_p) and lo_p < hi_p):
@@ -449,6 +454,68 @@ def _identify_one_sided(records, opts, t0):
     return model, rep
 
 
+BW_MAX_ROWS = 4000           # quasi-static rows kept for the Bouc-Wen fit (exact steps: decimation is free)
+
+
+def _identify_bouc_wen(records, opts, t0):
+    """Seed 003's Hammerstein model: Bouc-Wen (Eq. 1) by differential evolution from the first DATA (a
+    quasi-static record from rest, with minor loops if b and c are to be told apart), then the second
+    order after it from the second DATA (a sweep) by least squares (``bouc_wen_fit``).  The data's units
+    (V, µm): Eq. 1's parameters come out per volt (``in_paper_units`` gives them for an input scaling)."""
+    if len(records) < 2:
+        raise IdentificationError("bouc-wen+linear needs two DATA: a quasi-static record (Bouc-Wen, from rest) "
+                                  "and a sweep (the linear part)")
+    lo, hi = (float(v) for v in opts.input_limits)
+    _check_input_range(records, [r.u for r in records], lo, hi, "V", "--input-limits")
+    qs, sw = records[0], records[1]
+    step = max(1, -(-(qs.n - 1) // BW_MAX_ROWS))
+    try:
+        prm, bw_rep = fit_bouc_wen(qs.u[:-1:step], qs.d[1::step], seed=opts.seed)
+    except ValueError as exc:
+        raise IdentificationError(f"{qs.source}: {exc}") from None
+    band = (1.0, min(sw.fs / 10.0, 1000.0))
+    w = BoucWen(prm).run(sw.u)
+    mask = np.arange(sw.n) >= min(sw.n // 20, int(0.5 * sw.fs))      # the start-up transient left out
+    try:
+        blk, lin = fit_second_order([(w, sw.d, mask)], sw.fs, band)
+    except ValueError as exc:
+        raise IdentificationError(f"{sw.source}: {exc}") from None
+    evals = []
+    for r in records:
+        pred = simulate([blk], r.fs, BoucWen(prm).run(r.u))
+        e = (r.d - pred)[min(r.n // 20, int(0.5 * r.fs)):]
+        evals.append({"source": r.source, "samples": int(r.n), "rmse_um": float(np.sqrt(np.mean(e * e))),
+                      "maxae_um": float(np.max(np.abs(e))), "mae_um": float(np.mean(np.abs(e)))})
+    rep = {"structure": "bouc-wen+linear", "bouc_wen_fit": True, "fs_hz": float(qs.fs),
+           "bouc_wen": {k: getattr(prm, k) for k in ("d", "a", "b", "c")}, "bouc_wen_report": bw_rep,
+           "bouc_wen_rows": int(len(qs.u[:-1:step])), "linear": _so_report(blk, lin), "records": evals,
+           "total_s": time.perf_counter() - t0}
+    model = {
+        "format": FORMAT, "name": opts.name or "identified-bouc-wen+linear", "sample_rate_hz": float(qs.fs),
+        "blocks": [{"type": "bouc_wen", **rep["bouc_wen"]}, {"type": "linear", "name": "linear", **_so_dict(blk)}],
+        "limits": {"input_v": [lo, hi]},
+        "identification": _r(rep),
+        "provenance": (f"Identified by piezo-identify --structure bouc-wen+linear from {qs.source} (Bouc-Wen, Eq. 1 "
+                       f"of seed 003, by differential evolution, seed {opts.seed}: RMSE {bw_rep['rmse']:.4g} um) and "
+                       f"{sw.source} (a second order after it by least squares: {lin['identifiable']}); parameters "
+                       f"per volt of the data's input."),
+    }
+    check_model(model)
+    return model, rep
+
+
+def _format_bouc_wen(rep: dict) -> str:
+    b, r, lin = rep["bouc_wen"], rep["bouc_wen_report"], rep["linear"]
+    L = [f"bouc-wen+linear: {rep['fs_hz']:g} Hz; Bouc-Wen (Eq. 1, per volt) d = {b['d']:.5g}, a = {b['a']:.5g}, "
+         f"b = {b['b']:.5g}, c = {b['c']:.5g} by differential evolution ({r['nit']} generations, {r['fit_s']:.1f} s, "
+         f"seed {r['seed']}, {rep['bouc_wen_rows']} rows): RMSE {r['rmse']:.4g} um",
+         f"linear: {json.dumps(_r(lin))}"]
+    for e in rep["records"]:
+        L.append(f"{e['source']}: Hammerstein RMSE {e['rmse_um']:.4g} um, MAXAE {e['maxae_um']:.4g}, MAE {e['mae_um']:.4g}")
+    L.append(f"total {rep['total_s']:.2f} s")
+    return "\n".join(L)
+
+
 def _format_one_sided(rep: dict) -> str:
     u = rep["units"]["input"]
     L = [f"{rep['structure']}: {rep['fs_hz']:g} Hz, units {rep['units']['input']} <- {rep['units']['output']}, "
@@ -563,6 +630,8 @@ def format_report(rep: dict) -> str:
         return format_inverse_report(rep)
     if rep.get("one_sided"):
         return _format_one_sided(rep)
+    if rep.get("bouc_wen_fit"):
+        return _format_bouc_wen(rep)
     L = []
     recs = rep["records"]
     L.append(f"data: {len(recs)} record(s), {sum(r['samples'] for r in recs)} samples at {rep['fs_hz']:g} Hz; "
