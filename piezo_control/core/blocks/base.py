@@ -88,6 +88,20 @@ class RowLoop:
         return np.array([float(f(float(v))) for f, v in zip(self._steps, np.asarray(x, dtype=float))])
 
 
+class ModelBlock(Block):
+    """A block whose work is a core model object ``self.model`` (``reset``, ``step``, ``run``): the
+    hysteresis blocks, which wrap the models of ``piezo_control.core.models``."""
+
+    def reset(self):
+        self.model.reset()
+
+    def step(self, x):
+        return self.model.step(x)
+
+    def run(self, xs):
+        return self.model.run(xs)
+
+
 def build_block(spec: dict, fs: float, seed: int = 0) -> Block:
     cls = BLOCK_TYPES[spec["type"]]
     return cls(spec, fs, seed)

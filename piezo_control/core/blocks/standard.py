@@ -19,7 +19,7 @@ from piezo_control.core.models.linear import DiscreteCascade, LinearSystem
 from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI, play_step, polynomial
 from piezo_control.core.numeric import is_scalar
 
-from piezo_control.core.blocks.base import Block, _finite, register
+from piezo_control.core.blocks.base import Block, ModelBlock, _finite, register
 
 
 def _stack(vals) -> np.ndarray:
@@ -188,7 +188,7 @@ class LinearRunBatch:
 
 # --- hysteresis -------------------------------------------------------------------------------------
 @register("mpi")
-class MPIHysteresis(Block):
+class MPIHysteresis(ModelBlock):
     """Modified PI hysteresis W -> d (Eqs. 3–6), with an optional temperature dependence.
 
     Temperature (seed 000 Table 5 reports that tracking degrades a little with temperature): the
@@ -217,15 +217,6 @@ class MPIHysteresis(Block):
         self.params = MPIParams(r.tolist(), w2.tolist(), poly)
         self.model = ModifiedPI(self.params)
 
-    def reset(self):
-        self.model.reset()
-
-    def step(self, x):
-        return self.model.step(x)
-
-    def run(self, xs):
-        return self.model.run(xs)
-
     @classmethod
     def batch(cls, rows, n_steps: int | None = None):
         return MPIBatch(rows)
@@ -250,7 +241,7 @@ class MPIBatch:
 
 
 @register("bouc_wen")
-class BoucWenHysteresis(Block):
+class BoucWenHysteresis(ModelBlock):
     """Seed 003's Bouc–Wen hysteresis (Eq. 1), exact for an input linear between samples
     (``core/models/bouc_wen.py``).  Spec: ``d``, ``a``, ``b``, ``c`` (b > |c|), in the units of the block's
     input and output (seed 003's stage puts a gain before it: ``config/stage_seed003.yaml``)."""
@@ -261,15 +252,6 @@ class BoucWenHysteresis(Block):
         except KeyError as exc:
             raise ValueError(f"bouc_wen needs d, a, b and c (missing {exc.args[0]})") from None
         self.model = BoucWen(prm)
-
-    def reset(self):
-        self.model.reset()
-
-    def step(self, x):
-        return self.model.step(x)
-
-    def run(self, xs):
-        return self.model.run(xs)
 
     @classmethod
     def batch(cls, rows, n_steps: int | None = None):
