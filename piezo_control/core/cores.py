@@ -14,7 +14,7 @@ from piezo_control.core.feedback import (FeedbackController, LEGACY_MODES, Volta
 from piezo_control.core.feedforward import Feedforward
 from piezo_control.core.laws.inverses import build_inverse
 from piezo_control.core.laws.controllers import gains_from
-from piezo_control.core.modelfile import ModelFileError, load_spec
+from piezo_control.core.modelfile import DEFAULT_UNITS, ModelFileError, load_spec
 from piezo_control.core.params import spec_map
 from piezo_control.core.trajectories import trajectory_from_params
 
@@ -25,8 +25,7 @@ def make_trajectory(p: dict):
     if not p.get("model"):
         return trajectory_from_params(p, p["sample_rate_hz"])
     spec = load_spec(p["model"])
-    bounds = spec.output_range if spec.output_range is not None else None
-    return trajectory_from_params(p, p["sample_rate_hz"], bounds=bounds, unit=spec.units["output"],
+    return trajectory_from_params(p, p["sample_rate_hz"], bounds=spec.output_range, unit=spec.units["output"],
                                   bounds_source=f"output_range of {spec.path}")
 
 
@@ -139,7 +138,7 @@ def graph_units(params: dict) -> tuple[dict, str]:
             seen[node] = (load_spec(model).units, model)
         except (ModelFileError, ValueError, OSError):
             continue
-    ref = seen.get("feedforward") or next(iter(seen.values()), ({"input": "V", "output": "um"}, ""))
+    ref = seen.get("feedforward") or next(iter(seen.values()), (DEFAULT_UNITS, ""))
     for node, (units, model) in seen.items():
         if units != ref[0]:
             raise ValueError(f"{node}.model {model} is in {units['input']} -> {units['output']}, but "

@@ -27,9 +27,10 @@ amplifier's input range and the PEA range over its gain, or ``limits: input_v`` 
 blocks' parameters, it never builds simulator blocks.
 
 ``units`` names what the numbers are: the command (``input``, and the ``limits`` ``*_v`` ranges) and the
-displacement (``output``).  The topics stay std_msgs/Float64 in these units (``piezo-analyze`` and the
-bag's metadata do not name them yet: issue 13).  ``output_range`` bounds what an adaptive prefilter may
-ask of the inverse.
+displacement (``output``).  The topics stay std_msgs/Float64 in these units; the bag's metadata names
+them (``custom_data: piezo.units``) and ``piezo-analyze`` prints them.  ``output_range`` is the stage's
+reach: it bounds the trajectory (``trajectory.model``) and what an adaptive prefilter may ask of the
+inverse.
 
 Loading never half-succeeds: any problem raises ``ModelFileError`` with one line naming the file and
 the field.  Block-specific checks live with the blocks (piezo_control.core.blocks); this module checks the
@@ -60,6 +61,18 @@ FORMAT = "piezo-model/1"
 DEFAULT_UNITS = {"input": "V", "output": "um"}
 #: micrometres per unit of the length units a model's output may be in (angles have none)
 LENGTH_UM = {"nm": 1e-3, "um": 1.0, "mm": 1e3, "m": 1e6}
+
+
+def unit_label(unit: str) -> str:
+    """A unit as people write it (``um`` -> ``µm``)."""
+    return "µm" if unit == "um" else unit
+
+
+def metrics_unit(output: str) -> str:
+    """The unit of the ``*_um`` metrics for a model output: µm for any length (converted with
+    ``LENGTH_UM``), the output's own unit otherwise (an angle)."""
+    return "um" if output in LENGTH_UM else output
+
 #: units a model file may name (the command's, the displacement's)
 KNOWN_UNITS = {"input": ("mV", "V", "kV"), "output": ("nm", "um", "mm", "m", "mrad", "urad", "rad")}
 

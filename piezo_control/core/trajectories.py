@@ -179,14 +179,13 @@ class TrajectoryGenerator:
         s = self.spec
         A, off = s.amplitude, s.offset
         arr = isinstance(cycles, np.ndarray)
-        if s.shape in ("sine", "chirp"):
+        if s.shape in ("sine", "chirp", "two_sine"):
             sin = np.sin if arr else math.sin
-            return A * sin(2 * math.pi * cycles - math.pi / 2) + A + off               # Eq. 12
-        if s.shape == "two_sine":
-            sin = np.sin if arr else math.sin
-            B, n = s.second_amplitude, s.second_harmonic
-            return (A * sin(2 * math.pi * cycles - math.pi / 2) + A
-                    + B * sin(2 * math.pi * n * cycles - math.pi / 2) + B + off)           # seed 004 Fig. 11
+            y = A * sin(2 * math.pi * cycles - math.pi / 2) + A + off                  # Eq. 12
+            if s.shape == "two_sine":                                                 # seed 004 Fig. 11
+                B = s.second_amplitude
+                y = y + B * sin(2 * math.pi * s.second_harmonic * cycles - math.pi / 2) + B
+            return y
         if s.shape == "triangle":
             if arr:
                 return 4 * A * np.abs(cycles - np.floor(cycles + 0.5)) + off
@@ -264,9 +263,7 @@ def trajectory_from_params(params: dict, sample_rate_hz: float, **bounds) -> Tra
     """The generator of the trajectory node's parameters; ``bounds`` as ``TrajectoryGenerator``'s."""
     fields = TrajectorySpec.__dataclass_fields__
     kw = {k: params[k] for k in fields if k in params}
-    if "steps" in kw:
-        kw["steps"] = int(kw["steps"])
-    for name in ("harmonics", "second_harmonic"):
+    for name in ("steps", "harmonics", "second_harmonic"):
         if name in kw:
             kw[name] = int(kw[name])
     return TrajectoryGenerator(TrajectorySpec(**kw), sample_rate_hz, **bounds)

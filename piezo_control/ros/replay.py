@@ -45,7 +45,8 @@ from pathlib import Path
 
 import numpy as np
 
-from piezo_control.core.modelfile import LENGTH_UM, ModelFileError, load_model, load_spec, resolve_config_path
+from piezo_control.core.modelfile import (LENGTH_UM, ModelFileError, load_model, load_spec, metrics_unit,
+                                         resolve_config_path, unit_label)
 from piezo_control.core.params import spec_map
 from piezo_control.core.plant_factory import make_plant
 from piezo_control.ros.launcher import child_env, spawn_module, stop_process
@@ -340,20 +341,20 @@ def drive_plant(bag, out, model="stage_seed000.yaml", seed=-1, temperature=25.0,
         "model": str(model), "seed": plant.seed, "temperature_c": p["temperature_c"],
         "sample_rate_hz": grid.fs, "timing": "sample-exact" if grid.exact else "held on the plant grid",
         "commands": int(len(u.t_ns)), "plant_samples": int(grid.n), "run_s": t_run, **cmp,
-        "units": {**units, "metrics_in": "um" if units["output"] in LENGTH_UM else units["output"]},
+        "units": {**units, "metrics_in": metrics_unit(units["output"])},
     }
-    _write_outputs(out, bagdir, overwrite, doc, series, u, d_sim, U_sim, model)
+    _write_outputs(out, bagdir, overwrite, doc, series, u, d_sim, U_sim, units_custom_data(units, model))
     return doc
 
 
-def _write_outputs(out: Path, bagdir: Path, overwrite: bool, doc: dict, series, u, d_sim, U_sim, model):
+def _write_outputs(out: Path, bagdir: Path, overwrite: bool, doc: dict, series, u, d_sim, U_sim, units_doc: str):
     with output_dir(out):
         fd, tmp_json = tempfile.mkstemp(prefix=".drive-", suffix=".json", dir=out)
         try:
             with os.fdopen(fd, "w", encoding="utf-8") as fh:
                 fh.write(json.dumps(doc, indent=2, allow_nan=False) + "\n")
             with BagWriter(bagdir, overwrite=overwrite) as w:
-                w.set_custom_data(UNITS_KEY, units_custom_data(load_spec(model).units, model))
+                w.set_custom_data(UNITS_KEY, units_doc)
                 layout = [(COMMAND, u.values, u.t_ns), (DISPLACEMENT, d_sim, u.t_ns), (VOLTAGE, U_sim, u.t_ns)]
                 layout += [(t, series[t].values, series[t].t_ns) for t in COPIED if t in series]
                 if DISPLACEMENT in series:
@@ -540,7 +541,7 @@ def _main_drive(a) -> int:
     if doc["rmse_um"] is None:
         print(f"[{PROG}] no recorded {DISPLACEMENT} to compare with")
     else:
-        mu = "µm" if doc["units"]["metrics_in"] == "um" else doc["units"]["metrics_in"]
+        mu = unit_label(doc["units"]["metrics_in"])
         print(f"[{PROG}] recorded vs simulated displacement: RMSE {doc['rmse_um']:.4f} {mu}, MAXE "
               f"{doc['maxe_um']:.4f} {mu} over {doc['compared_samples']} samples")
     print(f"[{PROG}] bag -> {doc['bag']}; summary -> {out / 'drive.json'}")

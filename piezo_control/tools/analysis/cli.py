@@ -21,7 +21,7 @@ from pathlib import Path
 
 from piezo_control.tools.cli_util import error_line, ArgumentParser
 from piezo_control.tools.outputs import check_output_dir, output_dir
-from piezo_control.core.modelfile import LENGTH_UM
+from piezo_control.core.modelfile import LENGTH_UM, unit_label
 from piezo_control.tools.bag import BagError
 from piezo_control.tools.analysis import figures as fig
 from piezo_control.tools.analysis.core import DEFAULT_TOPICS, AnalysisError, compute, load_run, segments  # noqa: F401
@@ -120,7 +120,7 @@ def main(argv=None) -> int:
     except (BagError, AnalysisError, OSError, ValueError) as exc:
         return error_line("piezo-analyze", exc)
     un = res["units"]
-    ou = "µm" if un["output"] == "um" else un["output"]
+    ou = unit_label(un["output"])
     k = LENGTH_UM.get(un["output"], 1.0)           # the table in the bag's unit; metrics.json in µm
     print(f"{'segment':14s} {f'RMSE ({ou})':>10s} {f'MAE ({ou})':>10s} {f'MAXE ({ou})':>10s} "
           f"{'RE (%)':>8s} {'M_RE (%)':>8s} {f'HW ({ou})':>8s}")

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from piezo_control.core.modelfile import LENGTH_UM
+from piezo_control.core.modelfile import LENGTH_UM, metrics_unit
 from piezo_control.tools.bag import FLOAT64, BagError, bag_info, bag_units, read_bag
 from piezo_control.core.feedback import describe_mode_code
 from piezo_control.core.metrics import tracking_metrics
@@ -194,7 +194,7 @@ def compute(run: Run, skip_fraction: float = 0.1) -> tuple[dict, list[Segment]]:
     t = run.t
     k = run.um_per_unit
     ref, meas = run.ref * k, run.meas * k          # the *_um metrics in µm (module docstring)
-    metrics_in = "um" if run.units["output"] in LENGTH_UM else run.units["output"]
+    metrics_in = metrics_unit(run.units["output"])
     doc = {
         "bag": run.bag,
         "topics": run.topics,

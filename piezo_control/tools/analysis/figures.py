@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from piezo_control.core.metrics import _turning_points
+from piezo_control.core.modelfile import unit_label
 from piezo_control.tools.analysis.core import Run, Segment, welch
 
 MAX_POINTS = 4000   # per plotted line
@@ -25,7 +26,7 @@ def _dec(a: int, b: int, max_points: int = MAX_POINTS) -> slice:
 
 def _ou(run: Run) -> str:
     """The output unit of the bag, as a label."""
-    return "µm" if run.units["output"] == "um" else run.units["output"]
+    return unit_label(run.units["output"])
 
 
 def _tunit(run: Run):
