@@ -23,14 +23,19 @@ def _dv(t):
     return 36 * np.pi * np.cos(2 * np.pi * t - 0.5 * np.pi) + 36 * np.pi * np.cos(6 * np.pi * t)
 
 
+def _eq1_in_time(dv, t_eval, **kw):
+    """H of Eq. 1 integrated in time by scipy from rest, written here on its own (not through our steps)."""
+    def rhs(t, h):
+        x = dv(t)
+        return [P.a * x - P.b * abs(x) * h[0] - P.c * x * abs(h[0])]
+    return solve_ivp(rhs, (0, t_eval[-1]), [0.0], t_eval=t_eval, **kw).y[0]
+
+
 def test_bouc_wen_equals_a_fine_step_integration_of_eq1_in_time():
     """Eq. 1 as an ODE in time (scipy's DOP853, 1e-12) against the exact per-sample steps at 10 kHz: equal to
     the integrator's tolerance, with minor loops (the 3 Hz term reverses the input inside each cycle)."""
-    def rhs(t, h):
-        v = _dv(t)
-        return [P.a * v - P.b * abs(v) * h[0] - P.c * v * abs(h[0])]
     T = np.linspace(0, 2, 201)
-    ref = solve_ivp(rhs, (0, 2), [0.0], t_eval=T, rtol=1e-12, atol=1e-14, max_step=1e-4, method="DOP853").y[0]
+    ref = _eq1_in_time(_dv, T, rtol=1e-12, atol=1e-14, max_step=1e-4, method="DOP853")
     fs = 10000
     t = np.arange(int(2 * fs) + 1) / fs
     y = BoucWen(P).run(_v(t))
@@ -123,12 +128,8 @@ def _truth_record(fs=1000.0, seconds=2.0):
     def dv(t):
         return 36 * np.pi * np.cos(2 * np.pi * t - 0.5 * np.pi) + np.exp(-0.3 * t) * (
             36 * np.pi * np.cos(6 * np.pi * t) - 1.8 * np.sin(6 * np.pi * t))
-
-    def rhs(t, h):
-        x = dv(t)
-        return [P.a * x - P.b * abs(x) * h[0] - P.c * x * abs(h[0])]
     t = np.arange(0, seconds, 1 / fs)
-    h = solve_ivp(rhs, (0, seconds), [0.0], t_eval=t, rtol=1e-10, atol=1e-12, max_step=2e-4).y[0]
+    h = _eq1_in_time(dv, t, rtol=1e-10, atol=1e-12, max_step=2e-4)
     return v(t), P.d * v(t) - h
 
 

@@ -6,7 +6,8 @@ against the Bouc–Wen model alone (issue 14; the bench command and the controll
   (the paper's 18 sin(2 pi t - pi/2) + 18 in its units: 0.3 µm-equivalent per volt) with a decaying
   3 Hz term: its minor loops determine b and c apart (the plain sine does not: a test).
 * The linear part from a 1–100 Hz sweep (0–120 V, 10 s) by least squares on the identified Bouc–Wen's
-  output (``linear_fit.fit_second_order``, output error).
+  output (output error): both as ``piezo-identify --structure bouc-wen+linear`` does
+  (``bouc_wen_fit.fit_hammerstein``).
 * Table 1: 90 V sines (0–90 V) at 1, 10 and 50 Hz, MAXAE and MAE (Eq. 31) of each model's prediction
   against the stage's displacement over the last two of three periods.
 
@@ -23,8 +24,8 @@ from scipy import signal
 from piezo_control.core.modelfile import load_model
 from piezo_control.core.models.bouc_wen import BoucWen
 from piezo_control.core.plant import Plant
-from piezo_control.tools.identification.bouc_wen_fit import fit_bouc_wen, in_paper_units
-from piezo_control.tools.identification.linear_fit import fit_second_order, simulate
+from piezo_control.tools.identification.bouc_wen_fit import fit_hammerstein, in_paper_units
+from piezo_control.tools.identification.linear_fit import simulate
 
 STAGE = "stage_seed003.yaml"
 FS = 10000.0
@@ -57,13 +58,9 @@ def identify(seed: int = 0) -> dict:
     """The Hammerstein model from the stage: Bouc–Wen (in V units), the second order, and reports."""
     t0 = time.perf_counter()
     u_bw, u_sw = identification_inputs()
-    y_bw = drive(u_bw, seed=seed + 1)
-    # Bouc–Wen reacts at once: the tick-(k+1) reading to u[k]; decimated to 1 kHz (exact for its steps)
-    prm, rep = fit_bouc_wen(u_bw[:-1:10], y_bw[1::10], seed=seed)
-    w = BoucWen(prm).run(u_sw)
-    y_sw = drive(u_sw, seed=seed + 2)
-    mask = np.arange(u_sw.size) > int(0.5 * FS)
-    blk, lin = fit_second_order([(w, y_sw, mask)], FS, (1.0, 100.0))
+    # as piezo-identify --structure bouc-wen+linear does (bouc_wen_fit.fit_hammerstein)
+    prm, rep, blk, lin = fit_hammerstein(u_bw, drive(u_bw, seed=seed + 1), u_sw, drive(u_sw, seed=seed + 2), FS,
+                                         seed=seed)
     return {"bouc_wen": prm, "bouc_wen_report": rep, "paper_units": in_paper_units(prm, K_UM_PER_V),
             "linear": blk, "linear_report": lin, "fit_s": time.perf_counter() - t0}
 
@@ -86,3 +83,22 @@ def table1(model: dict, seed: int = 0) -> dict:
 
 
 __all__ = ["FS", "PAPER_TABLE1", "TABLE1_FREQS", "drive", "identification_inputs", "identify", "table1"]
+
+
+def main() -> int:
+    """``python -m piezo_control.tools.seed003``: Table 1 beside the paper's (until ``piezo-bench seed003``)."""
+    model = identify()
+    t = table1(model)
+    print("Bouc-Wen (paper units, 0.3 um/V): " + ", ".join(f"{k} = {v:.4g}" for k, v in model["paper_units"].items())
+          + f"; linear: gain {model['linear_report']['gain']:.4g}, b1 {model['linear_report']['b1_s'] * 1e6:.4g} us; "
+          f"{model['fit_s']:.1f} s")
+    print(f"{'model':12s} {'f (Hz)':>6s} {'MAXAE':>8s} {'MAE':>8s} {'paper':>16s}   (um)")
+    for s, rows in t.items():
+        for f, (mx, mae) in rows.items():
+            px, pm = PAPER_TABLE1[s][f]
+            print(f"{s:12s} {f:6g} {mx:8.4f} {mae:8.4f} {px:8.4f}/{pm:.4f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

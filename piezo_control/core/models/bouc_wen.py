@@ -58,6 +58,14 @@ class BoucWenParams:
         """A bound on |H| from rest: |a| / (b - |c|)."""
         return abs(self.a) / (self.b - abs(self.c))
 
+    def dh_dv(self, s: float, h: float) -> float:
+        """Eq. 1's right side over dV/dt, moving in the direction s = sign(dV): a - b s H - c |H|."""
+        return self.a - self.b * s * h - self.c * abs(h)
+
+    def abc(self) -> tuple[float, float, float]:
+        """(a, b, c) as floats: ``advance``'s scalar path."""
+        return float(self.a), float(self.b), float(self.c)
+
 
 def _advance_scalar(H: float, dV: float, a: float, b: float, c: float) -> float:
     """``advance`` for Python floats (the same steps in ``math``; ~50x faster than numpy on scalars, and
@@ -118,6 +126,7 @@ class BoucWen:
 
     def __init__(self, params: BoucWenParams):
         self.p = params.validate()
+        self._abc = self.p.abc()
         self.reset()
 
     def reset(self, v0: float = 0.0):
@@ -127,7 +136,7 @@ class BoucWen:
     def step(self, v: float) -> float:
         p = self.p
         v = float(v)
-        self.H = _advance_scalar(self.H, v - self.v, float(p.a), float(p.b), float(p.c))
+        self.H = _advance_scalar(self.H, v - self.v, *self._abc)
         self.v = v
         return p.d * v - self.H
 
@@ -141,9 +150,9 @@ class InverseBoucWen:
 
     Per sample, ``f(V) = d V - H(V) - y_r`` with H(V) = ``advance`` from the last state; f is increasing
     where ``d > dH/dV = a - b s H - c |H|`` on the loop (checked at construction: d above its largest
-    value over |H| <= h_bound, linear in H, so at the corners), so the root is unique and Newton's method with the exact derivative
-    ``f'(V) = d - (a - b s H(V) - c |H(V)|)`` (the ODE's right side at the end point) converges in a
-    few iterations; the direction s is that of y_r - y_prev.
+    value over |H| <= h_bound, linear in H, so at the corners), so the root is unique and Newton's
+    method with the exact derivative ``f'(V) = d - dH/dV(H(V))`` (the ODE's right side at the end point,
+    ``BoucWenParams.dh_dv``) converges in a few iterations; the direction s is that of y_r - y_prev.
 
     Seed 003's Eq. 4 is a different model (a Bouc–Wen driven by y_r, V = d'(y_r + H_I), with its own
     identified d', a', b', c'): an approximate inverse.  ``eq4_inverse`` runs it, as a documented
@@ -154,12 +163,12 @@ class InverseBoucWen:
         self.p = params.validate()
         p = self.p
         hb = p.h_bound()
-        slope = max(p.a - p.b * sd * h - p.c * abs(h) for sd in (1.0, -1.0) for h in (-hb, 0.0, hb))
+        slope = max(p.dh_dv(sd, h) for sd in (1.0, -1.0) for h in (-hb, 0.0, hb))
         if not p.d > slope:
             raise ValueError(f"bouc_wen inverse: d = {p.d:g} must exceed the largest dH/dV on the loop ({slope:.4g}), "
                              f"so that d V - H(V) is increasing and the inverse unique")
         self.tol, self.max_iter = float(tol), int(max_iter)
-        self._abc = (float(p.a), float(p.b), float(p.c))
+        self._abc = p.abc()
         self.reset()
 
     def reset(self):
@@ -177,7 +186,7 @@ class InverseBoucWen:
         for _ in range(self.max_iter):
             h = _advance_scalar(self.H, v - self.v, *self._abc)
             f = p.d * v - h - y_r
-            fp = p.d - (p.a - p.b * s * h - p.c * abs(h))
+            fp = p.d - p.dh_dv(s, h)
             step = f / fp
             v -= step
             if s * (v - self.v) < 0:                    # stay on the branch the target moves along
@@ -197,8 +206,9 @@ def eq4_inverse(params: BoucWenParams, ys) -> np.ndarray:
     p = params.validate()
     ys = np.asarray(ys, dtype=float)
     out, h, prev = np.empty(ys.size), 0.0, 0.0
+    abc = p.abc()
     for k, y in enumerate(ys):
-        h = _advance_scalar(h, float(y - prev), float(p.a), float(p.b), float(p.c))
+        h = _advance_scalar(h, float(y - prev), *abc)
         prev = y
         out[k] = p.d * (y + h)
     return out

@@ -10,8 +10,8 @@ in closed form for every (a, b, c) (variable projection) and ``scipy.optimize.di
 the three others; on the records tested it finds the same minimum from every seed (a test), so the
 exchange has not earned its place.
 
-Units: the fit is in the record's units (V in, µm out).  Eq. 1 is invariant to scaling its input by k
-with (d, a, b, c) -> (d, a, b, c) / k... precisely: with V_bw = k V, d_V = k d and (a, b, c)_V = k (a, b, c);
+Units: the fit is in the record's units (V in, µm out).  Scaling Eq. 1's input by k leaves its loop as
+it is with the parameters scaled too: with V_bw = k V, d_V = k d and (a, b, c)_V = k (a, b, c);
 ``in_paper_units`` gives the parameters for a declared k (seed 003's stage: 0.3 µm-equivalent per volt).
 
 Linear part (§2.2): with the identified Bouc–Wen's output w for the sweep's input, a second order
@@ -27,6 +27,9 @@ import numpy as np
 from scipy.optimize import differential_evolution
 
 from piezo_control.core.models.bouc_wen import BoucWen, BoucWenParams, advance
+from piezo_control.tools.identification.linear_fit import fit_second_order
+
+MAX_ROWS = 4000              # quasi-static rows kept for the Bouc-Wen fit (exact steps: decimation is free)
 
 #: search ranges of (a, b, c) in numbers that do not depend on the record's units: a over the record's
 #: gain ptp(y) / ptp(v) (dH/dV at H = 0 is a), b and c times the input's span ptp(v) (how many times
@@ -90,9 +93,39 @@ def fit_bouc_wen(v, y, seed: int = 0, bounds: dict | None = None, maxiter: int =
     H = _h_rows(v, np.array([a]), np.array([b]), np.array([c]))[:, 0]
     d = float(_d_of(v, y, H[:, None])[0])
     prm = BoucWenParams(d=d, a=a, b=b, c=c).validate()
-    e = BoucWen(prm).run(v) - y
+    e = d * v - H - y
     return prm, {"rmse": float(np.sqrt(np.mean(e * e))), "cost": float(0.5 * np.sum(e * e)), "nfev": int(res.nfev),
                  "nit": int(res.nit), "fit_s": time.perf_counter() - t0, "seed": int(seed)}
+
+
+def settle_samples(n: int, fs: float) -> int:
+    """Samples left out at the start of a record when judging the linear part (its start-up transient)."""
+    return min(n // 20, int(0.5 * fs))
+
+
+def fit_hammerstein(u_qs, d_qs, u_sw, d_sw, fs: float, seed: int = 0, names=("quasi-static record", "sweep")):
+    """Seed 003's Hammerstein model from two records on ``identification.data``'s convention (the tick-k
+    reading responds to u[0..k-1]): Bouc-Wen from the quasi-static one (``fit_bouc_wen``, at most
+    ``MAX_ROWS`` rows, the reading one tick after its command), then the second order after it from the
+    sweep (``fit_second_order`` on the identified Bouc-Wen's output, the start-up transient left out).
+
+    Returns (Bouc-Wen parameters, its report with ``rows``, the SecondOrder, its report); a ValueError
+    names the record (``names``) it is about.
+    """
+    u_qs, d_qs, u_sw, d_sw = (np.asarray(x, dtype=float) for x in (u_qs, d_qs, u_sw, d_sw))
+    step = max(1, -(-(u_qs.size - 1) // MAX_ROWS))
+    try:
+        prm, bw_rep = fit_bouc_wen(u_qs[:-1:step], d_qs[1::step], seed=seed)
+    except ValueError as exc:
+        raise ValueError(f"{names[0]}: {exc}") from None
+    bw_rep["rows"] = int(u_qs[:-1:step].size)
+    w = BoucWen(prm).run(u_sw)
+    mask = np.arange(u_sw.size) >= settle_samples(u_sw.size, fs)
+    try:
+        blk, lin = fit_second_order([(w, d_sw, mask)], fs, (1.0, min(fs / 10.0, 1000.0)))
+    except ValueError as exc:
+        raise ValueError(f"{names[1]}: {exc}") from None
+    return prm, bw_rep, blk, lin
 
 
 def in_paper_units(p: BoucWenParams, k: float) -> dict:
@@ -100,4 +133,4 @@ def in_paper_units(p: BoucWenParams, k: float) -> dict:
     return {"d": p.d / k, "a": p.a / k, "b": p.b / k, "c": p.c / k}
 
 
-__all__ = ["DEFAULT_BOUNDS", "fit_bouc_wen", "in_paper_units"]
+__all__ = ["DEFAULT_BOUNDS", "MAX_ROWS", "fit_bouc_wen", "fit_hammerstein", "in_paper_units", "settle_samples"]

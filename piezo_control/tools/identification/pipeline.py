@@ -51,7 +51,7 @@ from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI, 
 from piezo_control.core.prehistory import estimate as estimate_prehistory
 from piezo_control.tools.identification.data import INPUT_UNITS, OUTPUT_UNITS, DataError, Record
 from piezo_control.tools.identification.one_sided_pi import fit_one_sided_mpi
-from piezo_control.tools.identification.bouc_wen_fit import fit_bouc_wen
+from piezo_control.tools.identification.bouc_wen_fit import fit_hammerstein, settle_samples
 from piezo_control.tools.identification.linear_fit import (b1_of, dominant_pole_hz, fit_percent, fit_second_order, simulate,
                          static_block)
 from piezo_control.tools.identification.mpi_fit import fit_mpi_rows, inverse_thresholds, operator_matrix, uniform_loop_thresholds
@@ -454,41 +454,32 @@ def _identify_one_sided(records, opts, t0):
     return model, rep
 
 
-BW_MAX_ROWS = 4000           # quasi-static rows kept for the Bouc-Wen fit (exact steps: decimation is free)
-
-
 def _identify_bouc_wen(records, opts, t0):
     """Seed 003's Hammerstein model: Bouc-Wen (Eq. 1) by differential evolution from the first DATA (a
     quasi-static record from rest, with minor loops if b and c are to be told apart), then the second
-    order after it from the second DATA (a sweep) by least squares (``bouc_wen_fit``).  The data's units
-    (V, µm): Eq. 1's parameters come out per volt (``in_paper_units`` gives them for an input scaling)."""
+    order after it from the second DATA (a sweep) by least squares (``bouc_wen_fit.fit_hammerstein``).  The
+    data's units (V, µm): Eq. 1's parameters come out per volt (``in_paper_units`` gives them for an input
+    scaling)."""
     if len(records) < 2:
         raise IdentificationError("bouc-wen+linear needs two DATA: a quasi-static record (Bouc-Wen, from rest) "
                                   "and a sweep (the linear part)")
     lo, hi = (float(v) for v in opts.input_limits)
     _check_input_range(records, [r.u for r in records], lo, hi, "V", "--input-limits")
     qs, sw = records[0], records[1]
-    step = max(1, -(-(qs.n - 1) // BW_MAX_ROWS))
     try:
-        prm, bw_rep = fit_bouc_wen(qs.u[:-1:step], qs.d[1::step], seed=opts.seed)
+        prm, bw_rep, blk, lin = fit_hammerstein(qs.u, qs.d, sw.u, sw.d, sw.fs, seed=opts.seed,
+                                                names=(qs.source, sw.source))
     except ValueError as exc:
-        raise IdentificationError(f"{qs.source}: {exc}") from None
-    band = (1.0, min(sw.fs / 10.0, 1000.0))
-    w = BoucWen(prm).run(sw.u)
-    mask = np.arange(sw.n) >= min(sw.n // 20, int(0.5 * sw.fs))      # the start-up transient left out
-    try:
-        blk, lin = fit_second_order([(w, sw.d, mask)], sw.fs, band)
-    except ValueError as exc:
-        raise IdentificationError(f"{sw.source}: {exc}") from None
+        raise IdentificationError(str(exc)) from None
     evals = []
     for r in records:
         pred = simulate([blk], r.fs, BoucWen(prm).run(r.u))
-        e = (r.d - pred)[min(r.n // 20, int(0.5 * r.fs)):]
+        e = (r.d - pred)[settle_samples(r.n, r.fs):]
         evals.append({"source": r.source, "samples": int(r.n), "rmse_um": float(np.sqrt(np.mean(e * e))),
                       "maxae_um": float(np.max(np.abs(e))), "mae_um": float(np.mean(np.abs(e)))})
     rep = {"structure": "bouc-wen+linear", "bouc_wen_fit": True, "fs_hz": float(qs.fs),
            "bouc_wen": {k: getattr(prm, k) for k in ("d", "a", "b", "c")}, "bouc_wen_report": bw_rep,
-           "bouc_wen_rows": int(len(qs.u[:-1:step])), "linear": _so_report(blk, lin), "records": evals,
+           "bouc_wen_rows": bw_rep["rows"], "linear": _so_report(blk, lin), "records": evals,
            "total_s": time.perf_counter() - t0}
     model = {
         "format": FORMAT, "name": opts.name or "identified-bouc-wen+linear", "sample_rate_hz": float(qs.fs),
