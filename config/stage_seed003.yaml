@@ -5,6 +5,7 @@ seed: 31
 blocks:
 - {type: linear, name: input_scaling, num: [0.3], den: [1.0]}
 - {type: bouc_wen, d: 1.099, a: -0.5257, b: 1.019, c: -0.208}
+- {type: electrostriction, coeff_per_um: 0.0002}
 - type: linear
   name: g_m
   num: [15800.0, 10.0]
@@ -23,4 +24,6 @@ provenance: 'Simulated seed-003 piezoelectric actuation system (P-AS: 0-150 V, a
   unit; so the Bouc-Wen input is in um-equivalent, 0.3 um per volt (input_scaling): 150 V -> 45 -> 1.099 x 45 + 0.43 =
   49.9 um. With the printed signs the loop''s rising branch lies above its falling one, 0.86 um apart (H between
   -0.428 and +0.428): 2.4 % of a 36 um stroke, the size of Table 1''s errors. What the paper''s model does not have, the
-  nominal/true mismatch: 0.3 % creep at 1 s and 5 nm rms sensor noise.'
+  nominal/true mismatch: an electrostrictive (quadratic) part after the hysteresis, 2e-4 /um (0.4 % of the displacement at
+  18 um: even in the field, which no Bouc-Wen loop has; the compensator leaves it, ~0.1 um on Table 2''s 1 Hz sine), 0.3 %
+  creep at 1 s and 5 nm rms sensor noise.'

@@ -155,19 +155,20 @@ def test_differential_evolution_recovers_the_printed_bouc_wen_from_an_independen
         fit_bouc_wen(np.ones(100), np.ones(100))
 
 
-def test_table1_the_hammerstein_model_wins_increasingly_with_frequency():
+def test_table1_the_hammerstein_model_wins_increasingly_with_frequency(seed003_nominal):
     """Seed 003 Table 1's claim on our stage: identified from the stage (Bouc-Wen by DE, then the second
     order from a 1-100 Hz sweep), the Hammerstein prediction beats the Bouc-Wen alone in MAE at 1, 10 and
     50 Hz, by a growing factor; the sweep determines the dynamics' low-frequency lag b1 = 2 zeta / wn."""
-    from piezo_control.tools.seed003 import TABLE1_FREQS, identify, table1
-    m = identify(seed=0)
-    assert m["linear_report"]["b1_s"] == pytest.approx(2 * 0.4025 / (2 * math.pi * 632.6), rel=0.05)
+    from piezo_control.tools.seed003_model import TABLE1_FREQS, table1
+    m = seed003_nominal[1]
+    # the second pass (the Bouc-Wen fitted through the dynamics) takes b1 to 0.6 %; one pass leaves 2.3 %
+    assert m["linear_report"]["b1_s"] == pytest.approx(2 * 0.4025 / (2 * math.pi * 632.6), rel=0.015)
     assert m["linear_report"]["gain"] == pytest.approx(1.0, abs=0.01)
     t = table1(m)
     ratio = [t["bouc_wen"][f][1] / t["hammerstein"][f][1] for f in TABLE1_FREQS]
     assert all(r > 1.0 for r in ratio) and ratio[0] < ratio[1] < ratio[2], ratio
     assert t["bouc_wen"][50.0][0] > 5 * t["hammerstein"][50.0][0]      # MAXAE at 50 Hz: the lag is the error
-    assert t["hammerstein"][50.0][1] < 0.1                              # µm: what is left is creep and noise
+    assert t["hammerstein"][50.0][1] < 0.1     # µm: what is left is the electrostriction, creep and noise
 
 
 # --- the inverse --------------------------------------------------------------------------------------------
@@ -199,7 +200,7 @@ def test_piezo_identify_bouc_wen_plus_linear_from_the_stage(tmp_path):
     import subprocess
     import sys
     from pathlib import Path
-    from piezo_control.tools.seed003 import drive, identification_inputs
+    from piezo_control.tools.seed003_model import drive, identification_inputs
     fs = 10000.0
     files = []
     for i, u in enumerate(identification_inputs()):

@@ -24,6 +24,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from scipy import signal
 from scipy.optimize import differential_evolution
 
 from piezo_control.core.models.bouc_wen import BoucWen, BoucWenParams, advance
@@ -55,9 +56,20 @@ def _d_of(v, y, H):
     return (v @ (y[:, None] + H)) / float(v @ v)
 
 
+def _through(dynamics, x: np.ndarray) -> np.ndarray:
+    """x (T,) or (T, S) through the known dynamics (a (b, a) discrete filter, along axis 0), or x."""
+    if dynamics is None:
+        return x
+    return signal.lfilter(dynamics[0], dynamics[1], x, axis=0)
+
+
 def fit_bouc_wen(v, y, seed: int = 0, bounds: dict | None = None, maxiter: int = 200, popsize: int = 20,
-                 tol: float = 1e-8) -> tuple[BoucWenParams, dict]:
+                 tol: float = 1e-8, dynamics=None) -> tuple[BoucWenParams, dict]:
     """Eq. 1 fitted to a quasi-static record from rest (input ``v``, output ``y``, one sample each).
+
+    ``dynamics``: known linear dynamics after the Bouc–Wen, a discrete (b, a) filter at the record's rate
+    (the Hammerstein model's second pass, ``fit_hammerstein``): the fit is then of y = G[d v - H], and d
+    is still in closed form (G is linear: y = d G[v] - G[H]).
 
     Returns the parameters (in the record's units) and a report: ``rmse`` (output units), ``cost``
     (1/2 the sum of squares), ``nfev``, ``nit``, ``fit_s``, ``seed``.
@@ -76,24 +88,25 @@ def fit_bouc_wen(v, y, seed: int = 0, bounds: dict | None = None, maxiter: int =
     lim = [(bnd["a"][0] * gain, bnd["a"][1] * gain), (bnd["b"][0] / span, bnd["b"][1] / span),
            (bnd["c"][0] / span, bnd["c"][1] / span)]
     t0 = time.perf_counter()
+    gv = _through(dynamics, v)
 
     def cost(x):                     # x: (3, S) with vectorized=True
         a, b, c = x.reshape(3, -1)
         ok = b > np.abs(c)
         bb = np.where(ok, b, np.abs(c) + 1.0)          # unstable rows: evaluated on a stable stand-in, then penalised
-        H = _h_rows(v, a, bb, c)
-        d = _d_of(v, y, H)
-        r = d[None, :] * v[:, None] - H - y[:, None]
+        H = _through(dynamics, _h_rows(v, a, bb, c))
+        d = _d_of(gv, y, H)
+        r = d[None, :] * gv[:, None] - H - y[:, None]
         f = 0.5 * np.sum(r * r, axis=0)
         return np.where(ok, f, 1e30)
 
     res = differential_evolution(cost, lim, seed=seed, maxiter=maxiter, popsize=popsize, tol=tol, polish=False,
                                  vectorized=True, updating="deferred", init="sobol")
     a, b, c = (float(q) for q in res.x)
-    H = _h_rows(v, np.array([a]), np.array([b]), np.array([c]))[:, 0]
-    d = float(_d_of(v, y, H[:, None])[0])
+    H = _through(dynamics, _h_rows(v, np.array([a]), np.array([b]), np.array([c])))[:, 0]
+    d = float(_d_of(gv, y, H[:, None])[0])
     prm = BoucWenParams(d=d, a=a, b=b, c=c).validate()
-    e = d * v - H - y
+    e = d * gv - H - y
     return prm, {"rmse": float(np.sqrt(np.mean(e * e))), "cost": float(0.5 * np.sum(e * e)), "nfev": int(res.nfev),
                  "nit": int(res.nit), "fit_s": time.perf_counter() - t0, "seed": int(seed)}
 
@@ -107,25 +120,49 @@ def fit_hammerstein(u_qs, d_qs, u_sw, d_sw, fs: float, seed: int = 0, names=("qu
     """Seed 003's Hammerstein model from two records on ``identification.data``'s convention (the tick-k
     reading responds to u[0..k-1]): Bouc-Wen from the quasi-static one (``fit_bouc_wen``, at most
     ``MAX_ROWS`` rows, the reading one tick after its command), then the second order after it from the
-    sweep (``fit_second_order`` on the identified Bouc-Wen's output, the start-up transient left out).
+    sweep (``fit_second_order`` on the identified Bouc-Wen's output, the start-up transient left out),
+    with unit DC gain as Eq. 3's G_m has: the static gain is the Bouc-Wen's d (how a Hammerstein model's
+    gain is split between its two parts is not identifiable; a fitted gain only soaks up the residual of
+    the hysteresis fit, 0.1 % here, as an error of the model at every frequency).
+
+    Two passes: the Bouc-Wen fitted alone takes the dynamics' lag on the quasi-static record into its loop
+    (a loop wider by the lag, ~2e-4 s at 633 Hz), which the linear part then adds a second time; so the
+    Bouc-Wen is fitted again through the identified dynamics (``fit_bouc_wen(dynamics=...)``, on the
+    quasi-static record at its own rate) and the second order again after it.  The reports are the
+    second pass's (``passes``: 2).
 
     Returns (Bouc-Wen parameters, its report with ``rows``, the SecondOrder, its report); a ValueError
     names the record (``names``) it is about.
     """
     u_qs, d_qs, u_sw, d_sw = (np.asarray(x, dtype=float) for x in (u_qs, d_qs, u_sw, d_sw))
     step = max(1, -(-(u_qs.size - 1) // MAX_ROWS))
-    try:
-        prm, bw_rep = fit_bouc_wen(u_qs[:-1:step], d_qs[1::step], seed=seed)
-    except ValueError as exc:
-        raise ValueError(f"{names[0]}: {exc}") from None
-    bw_rep["rows"] = int(u_qs[:-1:step].size)
-    w = BoucWen(prm).run(u_sw)
     mask = np.arange(u_sw.size) >= settle_samples(u_sw.size, fs)
-    try:
-        blk, lin = fit_second_order([(w, d_sw, mask)], fs, (1.0, min(fs / 10.0, 1000.0)))
-    except ValueError as exc:
-        raise ValueError(f"{names[1]}: {exc}") from None
+    dyn = None
+    for _ in range(2):
+        try:
+            if dyn is None:          # pass 1: the reading one tick after its command
+                prm, bw_rep = fit_bouc_wen(u_qs[:-1:step], d_qs[1::step], seed=seed)
+            else:                    # pass 2: through the dynamics (held input, reading at each tick)
+                prm, bw_rep = fit_bouc_wen(u_qs[::step], d_qs[::step], seed=seed, dynamics=dyn)
+        except ValueError as exc:
+            raise ValueError(f"{names[0]}: {exc}") from None
+        w = BoucWen(prm).run(u_sw)
+        try:
+            blk, lin = fit_second_order([(w, d_sw, mask)], fs, (1.0, min(fs / 10.0, 1000.0)), gain=1.0)
+        except ValueError as exc:
+            raise ValueError(f"{names[1]}: {exc}") from None
+        dyn = _discrete(blk, fs / step)
+    bw_rep["rows"] = int(u_qs[::step].size)
+    bw_rep["passes"] = 2
     return prm, bw_rep, blk, lin
+
+
+def _discrete(blk, fs: float) -> tuple[np.ndarray, np.ndarray]:
+    """(b, a) of a linear block, ZOH at fs, with the tick convention of ``linear_fit.simulate`` (the
+    reading at tick k responds to the commands before it: strictly proper)."""
+    num, den = np.asarray(blk.num, dtype=float), np.asarray(blk.den, dtype=float)
+    b, a, _ = signal.cont2discrete((num, den), 1.0 / fs, method="zoh")
+    return np.atleast_1d(np.squeeze(b)), np.asarray(a, dtype=float)
 
 
 def in_paper_units(p: BoucWenParams, k: float) -> dict:
