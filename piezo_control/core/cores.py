@@ -9,10 +9,13 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from piezo_control.core.feedback import (FeedbackController, LEGACY_MODES, VoltageLimits,
                                          law_of, measurement_filter_alpha, mode_name)
 from piezo_control.core.feedforward import Feedforward
 from piezo_control.core.laws.inverses import build_inverse
+from piezo_control.core.laws.adaptive_control import DEFAULTS as MRC_DEFAULTS
 from piezo_control.core.laws.controllers import gains_from
 from piezo_control.core.modelfile import DEFAULT_UNITS, ModelFileError, load_spec
 from piezo_control.core.params import spec_map
@@ -92,6 +95,28 @@ def model_limit_defaults(model) -> dict:
     return {name: [float(v) for v in lim[key]] for name, key in LIMIT_PARAMS.items()}
 
 
+#: the adaptive controllers' parameters (core/laws/adaptive_control.py), passed to the law as given
+MRC_PARAMS = tuple(k for k in MRC_DEFAULTS if k != "mrc_reference_damping")
+
+
+def reference_model_of(spec, damping: float = 0.0) -> tuple[list, list]:
+    """(num, den) of the adaptive controllers' reference model G_m from the model file: its linear dynamics
+    after the hysteresis (seed 003's G_0); with ``damping`` > 0 a second order of the same natural frequency
+    (the same high-frequency gain, so that Eq. 10's unit gain on y_r still matches) and that damping."""
+    num, den = np.array([1.0]), np.array([1.0])
+    for sysm in spec.after_systems:
+        num = np.polymul(num, np.asarray(sysm.num, dtype=float))
+        den = np.polymul(den, np.asarray(sysm.den, dtype=float))
+    if damping > 0:
+        den = np.trim_zeros(den, "f")
+        if den.size != 3:
+            raise ModelFileError(f"{spec.path}: mrc_reference_damping needs second-order dynamics after the "
+                                 f"hysteresis (they are of order {den.size - 1})")
+        wn = math.sqrt(den[2] / den[0])
+        num, den = np.array([wn * wn]), np.array([1.0, 2.0 * damping * wn, wn * wn])
+    return [float(v) for v in num], [float(v) for v in den]
+
+
 def make_feedback(p: dict) -> FeedbackController:
     """The limits are the model file's, narrowed by the node's limit parameters (never widened)."""
     spec = load_spec(p["model"])
@@ -115,7 +140,9 @@ def make_feedback(p: dict) -> FeedbackController:
     elif combine == "series":
         raise ModelFileError(f"{spec.path}: combine: series needs an 'inverse' section in the model file")
     params = {k: p[k] for k in ("kp", "ki", "kd", "ukf_sigma", "ukf_vartheta", "ukf_kappa", "ukf_q", "ukf_r",
-                                "ukf_p0", "ki_min", "ki_max", "measurement_filter_alpha") if k in p}
+                                "ukf_p0", "ki_min", "ki_max", "measurement_filter_alpha") + MRC_PARAMS if k in p}
+    if spec.after_systems:
+        params["reference_model"] = reference_model_of(spec, p.get("mrc_reference_damping", 0.0))
     return FeedbackController(p["sample_rate_hz"], controller=controller, combine=combine, params=params,
                               limits=limits, inverse=inverse)
 

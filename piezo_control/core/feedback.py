@@ -261,7 +261,8 @@ class FeedbackController:
         e = y_d - d                                   # e = y_d - d (seed 000 §3.2)
         self._apply_pending(u_ff, e)
         ctl = self.controller
-        u_fb = ctl.step(e)
+        # a law that needs the reference and the measurement apart (seed 003's hac, mrac) gets them
+        u_fb = ctl.step_signals(y_d, d) if ctl.needs_signals else ctl.step(e)
         if not math.isfinite(u_fb):                   # a law that fails never reaches the amplifier
             self.nonfinite_count += 1
             ctl.reset()
@@ -322,7 +323,10 @@ class FeedbackBatch:
         u = np.empty(self.B)
         ki = np.empty(self.B)
         for idx, combine, ctl, _, inv in self.groups:
-            ufb_g, ki_g = ctl.step(e[idx])
+            if getattr(ctl, "needs_signals", False):
+                ufb_g, ki_g = ctl.step_signals(y_d[idx], d[idx])
+            else:
+                ufb_g, ki_g = ctl.step(e[idx])
             u_fb[idx] = ufb_g
             ki[idx] = ki_g
             if combine == "sum":

@@ -266,7 +266,9 @@ class ModelSpec:
 
     ``lead_systems``: the linear blocks before the first nonlinear block (G_VA, G_PEA in seed 000), whose
     phase the lead compensates; ``gain_before_hysteresis`` / ``gain_after_hysteresis``: the DC gains of
-    the linear blocks before / after that block, by which the inverse's output / input are scaled."""
+    the linear blocks before / after that block, by which the inverse's output / input are scaled;
+    ``after_systems``: the linear blocks after it (a Hammerstein model's dynamics: seed 003's G_0, the
+    adaptive controllers' reference model)."""
 
     path: str
     fs: float
@@ -281,6 +283,7 @@ class ModelSpec:
     raw: dict = field(default_factory=dict, compare=False, repr=False)
     units: dict = field(default_factory=lambda: dict(DEFAULT_UNITS))
     output_range: tuple | None = None
+    after_systems: tuple = ()
 
     @property
     def displacement_range(self) -> tuple:
@@ -309,7 +312,7 @@ def parse_model(m: dict) -> ModelSpec:
     rng = m.get("output_range")
     return ModelSpec(str(where), float(m.get("sample_rate_hz", 25000)), tuple(blocks), inv_params, inv_type,
                      limits_of(m), tuple(before), g_before, g_after, amp_gain, m, units,
-                     None if rng is None else (float(rng[0]), float(rng[1])))
+                     None if rng is None else (float(rng[0]), float(rng[1])), tuple(after))
 
 
 def as_spec(model) -> ModelSpec:

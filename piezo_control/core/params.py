@@ -16,6 +16,7 @@ from typing import Callable
 
 from piezo_control.core.feedback import COMBINES, MODES
 from piezo_control.core.laws import CONTROLLERS, INVERSES, PREFILTERS
+from piezo_control.core.laws.adaptive_control import DEFAULTS as MRC_DEFAULTS
 from piezo_control.core.trajectories import SHAPES
 
 
@@ -188,6 +189,25 @@ FEEDBACK = _common() + [
     ParamSpec("ukf_p0", 100.0, "UKF initial variance of Ki", lo=0.0, hi=1e12, lo_open=True),
     ParamSpec("ki_min", 100.0, "Lower bound of the tuned integral gain", lo=0.0, hi=1e6),
     ParamSpec("ki_max", 2000.0, "Upper bound of the tuned integral gain", lo=0.0, hi=1e6),
+    # hac / mrac (seed 003 Eqs. 8-24; core/laws/adaptive_control.py): read at start
+    ParamSpec("mrc_filter_hz", MRC_DEFAULTS["mrc_filter_hz"], "hac/mrac: lambda of the auxiliary filters' Lambda(s) = (s + lambda)^2 (Hz; Eq. 8's "
+              "A, B are not printed)", lo=0.1, hi=1e5, read_only=True),
+    ParamSpec("mrc_phi_max", MRC_DEFAULTS["mrc_phi_max"], "hac/mrac: projection radius, ||Phi|| <= this (Phi is unit-free)", lo=0.0, hi=1e3,
+              lo_open=True, read_only=True),
+    ParamSpec("mrc_reference_damping", MRC_DEFAULTS["mrc_reference_damping"], "hac/mrac: damping of the reference model G_m (a second order at the model "
+              "file's natural frequency); 0: the model file's own dynamics (seed 003's G_0)", lo=0.0, hi=5.0,
+              read_only=True),
+    ParamSpec("hac_delta0", MRC_DEFAULTS["hac_delta0"], "hac: delta_0 of Eq. 20's normalisation (1/s)", lo=0.0, hi=1e6, lo_open=True,
+              read_only=True),
+    ParamSpec("hac_delta1", MRC_DEFAULTS["hac_delta1"], "hac: delta_1 of Eq. 20 (1/(s um)); m(0) >= delta_1/delta_0", lo=0.0, hi=1e6,
+              lo_open=True, read_only=True),
+    ParamSpec("hac_m0", MRC_DEFAULTS["hac_m0"], "hac: m(0) of Eq. 20", lo=0.0, hi=1e6, lo_open=True, read_only=True),
+    ParamSpec("hac_dead_zone", MRC_DEFAULTS["hac_dead_zone"], "hac: v_0 of Eq. 23 (no adaptation while |epsilon| <= v_0; epsilon = "
+              "epsilon_1 / m)", lo=0.0, hi=1e3, lo_open=True, read_only=True),
+    ParamSpec("hac_interval_s", MRC_DEFAULTS["hac_interval_s"], "hac: T_k of Eq. 22, the interval Phi is held over and averaged on (s)",
+              lo=0.0, hi=10.0, lo_open=True, read_only=True),
+    ParamSpec("mrac_gamma", MRC_DEFAULTS["mrac_gamma"], "mrac: adaptation gain gamma of the normalised gradient law (1/s)", lo=0.0, hi=1e9,
+              lo_open=True, read_only=True),
     ParamSpec("model", "model_seed000_nominal.yaml", "Model file whose limits and amplifier gain bound u", read_only=True),
     ParamSpec("amplifier_input_limits_v", [0.0, 10.0], "Amplifier input range (V), enforced on /piezo/u (from the model file)",
               read_only=True),

@@ -11,6 +11,8 @@
   displacement when ``combine: series`` puts the inverse after it).  ``step(e)``; ``reset()``; ``ki``
   (what ``/piezo/integral_gain`` shows); ``unwind(e)`` (anti-windup: undo this sample's integration);
   ``transfer(target, e)`` (bumpless: make the next ``step(e)`` return ``target``); ``set_params(p)``.
+  A law that needs the reference and the measurement apart (``needs_signals = True``: seed 003's model
+  reference adaptive controllers) is stepped with ``step_signals(y_r, y)`` instead of ``step(e)``.
 
 ``batch(rows)`` (a classmethod) advances B independent instances of one class together along a (B,)
 axis, sample for sample what each row's scalar ``step`` gives; a class without one gets ``PerRowBatch``,
@@ -100,12 +102,17 @@ class Controller:
     type_name = "?"
     code = -1              # its part of the /piezo/mode code (see feedback.mode_code)
     integrating = False    # True: unwind() undoes something (anti-windup applies)
+    needs_signals = False  # True: step_signals(y_r, y) instead of step(e)
 
     def reset(self):
         pass
 
     def step(self, e: float) -> float:
         raise NotImplementedError
+
+    def step_signals(self, y_r: float, y: float) -> float:
+        """One sample from the reference and the (filtered) measurement; a law of the error alone: step(e)."""
+        return self.step(y_r - y)
 
     @property
     def ki(self) -> float:

@@ -17,6 +17,12 @@ section; ``fs``, the rate they run at, converts).
 fifth-order polynomial (``piezo_control.core.models.one_sided_pi``), displacement -> the hysteresis
 block's input like ``mpi``, in the model's units (its ``y_scale``/``v_scale``).
 
+``bouc_wen``: seed 003's compensator, the exact inverse of the identified forward Bouc–Wen (Eq. 1, section
+keys ``d``, ``a``, ``b``, ``c`` of the forward model; ``piezo_control.core.models.bouc_wen.InverseBoucWen``)
+in the place of Eq. 4, whose printed parameters do not invert the printed forward model (that module's
+note); displacement -> the hysteresis block's input like ``mpi``.  Placed after the controller
+(``combine: series``, Eq. 5) or as the feed-forward (seed 003's "compensator only").
+
 ``none``: no feed-forward (u_ff = 0): ``combine: feedback_only`` or an inverse placed after the
 controller (``combine: series``).
 
@@ -34,6 +40,7 @@ import math
 
 import numpy as np
 
+from ..models.bouc_wen import BoucWenParams, InverseBoucWen
 from ..models.prandtl_ishlinskii import MPIParams, ModifiedPI
 from ..models.one_sided_pi import OneSidedMPI, OneSidedMPIParams
 from ..models.rate_dependent import DBPNN, DBPNNParams, MRPI, MRPIParams
@@ -181,6 +188,28 @@ class OneSidedMPIInverse(_ScaledInverse):
     @classmethod
     def batch(cls, rows):
         return _GroupedBatch(rows, OneSidedMPI)
+
+
+@INVERSES.register("bouc_wen")
+class BoucWenInverse(_ScaledInverse):
+    """u = BW^-1(y / g_after) / g_before: the exact inverse of seed 003's Eq. 1 (the forward model's d, a, b,
+    c); rows of a batch run one by one (Newton per sample)."""
+
+    required = ("d", "a", "b", "c")
+
+    def __init__(self, spec: dict, g_before: float = 1.0, g_after: float = 1.0, fs: float | None = None):
+        self.params = self.check(spec)
+        self.g_before, self.g_after = _dc_gains(g_before, g_after)
+        self.model = InverseBoucWen(self.params)
+
+    @classmethod
+    def check(cls, spec: dict) -> BoucWenParams:
+        try:
+            prm = BoucWenParams(**_fields(spec, BoucWenParams, cls.required)).validate()
+            InverseBoucWen(prm)                     # validates, and checks that the inverse is unique
+            return prm
+        except TypeError as exc:
+            raise ValueError(str(exc)) from None
 
 
 @INVERSES.register("none")
