@@ -185,3 +185,11 @@ def stop_process(p, timeout=10, group=False):
         except subprocess.TimeoutExpired:
             continue
     return p.wait()
+
+
+@pytest.fixture(scope="session")
+def seed003_nominal():
+    """(model dict, identification) of ``seed003_model.nominal_model()``, identified once per session (the
+    differential evolution takes ~35 s; the Table 1 test and the shipped-model test both need it)."""
+    from piezo_control.tools.seed003_model import nominal_model
+    return nominal_model()

@@ -1,13 +1,14 @@
-"""Seed 003's Table 1 on the simulated P-AS: the Hammerstein model (Bouc–Wen, then linear dynamics)
-against the Bouc–Wen model alone (issue 14; the bench command and the controllers are to come).
+"""Seed 003's models on the simulated P-AS: the Hammerstein model (Bouc–Wen, then linear dynamics)
+identified from the stage, Table 1 (against the Bouc–Wen model alone), and the nominal model file the
+compensator and the adaptive controllers use (``nominal_model``; ``piezo-bench seed003 --write-model``).
 
 * The stage ``config/stage_seed003.yaml`` (10 kHz), driven open loop (``Plant.run``), its noise seeded.
 * Bouc–Wen by differential evolution (``identification.bouc_wen_fit``) from a 1 Hz record, 0–120 V
   (the paper's 18 sin(2 pi t - pi/2) + 18 in its units: 0.3 µm-equivalent per volt) with a decaying
   3 Hz term: its minor loops determine b and c apart (the plain sine does not: a test).
 * The linear part from a 1–100 Hz sweep (0–120 V, 10 s) by least squares on the identified Bouc–Wen's
-  output (output error): both as ``piezo-identify --structure bouc-wen+linear`` does
-  (``bouc_wen_fit.fit_hammerstein``).
+  output (output error, unit DC gain), then the Bouc–Wen again through it: as ``piezo-identify
+  --structure bouc-wen+linear`` does (``bouc_wen_fit.fit_hammerstein``).
 * Table 1: 90 V sines (0–90 V) at 1, 10 and 50 Hz, MAXAE and MAE (Eq. 31) of each model's prediction
   against the stage's displacement over the last two of three periods.
 
@@ -21,7 +22,7 @@ import time
 import numpy as np
 from scipy import signal
 
-from piezo_control.core.modelfile import load_model
+from piezo_control.core.modelfile import check_model, load_model
 from piezo_control.core.models.bouc_wen import BoucWen
 from piezo_control.core.plant import Plant
 from piezo_control.tools.identification.bouc_wen_fit import fit_hammerstein, in_paper_units
@@ -82,23 +83,48 @@ def table1(model: dict, seed: int = 0) -> dict:
     return out
 
 
-__all__ = ["FS", "PAPER_TABLE1", "TABLE1_FREQS", "drive", "identification_inputs", "identify", "table1"]
+def nominal_model(seed: int = 0) -> tuple[dict, dict]:
+    """The nominal model ``config/model_seed003.yaml`` (a ``piezo-model/1`` dict) and the identification
+    (``identify``): the identified Bouc–Wen (in V: ``d`` µm/V) then the identified unit-DC second order,
+    the exact inverse Bouc–Wen of the same parameters as the compensator (``inverse: {type: bouc_wen}``),
+    0–150 V, and ``output_range`` from rest to the model's displacement at 150 V."""
+    m = identify(seed=seed)
+    p, lin, rep = m["bouc_wen"], m["linear"], m["linear_report"]
+    bw = {"d": float(p.d), "a": float(p.a), "b": float(p.b), "c": float(p.c)}
+    top = float(BoucWen(p).run(np.linspace(0.0, 150.0, 1501))[-1])
+    wn, z = float(lin.natural_freq_rad_s), float(lin.damping)
+    table = table1(m, seed=seed)
+    model = {
+        "format": "piezo-model/1", "name": "seed003-nominal", "sample_rate_hz": FS,
+        "output_range": [0.0, top],
+        "blocks": [dict(type="bouc_wen", **bw),
+                   {"type": "linear", "name": "g_0", "num": [wn * wn], "den": [1.0, 2.0 * z * wn, wn * wn]}],
+        "inverse": dict(type="bouc_wen", **bw),
+        "limits": {"input_v": [0.0, 150.0]},
+        "identification": {
+            "structure": "bouc-wen+linear", "fs_hz": FS, "stage": STAGE,
+            "bouc_wen": {"rmse_um": float(m["bouc_wen_report"]["rmse"]), "rows": int(m["bouc_wen_report"]["rows"]),
+                         "passes": int(m["bouc_wen_report"]["passes"]),
+                         "paper_units": {k: float(v) for k, v in m["paper_units"].items()}},
+            "linear": {"natural_freq_hz": float(rep["natural_freq_hz"]), "damping": z, "b1_s": float(rep["b1_s"]),
+                       "accuracy_pct": float(rep["accuracy_pct"])},
+            "table1": {s: {f"{f:g} Hz": [float(v) for v in vals] for f, vals in rows.items()}
+                       for s, rows in table.items()},
+        },
+        "provenance": (
+            "Written by piezo-bench seed003 --write-model (piezo_control/tools/seed003_model.py): seed 003's Hammerstein "
+            f"model identified from the simulated stage {STAGE} as piezo-identify --structure bouc-wen+linear does "
+            "(bouc_wen_fit.fit_hammerstein): Bouc-Wen (Eq. 1) by differential evolution from a 1 Hz record with a "
+            "decaying 3 Hz term (0-120 V), the second order (unit DC, Eq. 3's form) by least squares from a 1-100 Hz "
+            "sweep, then the Bouc-Wen again through the identified dynamics. The compensator (Eq. 5) is the exact "
+            "inverse of this Bouc-Wen (core/models/bouc_wen.py InverseBoucWen), not Eq. 4's printed parameters. "
+            f"Bouc-Wen rmse {m['bouc_wen_report']['rmse']:.4g} um; dynamics {rep['natural_freq_hz']:.1f} Hz, "
+            f"damping {z:.4f} (the stage: 632.6 Hz, 0.4025)."),
+    }
+    check_model(model)
+    return model, m
 
 
-def main() -> int:
-    """``python -m piezo_control.tools.seed003``: Table 1 beside the paper's (until ``piezo-bench seed003``)."""
-    model = identify()
-    t = table1(model)
-    print("Bouc-Wen (paper units, 0.3 um/V): " + ", ".join(f"{k} = {v:.4g}" for k, v in model["paper_units"].items())
-          + f"; linear: gain {model['linear_report']['gain']:.4g}, b1 {model['linear_report']['b1_s'] * 1e6:.4g} us; "
-          f"{model['fit_s']:.1f} s")
-    print(f"{'model':12s} {'f (Hz)':>6s} {'MAXAE':>8s} {'MAE':>8s} {'paper':>16s}   (um)")
-    for s, rows in t.items():
-        for f, (mx, mae) in rows.items():
-            px, pm = PAPER_TABLE1[s][f]
-            print(f"{s:12s} {f:6g} {mx:8.4f} {mae:8.4f} {px:8.4f}/{pm:.4f}")
-    return 0
+__all__ = ["FS", "PAPER_TABLE1", "STAGE", "TABLE1_FREQS", "drive", "identification_inputs", "identify",
+           "nominal_model", "table1"]
 
-
-if __name__ == "__main__":
-    raise SystemExit(main())
