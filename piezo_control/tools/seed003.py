@@ -51,7 +51,14 @@ from piezo_control.tools.seed003_model import PAPER_TABLE1, TABLE1_FREQS, identi
 FS = 10000.0
 MODEL = "model_seed003.yaml"
 SCHEMES = ("compensator", "mrac", "hac")
-SCHEME_NAMES = {"compensator": "compensator (inverse Bouc-Wen)", "mrac": "MRAC + inverse", "hac": "HAC + inverse"}
+#: the same two laws with a lightly damped reference model (the only one of Eq. 10's family with less lag
+#: than G_0 at 10-50 Hz: the same natural frequency, damping LIGHT_DAMPING): what the paper's figures at
+#: 10-50 Hz would take, and what it costs on the step
+LIGHT_DAMPING = 0.2
+LIGHT = ("mrac_light", "hac_light")
+ALL_SCHEMES = SCHEMES + LIGHT
+SCHEME_NAMES = {"compensator": "compensator (inverse Bouc-Wen)", "mrac": "MRAC + inverse", "hac": "HAC + inverse",
+                "mrac_light": f"MRAC, G_m damping {LIGHT_DAMPING:g}", "hac_light": f"HAC, G_m damping {LIGHT_DAMPING:g}"}
 TRAJECTORIES = ("sine", "triangle")
 FREQS = (1.0, 10.0, 20.0, 50.0)
 AMPLITUDE = 18.0           # µm: 36 µm peak to peak
@@ -75,7 +82,10 @@ def scheme_config(scheme: str) -> Path:
 
 
 def run(scheme: str, traj: dict, seconds: float, extra=(), trace_phi: bool = False):
-    """One run through the graph's cores: (signals dict, GraphCores, Φ every 10th sample or None)."""
+    """One run through the graph's cores: (signals dict, GraphCores, Φ every 10th sample or None); a
+    ``*_light`` scheme is its law with ``feedback.mrc_reference_damping`` = LIGHT_DAMPING."""
+    if scheme in LIGHT:
+        scheme, extra = scheme[:-len("_light")], [f"feedback.mrc_reference_damping:={LIGHT_DAMPING}", *extra]
     ov = [f"trajectory.{k}:={v}" for k, v in traj.items()]
     if "frequency" in traj:
         ov.append(f"feedforward.trajectory_frequency:={traj['frequency']}")
@@ -172,18 +182,19 @@ def run_bench(quick: bool = False) -> dict:
                       and all(ratio[a] < ratio[b] for a, b in zip(TABLE1_FREQS, TABLE1_FREQS[1:])),
                       "values": {f"{f:g} Hz": v for f, v in ratio.items()}})
     # --- Table 2 ---------------------------------------------------------------------------------------
-    t2 = {tr: {s: {} for s in SCHEMES} for tr in TRAJECTORIES}
+    t2 = {tr: {s: {} for s in ALL_SCHEMES} for tr in TRAJECTORIES}
     for tr in TRAJECTORIES:
         for f in FREQS:
             traj = {"shape": tr, "amplitude": AMPLITUDE, "offset": 0.0, "frequency": f}
-            for s in SCHEMES:
+            for s in ALL_SCHEMES:
                 trace = s != "compensator" and tr == "sine" and f == 10.0
                 sig, g, phi = run(s, traj, run_seconds(f), trace_phi=trace)
                 k = int(round(FS / f))
                 mx, mae = errors(sig["reference"][-k:], sig["displacement"][-k:])
                 t2[tr][s][f] = (mx, mae)
-                rec("table2", tr, f, s, "maxae", mx, "um", PAPER_TABLE2[tr][s][f][0])
-                rec("table2", tr, f, s, "mae", mae, "um", PAPER_TABLE2[tr][s][f][1])
+                paper = PAPER_TABLE2[tr][s.replace("_light", "")][f]
+                rec("table2", tr, f, s, "maxae", mx, "um", paper[0])
+                rec("table2", tr, f, s, "mae", mae, "um", paper[1])
                 if tr == "sine" and f == FREQS[0]:
                     rec("performance", tr, f, s, "us_per_sample", g.us_per_sample, "us", None)
                 if trace:
@@ -192,23 +203,28 @@ def run_bench(quick: bool = False) -> dict:
                     runs[(s, f)] = sig
             if tr == "sine":
                 rec("table2", tr, f, "reference_model", "lag_floor", lag_floor(f), "um", None)
-    pairs = []
-    for tr in TRAJECTORIES:
-        for f in FREQS:
-            for i, metric in enumerate(("maxae", "mae")):
-                v = {s: t2[tr][s][f][i] for s in SCHEMES}
-                pairs.append(v["hac"] < v["mrac"] < v["compensator"])
-                orderings.append({"name": f"Table 2, {tr} {f:g} Hz, {metric.upper()}: HAC < MRAC < compensator",
-                                  "holds": pairs[-1], "values": v})
-    orderings.append({"name": "Table 2: HAC < MRAC < compensator in all 16 pairs", "holds": all(pairs),
-                      "values": {"pairs holding": float(sum(pairs)), "pairs": float(len(pairs))}})
-    for base in ("compensator", "mrac"):
-        imp = 100.0 * (1.0 - t2["sine"]["hac"][50.0][1] / t2["sine"][base][50.0][1])
-        rec("table2", "sine", 50.0, "hac", f"mae_improvement_over_{base}", imp, "%", PAPER_IMPROVEMENT[base])
+                rec("table2", tr, f, "reference_model_light", "lag_floor", lag_floor(f, damping=LIGHT_DAMPING), "um",
+                    None)
+    for tag, (hac, mrac) in (("", ("hac", "mrac")), (f" (G_m damping {LIGHT_DAMPING:g})", LIGHT[::-1])):
+        pairs = []
+        for tr in TRAJECTORIES:
+            for f in FREQS:
+                for i, metric in enumerate(("maxae", "mae")):
+                    v = {s: t2[tr][s][f][i] for s in ("compensator", mrac, hac)}
+                    pairs.append(v[hac] < v[mrac] < v["compensator"])
+                    if not tag:
+                        orderings.append({"name": f"Table 2, {tr} {f:g} Hz, {metric.upper()}: HAC < MRAC < "
+                                                  "compensator", "holds": pairs[-1], "values": v})
+        orderings.append({"name": f"Table 2{tag}: HAC < MRAC < compensator in all 16 pairs", "holds": all(pairs),
+                          "values": {"pairs holding": float(sum(pairs)), "pairs": float(len(pairs))}})
+        for base in ("compensator", mrac):
+            imp = 100.0 * (1.0 - t2["sine"][hac][50.0][1] / t2["sine"][base][50.0][1])
+            rec("table2", "sine", 50.0, hac, f"mae_improvement_over_{base.replace('_light', '')}", imp, "%",
+                PAPER_IMPROVEMENT[base.replace("_light", "")])
     # --- Fig. 5 ---------------------------------------------------------------------------------------
     step = {"shape": "step", "amplitude": AMPLITUDE / 2, "offset": 0.0, "step_time_s": STEP_AT_S}
     fig5 = {}
-    for s in SCHEMES:
+    for s in ALL_SCHEMES:
         sig, _, _ = run(s, step, STEP_RUN_S)
         t = np.arange(len(sig["reference"])) / FS
         m = step_metrics(t, sig["reference"], sig["displacement"])
@@ -241,15 +257,19 @@ def format_markdown(res: dict) -> str:
         L.append(f"| {f:g} | {a[0]:.4f}/{a[1]:.4f} | {PAPER_TABLE1['bouc_wen'][f][0]}/{PAPER_TABLE1['bouc_wen'][f][1]} | "
                  f"{b[0]:.4f}/{b[1]:.4f} | {PAPER_TABLE1['hammerstein'][f][0]}/{PAPER_TABLE1['hammerstein'][f][1]} |")
     L += ["", "Table 2 (0–36 µm; MAXAE / MAE over the last period, µm; paper in brackets):", "",
-          "| trajectory | f (Hz) | " + " | ".join(SCHEME_NAMES[s] for s in SCHEMES) + " |", "|---|---|---|---|---|"]
+          "| trajectory | f (Hz) | " + " | ".join(SCHEME_NAMES[s] for s in ALL_SCHEMES) + " |",
+          "|---|---|" + "---|" * len(ALL_SCHEMES)]
     for tr in TRAJECTORIES:
         for f in FREQS:
-            cells = [f"{res['_t2'][tr][s][f][0]:.4f}/{res['_t2'][tr][s][f][1]:.4f} "
-                     f"({PAPER_TABLE2[tr][s][f][0]}/{PAPER_TABLE2[tr][s][f][1]})" for s in SCHEMES]
+            cells = []
+            for s in ALL_SCHEMES:
+                p = PAPER_TABLE2[tr][s.replace("_light", "")][f]
+                cells.append(f"{res['_t2'][tr][s][f][0]:.4f}/{res['_t2'][tr][s][f][1]:.4f}"
+                             + (f" ({p[0]}/{p[1]})" if s in SCHEMES else ""))
             L.append(f"| {tr} | {f:g} | " + " | ".join(cells) + " |")
     L += ["", "Fig. 5 (step 0 -> 18 µm at 0.5 s):", "",
           "| scheme | rise (ms) | overshoot (%) | 2 % settling (ms) | steady-state error (µm) |", "|---|---|---|---|---|"]
-    for s in SCHEMES:
+    for s in ALL_SCHEMES:
         m = res["_fig5"][s]
         L.append(f"| {SCHEME_NAMES[s]} | {m['rise_ms']:.3g} | {m['overshoot_pct']:.3g} | {m['settling_ms']:.3g} | "
                  f"{m['steady_state_error_um']:.3g} |")
@@ -274,7 +294,7 @@ def plot(res: dict, out: Path) -> list[str]:
     runs = res["_runs"]
     # Fig. 5
     fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    for s in SCHEMES:
+    for s in ALL_SCHEMES:
         sig = runs[("step", s)]
         t = np.arange(len(sig["reference"])) / FS
         w = t >= STEP_AT_S - 0.002
@@ -298,6 +318,8 @@ def plot(res: dict, out: Path) -> list[str]:
             ax.plot(FREQS, [res["_t2"][tr][s][f][1] for f in FREQS], "-" + mk, label=f"{SCHEME_NAMES[s]} (ours)")
             ax.plot(FREQS, [PAPER_TABLE2[tr][s][f][1] for f in FREQS], ":" + mk, color=ax.lines[-1].get_color(),
                     label=f"{s} (paper)")
+        for s in LIGHT:
+            ax.plot(FREQS, [res["_t2"][tr][s][f][1] for f in FREQS], "-x", lw=0.8, label=f"{SCHEME_NAMES[s]} (ours)")
         ax.plot(FREQS, [2 / np.pi * lag_floor(f) for f in FREQS], "k--", lw=0.8, label="G_0's lag (sine MAE)")
         ax.set_xscale("log")
         ax.set_yscale("log")
@@ -322,7 +344,7 @@ def plot(res: dict, out: Path) -> list[str]:
         ax.legend(fontsize=7, ncol=5)
     sig = runs[("hac", 10.0)]
     t = np.arange(len(sig["reference"])) / FS
-    for s in SCHEMES:
+    for s in ALL_SCHEMES:
         axes[2].plot(t, runs[(s, 10.0)]["displacement"] - sig["reference"], lw=0.7, label=SCHEME_NAMES[s])
     axes[2].set_title("tracking error, 10 Hz sine")
     axes[2].set_xlabel("time (s)")
@@ -371,4 +393,4 @@ def main(a) -> int:
     return 0
 
 
-__all__ = ["FREQS", "PAPER_TABLE2", "SCHEMES", "errors", "lag_floor", "run", "run_bench", "step_metrics"]
+__all__ = ["ALL_SCHEMES", "FREQS", "LIGHT", "LIGHT_DAMPING", "PAPER_TABLE2", "SCHEMES", "errors", "lag_floor", "run", "run_bench", "step_metrics"]
