@@ -319,6 +319,10 @@ def test_quick_bench_writes_the_contract(tmp_path):
     fig5 = {(r["scheme"], r["metric"]): r["value"] for r in res["records"] if r["table"] == "fig5"}
     for s in ("hac", "mrac"):
         assert fig5[(s, "steady_state_error_um")] < 0.2 * fig5[("compensator", "steady_state_error_um")]
+    # Eq. 20's dynamic normalisation: no drift of HAC's Φ along what a 10 Hz sine does not excite (MRAC's,
+    # normalised by 1 + ξᵀξ, steps where the sine passes near zero and reaches its bound)
+    drift = {(r["scheme"], r["metric"]): r["value"] for r in res["records"] if r["table"] == "drift"}
+    assert drift[("hac", "phi_norm_after_4s")] < 0.1 * drift[("mrac", "phi_norm_after_4s")]
     for name in ("seed003.md", "seed003_fig5_step.png", "seed003_table2.png", "seed003_phi.png"):
         assert (out / name).stat().st_size > 0, name
 

@@ -18,7 +18,12 @@ What runs (the graph's cores, ``GraphCores``, as ``piezo-launch config/seed003_<
   differently: we compare with the table's;
 * Fig. 5: a step 0 -> 18 µm at 0.5 s: rise time (10–90 %), overshoot, 2 % settling time and the
   steady-state error (mean |e| over the last ``SS_S`` s);
-* the adaptive parameters Φ over time (the 10 Hz sine) in a figure.
+* the adaptive parameters Φ over time (the 10 Hz sine) in a figure, and their drift: ``DRIFT_S`` s of a
+  10 Hz sine, then the reference changes to 50 Hz (``drift_then_change``): MRAC's Φ wanders along what the
+  sine does not excite, in steps where the sine passes near zero and its static normalisation 1 + ξᵀξ
+  leaves the gain large (to its projection bound); HAC's does not, because Eq. 20's m remembers the
+  signals' size (without the dead zone it does not drift either: ‖Φ‖ 0.022 against 0.019, measured),
+  and the change of reference shows what the drift costs.
 
 Where the paper cannot be reached, and why (the README's seed-003 section): with G_m = G_0 and Eq. 10's
 unit gain on y_r, the closed loop's high-frequency gain is the plant's; the adaptive laws make y follow
@@ -64,6 +69,7 @@ FREQS = (1.0, 10.0, 20.0, 50.0)
 AMPLITUDE = 18.0           # µm: 36 µm peak to peak
 PERIODS, RUN_MIN_S = 3, 0.5
 STEP_AT_S, STEP_RUN_S, SS_S = 0.5, 0.6, 0.05
+DRIFT_S = 4.0              # s of a 10 Hz sine before the reference changes (drift_then_change)
 #: seed 003 Table 2: (MAXAE, MAE) µm
 PAPER_TABLE2 = {
     "sine": {"compensator": {1.0: (0.9522, 0.4930), 10.0: (0.8934, 0.4968), 20.0: (1.1772, 0.5604), 50.0: (1.6635, 0.8371)},
@@ -102,6 +108,24 @@ def run(scheme: str, traj: dict, seconds: float, extra=(), trace_phi: bool = Fal
             phi.append(ctl.phi.copy())
     g.us_per_sample = 1e6 * (time.perf_counter() - t0) / sc.n_samples
     return {k: rows[:, i] for i, k in enumerate(TOPICS)}, g, (np.array(phi) if trace_phi else None)
+
+
+def drift_then_change(scheme: str, before_s: float = DRIFT_S, after_s: float = 0.1) -> dict:
+    """A 10 Hz sine for ``before_s`` seconds, then the trajectory changes to a 50 Hz sine (run time, as
+    ``ros2 param set`` would): ||Φ|| before the change, and MAXAE / MAE over the first ``after_s`` seconds
+    after it — what a law's parameter drift on a poorly exciting reference costs when the reference changes."""
+    sc = load_scenario([scheme_config(scheme)], [f"piezo_launch.duration_s:={before_s + after_s}",
+                                                  f"trajectory.amplitude:={AMPLITUDE}", "trajectory.offset:=0.0",
+                                                  "trajectory.frequency:=10.0"])
+    g = GraphCores(sc)
+    n0 = int(round(before_s * FS))
+    for _ in range(n0):
+        g.step()
+    phi = float(np.linalg.norm(getattr(g.fb.controller, "phi", np.zeros(1))))
+    g.set_param("trajectory", "frequency", 50.0)
+    rows = np.array([g.step() for _ in range(int(round(after_s * FS)))])
+    mx, mae = errors(rows[:, 0], rows[:, TOPICS.index("displacement")])
+    return {"phi_norm": phi, "maxae": mx, "mae": mae}
 
 
 def errors(r, d) -> tuple[float, float]:
@@ -241,8 +265,22 @@ def run_bench(quick: bool = False) -> dict:
                       "holds": fig5["hac"]["settling_ms"] < min(fig5["mrac"]["settling_ms"],
                                                                  fig5["compensator"]["settling_ms"]),
                       "values": {s: fig5[s]["settling_ms"] for s in SCHEMES}})
+    # --- parameter drift, and what it costs when the reference changes ------------------------------------
+    drift = {s: drift_then_change(s) for s in SCHEMES}
+    for s, m in drift.items():
+        if s != "compensator":
+            rec("drift", "sine", 10.0, s, f"phi_norm_after_{DRIFT_S:g}s", m["phi_norm"], "-", None)
+        rec("drift", "sine", 50.0, s, "maxae_first_0.1s_after_change", m["maxae"], "um", None)
+        rec("drift", "sine", 50.0, s, "mae_first_0.1s_after_change", m["mae"], "um", None)
+    orderings.append({"name": f"no parameter drift in HAC (Eq. 20's dynamic normalisation): its ‖Φ‖ after {DRIFT_S:g} s of a "
+                              "10 Hz sine below a tenth of MRAC's", "holds": drift["hac"]["phi_norm"] <
+                      0.1 * drift["mrac"]["phi_norm"], "values": {s: drift[s]["phi_norm"] for s in ("hac", "mrac")}})
+    orderings.append({"name": "after the reference changes to 50 Hz: HAC < compensator < MRAC (MAXAE over the first "
+                              "0.1 s: MRAC's drifted Phi costs more than no feedback)",
+                      "holds": drift["hac"]["maxae"] < drift["compensator"]["maxae"] < drift["mrac"]["maxae"],
+                      "values": {s: drift[s]["maxae"] for s in SCHEMES}})
     return {"records": records, "orderings": orderings, "wall_s": time.perf_counter() - t_all, "quick": bool(quick),
-            "_runs": runs, "_t1": t1, "_t2": t2, "_fig5": fig5, "_table1_source": source}
+            "_runs": runs, "_t1": t1, "_t2": t2, "_fig5": fig5, "_drift": drift, "_table1_source": source}
 
 
 # --- reports ------------------------------------------------------------------------------------------
@@ -273,9 +311,16 @@ def format_markdown(res: dict) -> str:
         m = res["_fig5"][s]
         L.append(f"| {SCHEME_NAMES[s]} | {m['rise_ms']:.3g} | {m['overshoot_pct']:.3g} | {m['settling_ms']:.3g} | "
                  f"{m['steady_state_error_um']:.3g} |")
+    L += ["", f"Parameter drift: {DRIFT_S:g} s of a 10 Hz sine, then the reference changes to 50 Hz:", "",
+          "| scheme | ‖Φ‖ before the change | MAXAE / MAE over the first 0.1 s after it (µm) |", "|---|---|---|"]
+    for s in SCHEMES:
+        m = res["_drift"][s]
+        L.append(f"| {SCHEME_NAMES[s]} | {'—' if s == 'compensator' else format(m['phi_norm'], '.3g')} | "
+                 f"{m['maxae']:.4f}/{m['mae']:.4f} |")
     L += ["", "| table | trajectory | f (Hz) | scheme | metric | ours | paper | unit |", "|---|---|---|---|---|---|---|---|"]
     for r in res["records"]:
-        if r["table"] in ("table1", "table2") and r["metric"] in ("maxae", "mae"):
+        if r["table"] in ("table1", "table2", "fig5", "drift") and r["metric"] not in (
+                "fit_s", "max_rel_diff_to_shipped_bouc_wen", "lag_floor") and not r["metric"].startswith("mae_impr"):
             continue
         L.append(f"| {r['table']} | {r['trajectory']} | {fmt(r['frequency_hz'])} | {r['scheme']} | {r['metric']} | "
                  f"{fmt(r['value'])} | {fmt(r['paper_value'])} | {r['unit']} |")
