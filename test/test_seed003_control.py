@@ -10,7 +10,7 @@ import pytest
 from scipy import signal
 
 from piezo_control.core.engine import TOPICS, GraphCores, run_scenario
-from piezo_control.core.feedback import FeedbackBatch, FeedbackController, VoltageLimits
+from piezo_control.core.feedback import FeedbackBatch
 from piezo_control.core.laws import CONTROLLERS, INVERSES
 from piezo_control.core.laws.adaptive_control import (DEFAULTS, HybridAdaptiveControl,
                                                        ModelReferenceAdaptiveControl, filter_pair, reference_model)
@@ -232,7 +232,6 @@ def test_the_schemes_configs_run_the_law_in_series_and_the_batch_path_agrees():
     ref = [GraphCores(_scenario(s)).fb for s in ("hac", "mrac", "hac")]
     batch = FeedbackBatch(fbs)
     r = _sine(10.0, 0.05)
-    d = np.zeros(3)
     for k, rk in enumerate(r):
         y = np.full(3, rk * 0.97) + 0.01 * np.sin(k)
         u, *_ = batch.step(np.full(3, rk), np.zeros(3), y)

@@ -7,6 +7,10 @@ not finite, ``paper_value`` null where the paper has none); an ordering is ``{"n
 from __future__ import annotations
 
 import math
+import sys
+
+from piezo_control.core.modelfile import ModelFileError, dump_model
+from piezo_control.tools.outputs import OutputError, check_output_dir
 
 
 def record(table, trajectory, frequency_hz, scheme, metric, value, unit, paper_value) -> dict:
@@ -34,3 +38,26 @@ def ordering_lines(orderings) -> list[str]:
 def public(res: dict) -> dict:
     """The result without its private (``_``-prefixed) entries: what the JSON holds."""
     return {k: v for k, v in res.items() if not k.startswith("_")}
+
+
+def bench_main(name: str, a, run_bench, format_markdown, write_outputs, nominal_model=None) -> int:
+    """The command body of ``piezo-bench <name>`` (seed003, seed004): with ``--write-model FILE`` only the
+    nominal model (``nominal_model()`` -> (model dict, summary line)); else the bench, its tables on
+    stdout and, with ``--out DIR``, the outputs (all or nothing).  Bad input: one error line, exit 1."""
+    try:
+        if getattr(a, "write_model", None):
+            model, line = nominal_model()
+            dump_model(model, a.write_model)
+            print(f"wrote {a.write_model}: {line}")
+            return 0
+        if a.out:
+            check_output_dir(a.out)
+        res = run_bench(a.quick)
+        print(format_markdown(res).replace("| ", " ").replace(" |", ""))
+        if a.out:
+            out = write_outputs(res, a.out)
+            print(f"wrote {out}/{name}.json, {name}.md and figures ({res['wall_s']:.1f} s)")
+    except (ModelFileError, ValueError, OSError, OutputError) as exc:
+        print(f"piezo-bench {name}: error: {exc}", file=sys.stderr)
+        return 1
+    return 0

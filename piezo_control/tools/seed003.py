@@ -36,7 +36,6 @@ all or nothing.  ``--write-model FILE`` writes the nominal model instead.
 from __future__ import annotations
 
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -45,12 +44,12 @@ import numpy as np
 from piezo_control.core.cores import reference_model_of
 from piezo_control.core.engine import TOPICS, GraphCores
 from piezo_control.core.laws import adaptive_control
-from piezo_control.core.modelfile import ModelFileError, dump_model, load_model, load_spec, resolve_config_path
+from piezo_control.core.modelfile import load_model, load_spec, resolve_config_path
 from piezo_control.core.models.bouc_wen import BoucWenParams
 from piezo_control.core.models.linear import SecondOrder
 from piezo_control.core.scenario import load_scenario
-from piezo_control.tools.bench_records import fmt, ordering_lines, public, record
-from piezo_control.tools.outputs import OutputError, check_output_dir, staged_dir
+from piezo_control.tools.bench_records import bench_main, fmt, ordering_lines, public, record
+from piezo_control.tools.outputs import staged_dir
 from piezo_control.tools.seed003_model import PAPER_TABLE1, TABLE1_FREQS, identify, nominal_model, table1
 
 FS = 10000.0
@@ -417,25 +416,14 @@ def add_arguments(ap):
                     help=f"only write the nominal model config/{MODEL} is (tools/seed003_model.py)")
 
 
+def _nominal_model():
+    model, m = nominal_model()
+    return model, (f"Bouc-Wen rmse {m['bouc_wen_report']['rmse']:.4g} um, dynamics "
+                   f"{m['linear_report']['natural_freq_hz']:.1f} Hz, damping {m['linear'].damping:.4f}")
+
+
 def main(a) -> int:
-    try:
-        if getattr(a, "write_model", None):
-            model, m = nominal_model()
-            dump_model(model, a.write_model)
-            print(f"wrote {a.write_model}: Bouc-Wen rmse {m['bouc_wen_report']['rmse']:.4g} um, dynamics "
-                  f"{m['linear_report']['natural_freq_hz']:.1f} Hz, damping {m['linear'].damping:.4f}")
-            return 0
-        if a.out:
-            check_output_dir(a.out)
-        res = run_bench(a.quick)
-        print(format_markdown(res).replace("| ", " ").replace(" |", ""))
-        if a.out:
-            out = write_outputs(res, a.out)
-            print(f"wrote {out}/seed003.json, seed003.md and figures ({res['wall_s']:.1f} s)")
-    except (ModelFileError, ValueError, OSError, OutputError) as exc:
-        print(f"piezo-bench seed003: error: {exc}", file=sys.stderr)
-        return 1
-    return 0
+    return bench_main("seed003", a, run_bench, format_markdown, write_outputs, _nominal_model)
 
 
 __all__ = ["ALL_SCHEMES", "FREQS", "LIGHT", "LIGHT_DAMPING", "PAPER_TABLE2", "SCHEMES", "errors", "lag_floor", "run", "run_bench", "step_metrics"]

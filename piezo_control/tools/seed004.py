@@ -27,7 +27,6 @@ all or nothing.
 from __future__ import annotations
 
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -36,11 +35,11 @@ from scipy import signal
 
 from piezo_control.core.engine import TOPICS, GraphCores
 from piezo_control.core.laws.prefilters import path_start
-from piezo_control.core.modelfile import (LINEAR_TYPES, ModelFileError, dump_model, linear_system, load_model,
+from piezo_control.core.modelfile import (LINEAR_TYPES, linear_system, load_model,
                                          load_spec, resolve_config_path)
 from piezo_control.core.scenario import load_scenario
-from piezo_control.tools.bench_records import fmt, ordering_lines, public, record
-from piezo_control.tools.outputs import OutputError, check_output_dir, staged_dir
+from piezo_control.tools.bench_records import bench_main, fmt, ordering_lines, public, record
+from piezo_control.tools.outputs import staged_dir
 from piezo_control.tools.seed004_model import nominal_model
 
 FS = 1000.0
@@ -403,22 +402,11 @@ def add_arguments(ap):
                     help="only write the nominal model config/model_seed004_dea.yaml is (tools/seed004_model.py)")
 
 
+def _nominal_model():
+    model, rep = nominal_model()
+    return model, (f"fitted RMSE {rep['training']['rmse']:.4g} kV, validation {rep['validation'][0]['rmse']:.4g} kV, "
+                   f"output_range {model['output_range']}")
+
+
 def main(a) -> int:
-    try:
-        if getattr(a, "write_model", None):
-            model, rep = nominal_model()
-            dump_model(model, a.write_model)
-            print(f"wrote {a.write_model}: fitted RMSE {rep['training']['rmse']:.4g} kV, validation "
-                  f"{rep['validation'][0]['rmse']:.4g} kV, output_range {model['output_range']}")
-            return 0
-        if a.out:
-            check_output_dir(a.out)
-        res = run_bench(a.quick)
-        print(format_markdown(res).replace("| ", " ").replace(" |", ""))
-        if a.out:
-            out = write_outputs(res, a.out)
-            print(f"wrote {out}/seed004.json, seed004.md and figures ({res['wall_s']:.1f} s)")
-    except (ModelFileError, ValueError, OSError, OutputError) as exc:
-        print(f"piezo-bench seed004: error: {exc}", file=sys.stderr)
-        return 1
-    return 0
+    return bench_main("seed004", a, run_bench, format_markdown, write_outputs, _nominal_model)
