@@ -1,0 +1,150 @@
+"""Seed 002's modified Preisach model: stop operators (Eqs. 6–8) whose outputs, with the input's rate,
+feed a least-squares SVM regression (Eqs. 9–19) with an RBF kernel.  This module evaluates a fitted
+model; fitting (the KKT system of Eq. 16, the particle swarm of Eq. 20) is in
+``piezo_control.tools.identification.lssvm_fit``.
+
+Where the print is wrong or silent, and what we do:
+
+* Eq. 6 prints the thresholds ``r_i = i / ((n + 1) |x|_max)``, which shrink as the input range grows and
+  are not in the input's unit; the thresholds of n stop operators spread over the input's range are
+  ``r_i = i |x|_max / (n + 1)``, i = 1..n (``stop_thresholds``).
+* Eq. 7, the stop operator from rest: ``z_i(0) = E_r[x(0)]``, then per sample ``z_i(k) = E_r[x(k) -
+  x(k-1) + z_i(k-1)]`` with ``E_r[.] = min(max(-r, .), r)`` (Eq. 8): the stop operator of r is x minus
+  the play operator of r from the same start (a test checks it against ``prandtl_ishlinskii.play_step``).
+* Eq. 18 prints the RBF kernel with the norm unsquared, ``exp(-||z - z_k|| / σ^2)``; LS-SVMlab (the
+  toolbox the paper used, its ``RBF_kernel``) squares it, ``exp(-||z - z_k||^2 / σ^2)``, and Table 1's
+  σ^2 = 3.135 is that toolbox's σ^2: we square it.
+* The features are the n stop outputs and the input's rate (§3.2: "we included the derivative of the
+  input"), the rate as a backward difference over the sample period of the model's own rate, each
+  feature scaled by a fixed factor stored with the model (``feature_scale``), so that σ^2 has one
+  meaning for every feature.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def stop_thresholds(n: int, x_max: float) -> np.ndarray:
+    """r_i = i |x|_max / (n + 1), i = 1..n (Eq. 6 as it must read)."""
+    n = int(n)
+    if n < 1:
+        raise ValueError(f"the number of stop operators must be >= 1 (got {n})")
+    if not (math.isfinite(x_max) and x_max > 0):
+        raise ValueError(f"|x|_max must be finite and > 0 (got {x_max})")
+    return np.arange(1, n + 1, dtype=float) * float(x_max) / (n + 1)
+
+
+class StopOperators:
+    """n stop operators E_r (Eqs. 7–8) on one input: ``step(x)`` -> z (n,); ``run(xs)`` -> (T, n)."""
+
+    def __init__(self, thresholds):
+        self.r = np.asarray(thresholds, dtype=float)
+        if self.r.ndim != 1 or self.r.size == 0 or not np.all(np.isfinite(self.r)) or np.any(self.r <= 0):
+            raise ValueError("stop thresholds must be a non-empty list of finite positive numbers")
+        self.reset()
+
+    def reset(self):
+        self.z = None
+        self.x = 0.0
+
+    def step(self, x: float) -> np.ndarray:
+        x = float(x)
+        if self.z is None:
+            self.z = np.clip(np.full(self.r.size, x), -self.r, self.r)            # z(0) = E_r[x(0)]
+        else:
+            self.z = np.clip(x - self.x + self.z, -self.r, self.r)                # Eq. 7
+        self.x = x
+        return self.z.copy()
+
+    def run(self, xs) -> np.ndarray:
+        xs = np.asarray(xs, dtype=float)
+        out = np.empty((xs.size, self.r.size))
+        for k, x in enumerate(xs):
+            out[k] = self.step(x)
+        return out
+
+
+def rbf_kernel(A, B, sigma2: float) -> np.ndarray:
+    """K_ij = exp(-||a_i - b_j||^2 / σ^2) (Eq. 18 with LS-SVMlab's square), A (N, d), B (M, d) -> (N, M)."""
+    A = np.atleast_2d(np.asarray(A, dtype=float))
+    B = np.atleast_2d(np.asarray(B, dtype=float))
+    d2 = (np.sum(A * A, axis=1)[:, None] + np.sum(B * B, axis=1)[None, :] - 2.0 * A @ B.T)
+    return np.exp(-np.maximum(d2, 0.0) / float(sigma2))
+
+
+@dataclass
+class LSSVM:
+    """A fitted LS-SVM regression (Eq. 19): ``y(z) = sum_k α_k K(z, z_k) + b``."""
+
+    support: np.ndarray          # (N, d) the training inputs z_k
+    alpha: np.ndarray            # (N,)
+    b: float
+    sigma2: float
+    C: float = field(default=math.nan)     # the regularisation it was fitted with (a record)
+
+    def validate(self) -> "LSSVM":
+        self.support = np.atleast_2d(np.asarray(self.support, dtype=float))
+        self.alpha = np.asarray(self.alpha, dtype=float).ravel()
+        if self.support.shape[0] != self.alpha.size or self.alpha.size == 0:
+            raise ValueError(f"lssvm: {self.support.shape[0]} support vectors but {self.alpha.size} multipliers")
+        if not (np.all(np.isfinite(self.support)) and np.all(np.isfinite(self.alpha)) and math.isfinite(self.b)):
+            raise ValueError("lssvm: support vectors, multipliers and bias must be finite")
+        if not (math.isfinite(self.sigma2) and self.sigma2 > 0):
+            raise ValueError(f"lssvm: sigma2 must be finite and > 0 (got {self.sigma2})")
+        return self
+
+    def predict(self, Z) -> np.ndarray:
+        """Eq. 19 for each row of Z (M, d)."""
+        return rbf_kernel(Z, self.support, self.sigma2) @ self.alpha + self.b
+
+
+def features(stops: np.ndarray, x, fs: float, scale) -> np.ndarray:
+    """The regression's inputs: the stop outputs (T, n) and the input's rate (backward difference, the
+    first sample's rate 0), each column times ``scale`` (n + 1,)."""
+    x = np.asarray(x, dtype=float)
+    rate = np.r_[0.0, np.diff(x)] * float(fs)
+    return np.column_stack([stops, rate]) * np.asarray(scale, dtype=float)
+
+
+class PreisachLSSVM:
+    """The modified Preisach model of Fig. 8 as a small stateful object: x -> y.  ``step(x)``, ``run(xs)``,
+    ``reset()``.  Its thresholds, feature scale and sample rate are the ones it was fitted with."""
+
+    def __init__(self, thresholds, lssvm: LSSVM, feature_scale, fs: float):
+        self.stops = StopOperators(thresholds)
+        self.lssvm = lssvm.validate()
+        self.scale = np.asarray(feature_scale, dtype=float)
+        if self.scale.shape != (self.stops.r.size + 1,) or not np.all(np.isfinite(self.scale)):
+            raise ValueError(f"feature_scale must hold {self.stops.r.size + 1} finite numbers (the stops and the rate)")
+        if self.lssvm.support.shape[1] != self.scale.size:
+            raise ValueError(f"the support vectors have {self.lssvm.support.shape[1]} features, the model "
+                             f"{self.scale.size} ({self.stops.r.size} stops and the rate)")
+        if not (math.isfinite(fs) and fs > 0):
+            raise ValueError(f"the model's sample rate must be finite and > 0 (got {fs})")
+        self.fs = float(fs)
+        self.reset()
+
+    def reset(self):
+        self.stops.reset()
+        self.prev = None
+
+    def step(self, x: float) -> float:
+        x = float(x)
+        z = self.stops.step(x)
+        rate = 0.0 if self.prev is None else (x - self.prev) * self.fs
+        self.prev = x
+        f = np.r_[z, rate] * self.scale
+        return float(self.lssvm.predict(f[None, :])[0])
+
+    def run(self, xs) -> np.ndarray:
+        xs = np.asarray(xs, dtype=float)
+        self.reset()
+        Z = features(self.stops.run(xs), xs, self.fs, self.scale)
+        self.prev = float(xs[-1]) if xs.size else None
+        return self.lssvm.predict(Z)
+
+
+__all__ = ["LSSVM", "PreisachLSSVM", "StopOperators", "features", "rbf_kernel", "stop_thresholds"]

@@ -1,0 +1,107 @@
+"""Seed 002's model parts (issue 15, in progress): the stop operator (Eqs. 6-8), the LS-SVM's KKT solution
+(Eq. 16) against an independent dense solve, and the particle swarm (Eq. 20) on known functions."""
+import math
+
+import numpy as np
+import pytest
+
+from piezo_control.core.models.preisach_lssvm import (LSSVM, PreisachLSSVM, StopOperators, features, rbf_kernel,
+                                                      stop_thresholds)
+from piezo_control.core.models.prandtl_ishlinskii import play_step
+from piezo_control.tools.identification.lssvm_fit import fit_lssvm, pso
+
+
+def test_thresholds_spread_over_the_input_range_as_eq6_must_read():
+    r = stop_thresholds(55, 6.0)
+    assert r.size == 55 and r[0] == pytest.approx(6.0 / 56) and r[-1] == pytest.approx(55 * 6.0 / 56)
+    with pytest.raises(ValueError, match=">= 1"):
+        stop_thresholds(0, 6.0)
+    with pytest.raises(ValueError, match="> 0"):
+        stop_thresholds(5, 0.0)
+
+
+def test_the_stop_operator_is_the_input_minus_the_play_operator():
+    """E_r[x] = x - F_r[x] for stop and play operators started together (z(0) = E_r[x(0)], the play's
+    h(0) = x(0) - z(0)): the play written apart, in prandtl_ishlinskii.play_step."""
+    rng = np.random.default_rng(1)
+    t = np.arange(3000) / 500.0
+    x = 3 + 3 * np.sin(2 * np.pi * 0.7 * t) * np.exp(-0.2 * t) + 0.3 * rng.standard_normal(t.size).cumsum() / 30
+    r = stop_thresholds(12, 6.0)
+    z = StopOperators(r).run(x)
+    h = (x[0] - np.clip(x[0], -r, r))[None, :]
+    for k, xk in enumerate(x):
+        if k:
+            h = play_step(np.array([xk]), r, h)
+        np.testing.assert_allclose(z[k], xk - h[0], atol=1e-12)
+    assert np.all(np.abs(z) <= r + 1e-15)
+    # from rest: a rise then a fall by 2 r saturates at +r, then moves back by the fall
+    op = StopOperators([0.5])
+    assert [float(op.step(v)[0]) for v in (0.0, 0.3, 2.0, 1.8, 0.0)] == pytest.approx([0.0, 0.3, 0.5, 0.3, -0.5])
+
+
+def test_lssvm_solves_eq16_as_an_independent_dense_solve_does():
+    """Eq. 16 by scipy's symmetric solve against the closed form through (Ω + I/C)⁻¹ with numpy's
+    general solver: b = 1ᵀA⁻¹y / 1ᵀA⁻¹1, α = A⁻¹(y - b 1); they agree to the conditioning's precision,
+    Σα = 0 (Eq. 14), and the fit interpolates as C grows."""
+    rng = np.random.default_rng(2)
+    Z = rng.uniform(-2, 2, (80, 3))
+    y = np.sin(Z[:, 0]) + 0.5 * Z[:, 1] ** 2 - Z[:, 2] + 0.01 * rng.standard_normal(80)
+    C, s2 = 50.0, 1.7
+    m = fit_lssvm(Z, y, C, s2)
+    A = np.exp(-((Z[:, None, :] - Z[None, :, :]) ** 2).sum(-1) / s2) + np.eye(80) / C
+    Ai_y, Ai_1 = np.linalg.solve(A, y), np.linalg.solve(A, np.ones(80))
+    b = Ai_1 @ y / Ai_1.sum()
+    alpha = np.linalg.solve(A, y - b)
+    cond = np.linalg.cond(A)
+    assert m.b == pytest.approx(b, abs=1e-12 * cond)
+    np.testing.assert_allclose(m.alpha, alpha, atol=1e-12 * cond * np.abs(alpha).max())
+    assert abs(m.alpha.sum()) < 1e-9 * np.abs(m.alpha).sum()
+    # Eq. 13: α_k = C e_k, the training residual
+    np.testing.assert_allclose(y - m.predict(Z), m.alpha / C, atol=1e-9)
+    assert np.sqrt(np.mean((fit_lssvm(Z, y, 1e6, s2).predict(Z) - y) ** 2)) < 1e-3
+    with pytest.raises(ValueError, match="C must be finite and > 0"):
+        fit_lssvm(Z, y, 0.0, s2)
+    with pytest.raises(ValueError, match="as many targets"):
+        fit_lssvm(Z, y[:-1], C, s2)
+
+
+def test_the_kernel_is_the_squared_distance_rbf():
+    a, b = np.array([[0.0, 0.0]]), np.array([[3.0, 4.0]])
+    assert rbf_kernel(a, b, 2.0)[0, 0] == pytest.approx(math.exp(-25.0 / 2.0))
+
+
+def test_pso_finds_the_minimum_of_known_functions_and_is_seeded():
+    """Eq. 20 with Table 1's settings: a shifted sphere to 1e-6 and Rosenbrock's valley to 1e-2; the same
+    seed gives the same swarm."""
+    sphere = lambda P: np.sum((P - np.array([1.5, -2.0])) ** 2, axis=1)            # noqa: E731
+    x, fx, rep = pso(sphere, [(-5, 5), (-5, 5)], seed=3)
+    np.testing.assert_allclose(x, [1.5, -2.0], atol=1e-3)
+    assert fx < 1e-6 and rep["nfev"] == 30 * 101
+    assert all(a >= b for a, b in zip(rep["history"], rep["history"][1:]))       # g_best never worsens
+    rosen = lambda P: (1 - P[:, 0]) ** 2 + 100 * (P[:, 1] - P[:, 0] ** 2) ** 2     # noqa: E731
+    x, fx, _ = pso(rosen, [(-2, 2), (-1, 3)], iterations=300, seed=0)
+    assert fx < 1e-2 and np.allclose(x, [1.0, 1.0], atol=0.1)
+    again = pso(sphere, [(-5, 5), (-5, 5)], seed=3)
+    np.testing.assert_array_equal(again[0], pso(sphere, [(-5, 5), (-5, 5)], seed=3)[0])
+    with pytest.raises(ValueError, match="lo < hi"):
+        pso(sphere, [(1, 1)])
+
+
+def test_the_preisach_lssvm_model_steps_as_it_runs():
+    """The stop outputs and the input's rate as features: step() one sample at a time equals run()."""
+    rng = np.random.default_rng(4)
+    t = np.arange(400) / 50.0
+    x = 3 - 3 * np.cos(2 * np.pi * 0.5 * t)
+    r = stop_thresholds(8, 6.0)
+    scale = np.r_[np.ones(8), 0.1]
+    Z = features(StopOperators(r).run(x), x, 50.0, scale)
+    y = 0.8 * x + 0.2 * Z[:, 3] + 0.01 * rng.standard_normal(x.size)
+    model = PreisachLSSVM(r, fit_lssvm(Z, y, 100.0, 3.0), scale, 50.0)
+    a = model.run(x)
+    b = np.array([model.step(v) for v in (model.reset() or x)])
+    np.testing.assert_allclose(a, b, atol=1e-12)
+    assert np.sqrt(np.mean((a - y) ** 2)) < 0.05
+    with pytest.raises(ValueError, match="features"):
+        PreisachLSSVM(r[:-1], model.lssvm, scale[1:], 50.0)
+    with pytest.raises(ValueError, match="support vectors but"):
+        LSSVM(np.zeros((3, 2)), np.zeros(2), 0.0, 1.0).validate()
