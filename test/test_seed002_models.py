@@ -105,3 +105,30 @@ def test_the_preisach_lssvm_model_steps_as_it_runs():
         PreisachLSSVM(r[:-1], model.lssvm, scale[1:], 50.0)
     with pytest.raises(ValueError, match="support vectors but"):
         LSSVM(np.zeros((3, 2)), np.zeros(2), 0.0, 1.0).validate()
+
+
+def test_the_2dof_hinf_synthesis_reaches_the_papers_gamma_and_table3():
+    """Eq. 25's generalised plant through hinfsyn: γ within 2 % of the paper's 0.984; Eq. 26's T_l formed
+    from the loop functions (S_o, S_i, K1, K2: the paper's positive-feedback convention) has the closed
+    loop's H∞ norm, which is γ (to the grid's resolution, never above it); every Table 3 constraint holds."""
+    from piezo_control.tools import synthesis as H
+    res = H.synthesise()
+    assert res["gamma"] == pytest.approx(H.PAPER_GAMMA, rel=0.02)
+    assert res["order"] == 6                      # G (4) + W_e (1) + W_u (1)
+    f = np.logspace(0, 5, 3000)
+    L = H.loop_functions(res, f)
+    we, wu = L["We"], L["Wu"]
+    sv = []
+    for i in range(f.size):
+        Tl = np.array([[we[i] * (L["T"][i] - 1.0), we[i] * L["So"][i]],
+                       [wu[i] * L["SiK1"][i], wu[i] * L["K2So"][i]]])                # Eq. 26
+        sv.append(np.linalg.svd(Tl, compute_uv=False)[0])
+    peak = max(sv)
+    assert peak <= res["gamma"] * (1 + 1e-6) and peak > 0.97 * res["gamma"]
+    cl = np.max([np.linalg.svd(np.squeeze(res["closed_loop"](2j * np.pi * fi)), compute_uv=False)[0] for fi in f[::10]])
+    assert cl == pytest.approx(peak, rel=2e-2)
+    c = H.constraints(res)
+    assert all(c["holds"].values()), c
+    # y_d and d enter Eq. 25 only through W_e (d - y_d): the optimum is the error feedback, K1 = -K2
+    np.testing.assert_allclose(L["K1"], -L["K2"], rtol=1e-9)
+    assert c["So_low_db"] < -23.0 and c["So_peak_db"] < 6.0

@@ -1,0 +1,106 @@
+"""Seed 002's two-degree-of-freedom H∞ controller (§4.2–4.3): the generalised plant of Eq. 25, its
+synthesis by python-control's ``hinfsyn`` (slycot), and the closed loop's norms against Table 3.
+
+The generalised plant (Eq. 25), built with ``control.interconnect`` from its blocks::
+
+    z1 = W_e (y - y_d),  z2 = W_u u_h,  e1 = y_d,  e2 = y,  y = G u_h + d
+
+with inputs [y_d, d] (exogenous) and u_h (control), and the controller u_h = K [e1; e2] = K1 y_d + K2 y
+(the paper's sign convention: positive feedback, S_o = (1 - G K2)^-1, S_i = (1 - K2 G)^-1).  The closed
+loop is Eq. 26's T_l(P, K); ``hinfsyn`` returns the controller, the closed loop and γ = ||T_l||∞.
+``mixsyn``/``augw`` build one-degree-of-freedom problems only, hence the hand-built P.
+
+Table 3's constraints (measured on a frequency grid, ``constraints``): ||S_o||∞ < 6 dB; |S_o| below
+-23 dB at low frequency (we take 1 Hz: the paper's reference signals are 0–25 Hz and its W_e's DC gain
+is 23 dB); |S_i K1| and |K2 S_o| below 20 dB.  Table 4's coefficients are garbled (as printed they make
+K2 ≡ 1): γ, the orders and the constraints are compared instead.
+
+Measured (``test_seed002_models``): γ = 0.9815 (paper 0.984), controller order 6 (G 4, W_e 1, W_u 1; the
+paper's K1, K2 are 7th order), ||S_o||∞ = 0.37 dB at 2.35 kHz (paper 0.077 dB), |S_o| = -25.7 dB at 1 Hz,
+|S_i K1| and |K2 S_o| peak at 0.54 dB (paper 1.427 dB for K2 S_o).  The synthesised K1 is exactly -K2:
+in Eq. 25, y_d and d enter z1 only as W_e (d - y_d) and the measurements are y_d and y = G u + d, so
+nothing separates a reference from a disturbance and this P's H∞ optimum is the error feedback u = K2 (y
+- y_d).  Its tracking |S_o G K1| is 0.951 at 1 Hz: W_e's DC gain (23 dB) allows a 7 % error there.
+
+References: seed 002 Eqs. 21–30, Tables 2–3; S. Skogestad and I. Postlethwaite, *Multivariable Feedback
+Control* (2005), §3.8 (the generalised plant, the LFT).
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import control as ct
+import numpy as np
+
+#: seed 002 Eq. 1 (the P-752 stage's linear dynamics, V -> µm) and Eqs. 29–30 (the weights)
+G_NUM, G_DEN = [5095.0, 1.2e8, 7e11, 4.65e15], [1.0, 9501.0, 2.44e8, 1.3e12, 5.2e15]
+WE_NUM, WE_DEN = [0.505, 248.4], [1.0, 17.59]
+WU_NUM, WU_DEN = [50.0, 3936.0], [1.0, 42800.0]
+PAPER_GAMMA = 0.984
+
+
+def generalised_plant(G, We, Wu):
+    """P of Eq. 25 (inputs y_d, d, u_h; outputs z1, z2, e1, e2) from the three SISO systems."""
+    g = ct.ss(G, inputs="u", outputs="yg", name="G")
+    we = ct.ss(We, inputs="ev", outputs="z1", name="We")
+    wu = ct.ss(Wu, inputs="u", outputs="z2", name="Wu")
+    blocks = [g, we, wu,
+              ct.summing_junction(inputs=["yg", "d"], output="y", name="plus_d"),
+              ct.summing_junction(inputs=["y", "-yd"], output="ev", name="error"),
+              ct.summing_junction(inputs=["yd"], output="e1", name="reference")]
+    return ct.interconnect(blocks, inplist=["yd", "d", "u"], outlist=["z1", "z2", "e1", "y"], name="P")
+
+
+def synthesise(G=None, We=None, Wu=None) -> dict:
+    """The 2-DOF H∞ controller for G with weights We, Wu (default: seed 002's).  Returns ``K`` (ss, 1 x 2:
+    [K1, K2]), ``K1``, ``K2`` (ss), ``gamma``, ``closed_loop``, ``order``, ``synthesis_s``."""
+    G = ct.tf(G_NUM, G_DEN) if G is None else G
+    We = ct.tf(WE_NUM, WE_DEN) if We is None else We
+    Wu = ct.tf(WU_NUM, WU_DEN) if Wu is None else Wu
+    P = generalised_plant(G, We, Wu)
+    t0 = time.perf_counter()
+    K, CL, gamma, _ = ct.hinfsyn(P, 2, 1)
+    dt = time.perf_counter() - t0
+    if not np.all(np.real(CL.poles()) < 0):
+        raise ValueError("hinfsyn returned a closed loop that is not stable")
+    K = ct.ss(K.A, K.B, K.C, K.D)
+    return {"K": K, "K1": K[0, 0], "K2": K[0, 1], "gamma": float(gamma), "closed_loop": CL, "order": int(K.nstates),
+            "synthesis_s": dt, "G": G, "We": We, "Wu": Wu}
+
+
+def loop_functions(res: dict, f_hz) -> dict:
+    """S_o, T (= S_o G K1, the reference -> output), S_i K1, K2 S_o, K1 and K2 at the frequencies f_hz."""
+    s = 2j * np.pi * np.asarray(f_hz, dtype=float)
+    fr = lambda sys: np.atleast_1d(np.squeeze(sys(s)))       # noqa: E731
+    g, k1, k2 = fr(res["G"]), fr(res["K1"]), fr(res["K2"])
+    So = 1.0 / (1.0 - g * k2)
+    Si = 1.0 / (1.0 - k2 * g)
+    return {"So": So, "T": So * g * k1, "SiK1": Si * k1, "K2So": k2 * So, "K1": k1, "K2": k2,
+            "We": fr(res["We"]), "Wu": fr(res["Wu"])}
+
+
+def db(x) -> np.ndarray:
+    return 20.0 * np.log10(np.abs(x))
+
+
+def constraints(res: dict, f_lo: float = 1.0, f_hi: float = 1e5, n: int = 4000) -> dict:
+    """Table 3 measured on a log grid f_lo..f_hi (plus the peaks' frequencies): values in dB and whether
+    each holds; and Eq. 28's per-function bounds |S_o G K1 - 1| < 1/|W_e|, |S_o| < 1/|W_e|, |S_i K1| <
+    1/|W_u|, |K2 S_o| < 1/|W_u| (their worst margin in dB, negative: below the template)."""
+    f = np.logspace(math.log10(f_lo), math.log10(f_hi), n)
+    L = loop_functions(res, f)
+    so_peak = float(db(L["So"]).max())
+    out = {"So_peak_db": so_peak, "So_peak_hz": float(f[int(np.argmax(np.abs(L["So"])))]),
+           "So_low_db": float(db(L["So"])[0]), "SiK1_peak_db": float(db(L["SiK1"]).max()),
+           "K2So_peak_db": float(db(L["K2So"]).max()), "T_low": float(abs(L["T"][0]))}
+    out["holds"] = {"||So||inf < 6 dB": so_peak < 6.0, "|So| < -23 dB at low frequency": out["So_low_db"] < -23.0,
+                    "|Si K1| < 20 dB": out["SiK1_peak_db"] < 20.0, "|K2 So| < 20 dB": out["K2So_peak_db"] < 20.0}
+    we, wu = np.abs(L["We"]), np.abs(L["Wu"])
+    out["template_margin_db"] = {
+        "So G K1 - 1 vs 1/We": float(db((L["T"] - 1.0) * we).max()), "So vs 1/We": float(db(L["So"] * we).max()),
+        "Si K1 vs 1/Wu": float(db(L["SiK1"] * wu).max()), "K2 So vs 1/Wu": float(db(L["K2So"] * wu).max())}
+    return out
+
+
+__all__ = ["PAPER_GAMMA", "constraints", "db", "generalised_plant", "loop_functions", "synthesise"]
