@@ -19,6 +19,7 @@ CONSOLE_SCRIPTS = [
     'piezo-replay = piezo_control.ros.replay:main',
     'piezo-diagnose = piezo_control.tools.diagnose.cli:main',
     'piezo-recover = piezo_control.tools.recover:main',
+    'piezo-synthesize = piezo_control.tools.synthesis:main',
 ]
 
 setup(

@@ -132,3 +132,95 @@ def test_the_2dof_hinf_synthesis_reaches_the_papers_gamma_and_table3():
     # y_d and d enter Eq. 25 only through W_e (d - y_d): the optimum is the error feedback, K1 = -K2
     np.testing.assert_allclose(L["K1"], -L["K2"], rtol=1e-9)
     assert c["So_low_db"] < -23.0 and c["So_peak_db"] < 6.0
+
+
+@pytest.fixture(scope="module")
+def hinf_file(tmp_path_factory):
+    from piezo_control.tools import synthesis as H
+    p = tmp_path_factory.mktemp("k") / "k.yaml"
+    assert H.main(["hinf", "--fs", "20000", "--out", str(p)]) == 0
+    return p
+
+
+def test_the_tustin_controller_is_the_continuous_one_at_the_warped_frequency(hinf_file):
+    import control as ct
+    from piezo_control.core.laws.state_space import load_controller_file
+    from piezo_control.tools import synthesis as H
+    k = load_controller_file(hinf_file, 20000.0)
+    cont = H.synthesise()["K"]
+    fs = 20000.0
+    for f in (1.0, 100.0, 1000.0, 2200.0, 5000.0):
+        z = np.exp(2j * np.pi * f / fs)
+        hd = k["C"] @ np.linalg.solve(z * np.eye(k["order"]) - k["A"], k["B"]) + k["D"]
+        fw = fs / np.pi * np.tan(np.pi * f / fs)                    # Tustin's warping
+        hc = np.squeeze(cont(2j * np.pi * fw))
+        np.testing.assert_allclose(hd, hc, rtol=1e-7, atol=1e-9 * np.abs(hc).max())
+    assert isinstance(ct.ss(cont), ct.StateSpace)
+
+
+def test_a_controller_file_that_cannot_run_is_refused_with_the_reason(hinf_file, tmp_path):
+    import yaml
+    from piezo_control.core.laws.state_space import ControllerFileError, load_controller_file
+    doc = yaml.safe_load(hinf_file.read_text())
+    with pytest.raises(ControllerFileError, match="discretised at 20000 Hz, but the loop runs at 25000 Hz"):
+        load_controller_file(hinf_file, 25000.0)
+    cases = [({"format": "x"}, "not a piezo-controller/1 file"), ({"type": "pid"}, "is not hinf_2dof"),
+             ({"B": doc["B"][:-1]}, "dimensions"), ({"A": [[1.5] + r[1:] for r in doc["A"]]}, "not stable"),
+             ({"D": [[float("nan"), 0.0]]}, "finite"), ({"C": None}, "")]
+    for i, (change, msg) in enumerate(cases):
+        bad = dict(doc, **change)
+        if change.get("C", 1) is None:
+            del bad["C"]
+            msg = "missing C"
+        p = tmp_path / f"bad{i}.yaml"
+        p.write_text(yaml.safe_dump(bad))
+        with pytest.raises(ControllerFileError, match=msg):
+            load_controller_file(p, 20000.0)
+    (tmp_path / "nope.yaml").write_text(": : :")
+    with pytest.raises(ControllerFileError, match="not YAML"):
+        load_controller_file(tmp_path / "nope.yaml", 20000.0)
+
+
+def test_hinf_2dof_in_the_loop_gives_the_synthesised_closed_loop(hinf_file):
+    """The registered law on G of Eq. 1 (ZOH at 20 kHz, written apart from the law): a 1 µm step of y_d
+    gives T = S_o G K1's step response (continuous, from python-control) to 2 % of the step, and the
+    state update is undone by unwind (anti-windup)."""
+    import control as ct
+    from scipy import signal as sg
+    from piezo_control.core.laws import CONTROLLERS
+    from piezo_control.tools import synthesis as H
+    fs = 20000.0
+    law = CONTROLLERS.get("hinf_2dof")({"controller_file": str(hinf_file)}, fs)
+    A, B, C, D = sg.tf2ss(H.G_NUM, H.G_DEN)
+    Ad, Bd, Cd, Dd, _ = sg.cont2discrete((A, B, C, D), 1 / fs, method="zoh")
+    x = np.zeros(4)
+    n = 400
+    y = np.empty(n)
+    for k in range(n):
+        y[k] = float(Cd[0] @ x)
+        u = law.step_signals(1.0, y[k])
+        x = Ad @ x + Bd[:, 0] * u
+    res = H.synthesise()
+    g = ct.ss(res["G"], inputs="u", outputs="y")
+    K = ct.ss(res["K"].A, res["K"].B, res["K"].C, res["K"].D, inputs=["yd", "y"], outputs="u")
+    T = ct.interconnect([g, K], inplist="yd", outlist="y")                # S_o G K1, in state space
+    t = np.arange(n) / fs
+    yc = np.squeeze(ct.step_response(T, t).outputs)
+    assert np.max(np.abs(y[1:] - yc[:-1])) < 0.02 and abs(y[-1] - yc[-1]) < 0.01
+    before = law.x.copy()
+    law.step_signals(1.0, y[-1])
+    law.unwind(0.1)
+    np.testing.assert_array_equal(law.x, before)
+
+
+def test_a_run_time_switch_to_a_law_that_cannot_be_built_is_refused_before_anything_changes():
+    """hinf_2dof without a controller file, hac on a model without dynamics after the hysteresis: the
+    parameter change is refused with the reason (the node's on-set callback), and the running law goes on."""
+    from piezo_control.core.engine import GraphCores
+    from piezo_control.core.scenario import load_scenario
+    g = GraphCores(load_scenario([], ["piezo_launch.duration_s:=0.01"]))
+    for law, msg in (("hinf_2dof", "needs controller_file"), ("hac", "needs the reference model")):
+        with pytest.raises(ValueError, match=msg):
+            g.set_param("feedback", "controller", law)
+        assert g.fb.controller_name == "pid_ukf"
+        g.step()

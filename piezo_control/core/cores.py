@@ -17,7 +17,7 @@ from piezo_control.core.feedforward import Feedforward
 from piezo_control.core.laws.inverses import build_inverse
 from piezo_control.core.laws.adaptive_control import DEFAULTS as MRC_DEFAULTS
 from piezo_control.core.laws.controllers import gains_from
-from piezo_control.core.modelfile import DEFAULT_UNITS, ModelFileError, load_spec
+from piezo_control.core.modelfile import DEFAULT_UNITS, ModelFileError, load_spec, resolve_config_path
 from piezo_control.core.params import spec_map
 from piezo_control.core.trajectories import trajectory_from_params
 
@@ -140,9 +140,13 @@ def make_feedback(p: dict) -> FeedbackController:
     elif combine == "series":
         raise ModelFileError(f"{spec.path}: combine: series needs an 'inverse' section in the model file")
     params = {k: p[k] for k in ("kp", "ki", "kd", "ukf_sigma", "ukf_vartheta", "ukf_kappa", "ukf_q", "ukf_r",
-                                "ukf_p0", "ki_min", "ki_max", "measurement_filter_alpha") + MRC_PARAMS if k in p}
+                                "ukf_p0", "ki_min", "ki_max", "measurement_filter_alpha", "controller_file")
+              + MRC_PARAMS if k in p}
     if spec.after_systems:
         params["reference_model"] = reference_model_of(spec, p.get("mrc_reference_damping", 0.0))
+    if params.get("controller_file"):
+        # a path as given, or a bare name in the package's config/ (as model files are found)
+        params["controller_file"] = str(resolve_config_path(params["controller_file"]))
     return FeedbackController(p["sample_rate_hz"], controller=controller, combine=combine, params=params,
                               limits=limits, inverse=inverse)
 
@@ -197,6 +201,8 @@ def _set_law(core, p, changes, dry):
                                      combine=p.get("combine") or core.combine)
     if combine == "series" and core.series_inverse is None:
         raise ValueError("combine: series needs an 'inverse' section in the model file")
+    if controller != core.controller_name:
+        core.check_controller(controller)          # a law that cannot be built is refused now, with the reason
     if not dry:
         core.set_law(combine, controller)
     # the parameters mirror what now runs: mode is seed 000's name of the law, or unset

@@ -201,7 +201,15 @@ class FeedbackController:
         law, current = (combine, controller), (self.combine, self.controller_name)
         if law == (self._pending or current):
             return                        # already running or already requested
+        if controller != self.controller_name:
+            self.check_controller(controller)
         self._pending = None if law == current else law   # back to the running law cancels a request
+
+    def check_controller(self, controller: str) -> None:
+        """ValueError with the reason if ``controller`` cannot be built from this feedback's parameters (a
+        law that needs a file or a reference model it lacks): a run-time switch to it is refused in the
+        parameter callback, before anything changes, instead of failing at the next sample."""
+        CONTROLLERS.get(controller)(self.params, self.fs)
 
     def set_params(self, p: dict):
         """New gains (and the other law parameters) for the running controller."""

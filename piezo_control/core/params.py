@@ -189,6 +189,8 @@ FEEDBACK = _common() + [
     ParamSpec("ukf_p0", 100.0, "UKF initial variance of Ki", lo=0.0, hi=1e12, lo_open=True),
     ParamSpec("ki_min", 100.0, "Lower bound of the tuned integral gain", lo=0.0, hi=1e6),
     ParamSpec("ki_max", 2000.0, "Upper bound of the tuned integral gain", lo=0.0, hi=1e6),
+    ParamSpec("controller_file", "", "hinf_2dof: the piezo-controller/1 file (piezo-synthesize hinf) whose discrete "
+              "state-space K [y_d; y] runs; checked at load (format, rate, dimensions, stability)", read_only=True),
     # hac / mrac (seed 003 Eqs. 8-24; core/laws/adaptive_control.py): read at start
     ParamSpec("mrc_filter_hz", MRC_DEFAULTS["mrc_filter_hz"], "hac/mrac: lambda of the auxiliary filters' Lambda(s) = (s + lambda)^2 (Hz; Eq. 8's "
               "A, B are not printed)", lo=0.1, hi=1e5, read_only=True),

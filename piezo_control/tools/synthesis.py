@@ -28,10 +28,17 @@ Control* (2005), §3.8 (the generalised plant, the LFT).
 from __future__ import annotations
 
 import math
+import os
+import sys
 import time
+from pathlib import Path
 
 import control as ct
 import numpy as np
+import yaml
+from scipy import signal
+
+from piezo_control.core.modelfile import ModelFileError, load_spec
 
 #: seed 002 Eq. 1 (the P-752 stage's linear dynamics, V -> µm) and Eqs. 29–30 (the weights)
 G_NUM, G_DEN = [5095.0, 1.2e8, 7e11, 4.65e15], [1.0, 9501.0, 2.44e8, 1.3e12, 5.2e15]
@@ -103,4 +110,87 @@ def constraints(res: dict, f_lo: float = 1.0, f_hi: float = 1e5, n: int = 4000) 
     return out
 
 
-__all__ = ["PAPER_GAMMA", "constraints", "db", "generalised_plant", "loop_functions", "synthesise"]
+def discretise(K, fs: float) -> tuple:
+    """(A, B, C, D) of the controller K (ss) by Tustin at fs (scipy.signal.cont2discrete, 'bilinear'):
+    the discrete response at f is the continuous one at (2 fs / 2 pi) tan(pi f / fs) (a test)."""
+    A, B, C, D, _ = signal.cont2discrete((K.A, K.B, K.C, K.D), 1.0 / float(fs), method="bilinear")
+    return A, B, C, D
+
+
+def model_dynamics(model) -> "ct.TransferFunction":
+    """The model file's linear dynamics (every linear block, in order) as one transfer function."""
+    spec = load_spec(model)
+    num, den = np.array([1.0]), np.array([1.0])
+    for sysm in tuple(spec.lead_systems) + tuple(spec.after_systems):
+        num = np.polymul(num, np.asarray(sysm.num, dtype=float))
+        den = np.polymul(den, np.asarray(sysm.den, dtype=float))
+    if den.size < 2:
+        raise ValueError(f"{spec.path}: no linear dynamics to design for")
+    return ct.tf(num, den)
+
+
+def controller_document(res: dict, fs: float, source: str) -> dict:
+    """The ``piezo-controller/1`` document of a synthesis, discretised at fs."""
+    A, B, C, D = discretise(res["K"], fs)
+    c = constraints(res)
+    lst = lambda m: [[float(v) for v in row] for row in np.atleast_2d(m)]    # noqa: E731
+    return {"format": "piezo-controller/1", "type": "hinf_2dof", "sample_rate_hz": float(fs),
+            "discretisation": "tustin", "A": lst(A), "B": lst(B), "C": lst(C), "D": lst(D),
+            "gamma": float(res["gamma"]), "order": int(res["order"]),
+            "continuous": {"A": lst(res["K"].A), "B": lst(res["K"].B), "C": lst(res["K"].C), "D": lst(res["K"].D)},
+            "table3": {k: (float(v) if isinstance(v, float) else v) for k, v in c.items()},
+            "provenance": (f"piezo-synthesize hinf (piezo_control/tools/synthesis.py): seed 002's 2-DOF H-infinity "
+                           f"controller for {source}, weights W_e = (0.505 s + 248.4)/(s + 17.59), W_u = (50 s + "
+                           f"3936)/(s + 42800) (Eqs. 29-30), hinfsyn: gamma {res['gamma']:.4g}; u = K1 y_d + K2 y, "
+                           f"Tustin at {fs:g} Hz.")}
+
+
+def main(argv=None) -> int:
+    """``piezo-synthesize hinf [--model MODEL.yaml] --fs HZ --out CONTROLLER.yaml``."""
+    import argparse
+    ap = argparse.ArgumentParser(prog="piezo-synthesize", description="Synthesise a controller offline and write "
+                                 "the piezo-controller/1 file the feedback node loads (controller_file)")
+    sub = ap.add_subparsers(dest="what", required=True)
+    h = sub.add_parser("hinf", help="seed 002's 2-DOF H-infinity controller (Eqs. 25-30)")
+    h.add_argument("--model", help="design for this model file's linear dynamics (default: seed 002's Eq. 1)")
+    h.add_argument("--fs", type=float, required=True, help="the loop's sample rate (Hz) to discretise at (Tustin)")
+    h.add_argument("--out", required=True, help="the controller file to write")
+    a = ap.parse_args(argv)
+    try:
+        if not (math.isfinite(a.fs) and a.fs > 0):
+            raise ValueError(f"--fs must be a positive number (got {a.fs})")
+        G = model_dynamics(a.model) if a.model else None
+        res = synthesise(G)
+        doc = controller_document(res, a.fs, a.model or "seed 002's Eq. 1")
+        write_yaml_atomic(doc, a.out)
+    except (ModelFileError, ValueError, OSError, np.linalg.LinAlgError) as exc:
+        print(f"piezo-synthesize: error: {exc}", file=sys.stderr)
+        return 1
+    c = doc["table3"]
+    print(f"wrote {a.out}: gamma {res['gamma']:.4g} (paper {PAPER_GAMMA}), order {res['order']}, ||So|| "
+          f"{c['So_peak_db']:.3g} dB, So(1 Hz) {c['So_low_db']:.3g} dB, |Si K1| {c['SiK1_peak_db']:.3g} dB, "
+          f"|K2 So| {c['K2So_peak_db']:.3g} dB; Table 3 {'met' if all(c['holds'].values()) else 'NOT met'}")
+    return 0
+
+
+def write_yaml_atomic(doc: dict, path) -> None:
+    """Write YAML through a temporary file and a rename: nothing half-written."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{p}: is a directory")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + ".tmp")
+    try:
+        tmp.write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=120))
+        os.replace(tmp, p)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+__all__ = ["PAPER_GAMMA", "constraints", "controller_document", "db", "discretise", "generalised_plant",
+           "loop_functions", "main", "model_dynamics", "synthesise"]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

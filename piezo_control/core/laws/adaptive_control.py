@@ -62,7 +62,7 @@ import math
 import numpy as np
 from scipy import signal
 
-from .base import CONTROLLERS, Controller, PerRowBatch
+from .base import CONTROLLERS, Controller, SignalsPerRowBatch
 
 N_PHI = 5          # Φ = [Φ1 (2), Φ2 (2), Φ3]
 #: the laws' parameters and defaults (params.py declares the feedback node's parameters from these)
@@ -212,21 +212,6 @@ class ModelReferenceControl(Controller):
     @classmethod
     def batch(cls, rows):
         return SignalsPerRowBatch(rows)
-
-
-class SignalsPerRowBatch(PerRowBatch):
-    """The per-row batch path of a controller that needs the reference and the measurement."""
-
-    needs_signals = True
-
-    def step_signals(self, y_r, y):
-        u = np.array([r.step_signals(float(a), float(b)) for r, a, b in zip(self.rows, y_r, y)], dtype=float)
-        return u, np.array([r.ki for r in self.rows], dtype=float)
-
-    def unwind(self, mask, e):
-        for r, m, v in zip(self.rows, mask, e):
-            if m:
-                r.unwind(float(v))
 
 
 @CONTROLLERS.register("hac")

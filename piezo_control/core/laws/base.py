@@ -143,3 +143,14 @@ class PerRowControllerBatch(PerRowBatch):
         for r, m, v in zip(self.rows, mask, e):
             if m:
                 r.unwind(float(v))
+
+
+class SignalsPerRowBatch(PerRowControllerBatch):
+    """The per-row batch path of a controller that needs the reference and the measurement apart:
+    ``step_signals(y_r, y) -> (u_fb, ki)``."""
+
+    needs_signals = True
+
+    def step_signals(self, y_r, y):
+        u = np.array([r.step_signals(float(a), float(b)) for r, a, b in zip(self.rows, y_r, y)], dtype=float)
+        return u, np.array([r.ki for r in self.rows], dtype=float)
