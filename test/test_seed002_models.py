@@ -49,7 +49,7 @@ def test_lssvm_solves_eq16_as_an_independent_dense_solve_does():
     C, s2 = 50.0, 1.7
     m = fit_lssvm(Z, y, C, s2)
     A = np.exp(-((Z[:, None, :] - Z[None, :, :]) ** 2).sum(-1) / s2) + np.eye(80) / C
-    Ai_y, Ai_1 = np.linalg.solve(A, y), np.linalg.solve(A, np.ones(80))
+    Ai_1 = np.linalg.solve(A, np.ones(80))
     b = Ai_1 @ y / Ai_1.sum()
     alpha = np.linalg.solve(A, y - b)
     cond = np.linalg.cond(A)
@@ -224,3 +224,30 @@ def test_a_run_time_switch_to_a_law_that_cannot_be_built_is_refused_before_anyth
             g.set_param("feedback", "controller", law)
         assert g.fb.controller_name == "pid_ukf"
         g.step()
+
+
+def test_the_p752_stage_has_eq1s_dynamics_and_a_loop_of_another_family():
+    """config/stage_seed002_p752.yaml: Eq. 1 as printed (poles 818 Hz / 0.60 and 2234 Hz / 0.12, DC 0.894,
+    +6.7 dB at 2.2 kHz, checked from the file's coefficients), a Bouc-Wen loop about 9 % of the stroke."""
+    from scipy import signal as sg
+    from piezo_control.core.modelfile import load_model
+    from piezo_control.core.plant import Plant
+    m = load_model("stage_seed002_p752.yaml")
+    lin = next(b for b in m["blocks"] if b["type"] == "linear")
+    p = np.roots(lin["den"])
+    f = np.sort(np.abs(p)) / (2 * np.pi)
+    z = -np.real(p[np.argsort(np.abs(p))]) / np.sort(np.abs(p))
+    np.testing.assert_allclose(f[::2], [817.7, 2233.8], rtol=1e-3)
+    np.testing.assert_allclose(z[::2], [0.5985, 0.1194], rtol=1e-3)
+    assert lin["num"][-1] / lin["den"][-1] == pytest.approx(0.894, rel=1e-3)
+    _, h = sg.freqs(lin["num"], lin["den"], [2 * np.pi * 2200.0])
+    assert 20 * np.log10(abs(h[0])) == pytest.approx(6.7, abs=0.05)
+    assert m["limits"]["input_v"] == [-2.0, 12.0] and m["sample_rate_hz"] == 20000.0
+    n = 20000
+    u = 3 - 3 * np.cos(2 * np.pi * np.arange(2 * n) / n)             # 1 Hz, 0-6 V, two periods
+    plant = Plant(m, sample_rate_hz=20000.0, seed=0)
+    d, _ = plant.run(u)
+    up, down = d[n:n + n // 2], d[n + n // 2:][::-1]
+    width = np.max(np.abs(np.interp(np.linspace(0.5, 5.5, 40), u[n:n + n // 2], up)
+                          - np.interp(np.linspace(0.5, 5.5, 40), u[n + n // 2:][::-1], down)))
+    assert 0.06 < width / np.ptp(d[n:]) < 0.12
