@@ -251,3 +251,37 @@ def test_the_p752_stage_has_eq1s_dynamics_and_a_loop_of_another_family():
     width = np.max(np.abs(np.interp(np.linspace(0.5, 5.5, 40), u[n:n + n // 2], up)
                           - np.interp(np.linspace(0.5, 5.5, 40), u[n + n // 2:][::-1], down)))
     assert 0.06 < width / np.ptp(d[n:]) < 0.12
+
+
+def test_the_preisach_lssvm_inverse_loads_its_checksummed_sidecar(tmp_path):
+    """A model file's ``inverse: {type: preisach_lssvm, sidecar, sha256}``: the sidecar is found next to the
+    model file, the law steps as the saved model does; a missing or altered sidecar is one error line."""
+    import yaml
+    from piezo_control.core.laws.inverses import build_inverse
+    from piezo_control.core.modelfile import ModelFileError, load_spec
+    from piezo_control.core.models.preisach_lssvm import load_sidecar, save_sidecar
+    x = 3 - 3 * np.cos(2 * np.pi * np.arange(300) / 100.0)
+    r = stop_thresholds(6, 6.0)
+    scale = np.r_[np.ones(6), 0.01]
+    Z = features(StopOperators(r).run(x), x, 100.0, scale)
+    model = PreisachLSSVM(r, fit_lssvm(Z, 1.1 * x + 0.3 * Z[:, 2], 100.0, 3.0), scale, 100.0)
+    d = tmp_path / "m"
+    d.mkdir()
+    sha = save_sidecar(d / "inv.npz", model)
+    doc = {"format": "piezo-model/1", "name": "t", "sample_rate_hz": 100.0,
+           "blocks": [{"type": "linear", "num": [1.0], "den": [1e-3, 1.0]}],
+           "inverse": {"type": "preisach_lssvm", "sidecar": "inv.npz", "sha256": sha}, "limits": {"input_v": [0, 10]}}
+    (d / "model.yaml").write_text(yaml.safe_dump(doc))
+    spec = load_spec(d / "model.yaml")
+    inv = build_inverse(spec.inverse_type, spec.inverse, spec.gain_before_hysteresis, spec.gain_after_hysteresis)
+    np.testing.assert_allclose([inv.step(v) for v in x], model.run(x), atol=1e-12)
+    np.testing.assert_allclose(load_sidecar(d / "inv.npz", sha).run(x), model.run(x), atol=0)
+    doc["inverse"]["sha256"] = "0" * 64
+    (d / "bad.yaml").write_text(yaml.safe_dump(doc))
+    with pytest.raises(ModelFileError, match="does not match its model file") as e:
+        load_spec(d / "bad.yaml")
+    assert "\n" not in str(e.value)
+    doc["inverse"].update(sidecar="gone.npz", sha256=sha)
+    (d / "gone.yaml").write_text(yaml.safe_dump(doc))
+    with pytest.raises(ModelFileError, match="gone.npz is missing"):
+        load_spec(d / "gone.yaml")

@@ -177,7 +177,7 @@ def check_model(m: dict, where: str = "model", simulate: bool = True) -> None:
             raise ModelFileError(f"{where}: inverse: expected a mapping (type: ..., and its parameters)")
         t = inv.get("type", "mpi")
         try:
-            INVERSES.get(t).check({k: v for k, v in inv.items() if k != "type"})
+            INVERSES.get(t).check(_inverse_params(m, where))
         except (ValueError, TypeError, KeyError) as exc:
             raise ModelFileError(f"{where}: inverse ({t}): {exc}") from None
     units = m.get("units", DEFAULT_UNITS)
@@ -249,6 +249,17 @@ def limits_of(m: dict) -> dict:
 LINEAR_TYPES = ("amplifier", "pea_dynamics", "linear")
 
 
+def _inverse_params(m: dict, path: str | None = None) -> dict:
+    """The inverse section's parameters (without ``type``), a relative ``sidecar`` path resolved next to the
+    model file (``_path``, or ``path`` while it is being checked; seed 002's LS-SVM arrays)."""
+    out = {k: v for k, v in m["inverse"].items() if k != "type"}
+    sc = out.get("sidecar")
+    base = m.get("_path") or path
+    if isinstance(sc, str) and not os.path.isabs(sc) and base and base != "model":
+        out["sidecar"] = str(Path(base).parent / sc)
+    return out
+
+
 def linear_system(b: dict):
     """The continuous LTI system of a linear block spec (a SecondOrder where it is one)."""
     try:
@@ -307,7 +318,7 @@ def parse_model(m: dict) -> ModelSpec:
     g_after = math.prod(g.dc_gain() for g in after)
     inv = m.get("inverse")
     inv_type = inv.get("type", "mpi") if isinstance(inv, dict) else "mpi"
-    inv_params = None if inv is None else {k: v for k, v in inv.items() if k != "type"}
+    inv_params = None if inv is None else _inverse_params(m)
     units = dict(DEFAULT_UNITS, **(m.get("units") or {}))
     rng = m.get("output_range")
     return ModelSpec(str(where), float(m.get("sample_rate_hz", 25000)), tuple(blocks), inv_params, inv_type,

@@ -41,6 +41,7 @@ import math
 import numpy as np
 
 from ..models.bouc_wen import BoucWenParams, InverseBoucWen
+from ..models.preisach_lssvm import load_sidecar
 from ..models.prandtl_ishlinskii import MPIParams, ModifiedPI
 from ..models.one_sided_pi import OneSidedMPI, OneSidedMPIParams
 from ..models.rate_dependent import DBPNN, DBPNNParams, MRPI, MRPIParams
@@ -210,6 +211,38 @@ class BoucWenInverse(_ScaledInverse):
             return prm
         except TypeError as exc:
             raise ValueError(str(exc)) from None
+
+
+@INVERSES.register("preisach_lssvm")
+class PreisachLSSVMInverse(Inverse):
+    """Seed 002's inverse: the modified Preisach model (stop operators + LS-SVM, Eqs. 6–19) trained with
+    input and output swapped (§4.1), so it maps the desired displacement to the command directly; its
+    arrays are in a sidecar ``.npz`` the section names (``sidecar``, resolved next to the model file) and
+    checksums (``sha256``).  Trained on the stage's own records, it holds the DC gains already: g_before
+    and g_after are not applied."""
+
+    required = ("sidecar", "sha256")
+
+    def __init__(self, spec: dict, g_before: float = 1.0, g_after: float = 1.0, fs: float | None = None):
+        self.model = self.check(spec)
+
+    @classmethod
+    def check(cls, spec: dict):
+        if not isinstance(spec, dict):
+            raise ValueError("expected a mapping with sidecar and sha256")
+        unknown = sorted(set(spec) - set(cls.required))
+        if unknown:
+            raise ValueError(f"unknown key(s) {', '.join(map(str, unknown))} (known: {', '.join(cls.required)})")
+        missing = [k for k in cls.required if k not in spec]
+        if missing:
+            raise ValueError(f"missing {', '.join(missing)}")
+        return load_sidecar(spec["sidecar"], spec["sha256"])
+
+    def reset(self):
+        self.model.reset()
+
+    def step(self, y: float) -> float:
+        return self.model.step(y)
 
 
 @INVERSES.register("none")

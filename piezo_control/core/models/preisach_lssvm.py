@@ -21,8 +21,11 @@ Where the print is wrong or silent, and what we do:
 """
 from __future__ import annotations
 
+import hashlib
 import math
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -147,4 +150,49 @@ class PreisachLSSVM:
         return self.lssvm.predict(Z)
 
 
-__all__ = ["LSSVM", "PreisachLSSVM", "StopOperators", "features", "rbf_kernel", "stop_thresholds"]
+def file_sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def save_sidecar(path, model: "PreisachLSSVM") -> str:
+    """The model's arrays (thresholds, support vectors, multipliers, bias, σ², C, feature scale, rate) in
+    an ``.npz`` (written through a temporary file and a rename); returns its sha256, which the model file
+    records next to the sidecar's name."""
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp.npz")
+    m = model.lssvm
+    try:
+        np.savez(tmp, thresholds=model.stops.r, support=m.support, alpha=m.alpha, b=np.float64(m.b),
+                 sigma2=np.float64(m.sigma2), C=np.float64(m.C), feature_scale=model.scale, fs=np.float64(model.fs))
+        os.replace(tmp, p)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return file_sha256(p)
+
+
+def load_sidecar(path, sha256: str) -> "PreisachLSSVM":
+    """The model of a sidecar, after checking that it is the file the model file names (its sha256);
+    ValueError with one line otherwise."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"sidecar {p} is missing")
+    got = file_sha256(p)
+    if not isinstance(sha256, str) or got != sha256:
+        raise ValueError(f"sidecar {p} does not match its model file (sha256 {got[:12]}..., the model file "
+                         f"records {str(sha256)[:12]}...)")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            d = {k: z[k] for k in ("thresholds", "support", "alpha", "b", "sigma2", "C", "feature_scale", "fs")}
+    except (OSError, ValueError, KeyError) as exc:
+        raise ValueError(f"sidecar {p}: not a Preisach LS-SVM model ({exc})") from None
+    lssvm = LSSVM(d["support"], d["alpha"], float(d["b"]), float(d["sigma2"]), float(d["C"]))
+    return PreisachLSSVM(d["thresholds"], lssvm, d["feature_scale"], float(d["fs"]))
+
+
+__all__ = ["LSSVM", "PreisachLSSVM", "StopOperators", "features", "file_sha256", "load_sidecar", "rbf_kernel",
+           "save_sidecar", "stop_thresholds"]
