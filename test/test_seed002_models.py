@@ -285,3 +285,52 @@ def test_the_preisach_lssvm_inverse_loads_its_checksummed_sidecar(tmp_path):
     (d / "gone.yaml").write_text(yaml.safe_dump(doc))
     with pytest.raises(ModelFileError, match="gone.npz is missing"):
         load_spec(d / "gone.yaml")
+
+
+def _p752_records(fs_out=25.0, seconds=10.0):
+    """Input/output records of the simulated P-752 stage (a Bouc-Wen loop then Eq. 1: not the model's
+    family), driven at 20 kHz and read at fs_out as a DAQ would, 0-6 V: three training signals and one
+    for validation."""
+    from piezo_control.core.modelfile import load_model
+    from piezo_control.core.plant import Plant
+    fs = 20000.0
+    t = np.arange(int(seconds * fs)) / fs
+    sigs = [3 - 3 * np.cos(2 * np.pi * 0.5 * t) * np.exp(-0.1 * t),
+            3 + 1.8 * np.sin(2 * np.pi * 0.3 * t - np.pi / 2) + 1.0 * np.sin(2 * np.pi * 1.1 * t),
+            3 - 3 * np.cos(2 * np.pi * (0.2 * t + 0.09 * t * t)),
+            3 - 2.5 * np.cos(2 * np.pi * 0.7 * t) + 0.4 * np.sin(2 * np.pi * 1.9 * t)]
+    out = []
+    step = int(fs / fs_out)
+    for i, u in enumerate(sigs):
+        u = np.clip(u, 0.0, 6.0)
+        d, _ = Plant(load_model("stage_seed002_p752.yaml"), sample_rate_hz=fs, seed=i).run(u)
+        out.append((u[::step], d[::step]))
+    return out[:3], out[3:]
+
+
+def test_the_preisach_lssvm_fits_another_familys_loops_and_its_swapped_inverse_compensates():
+    """On the P-752 stage's records (a Bouc-Wen loop, written apart from the stop-operator model): the PSO
+    LS-SVM predicts the held-out record far better than a straight line can, and the inverse trained by
+    swapping input and output (§4.1) drives the stage along a reference closer than a linear inverse does."""
+    from piezo_control.core.modelfile import load_model
+    from piezo_control.core.plant import Plant
+    from piezo_control.tools.identification.lssvm_fit import fit_preisach_lssvm
+    train, val = _p752_records()
+    opts = {"n_particles": 8, "iterations": 12}
+    fwd, rep = fit_preisach_lssvm(train, val, 25.0, n_ops=20, pso_options=opts, seed=0)
+    x = np.concatenate([u for u, _ in train])
+    y = np.concatenate([d for _, d in train])
+    k, c = np.polyfit(x, y, 1)
+    lin = np.sqrt(np.mean((k * val[0][0] + c - val[0][1]) ** 2))
+    # measured 0.046 against 0.178 µm: what is left is mostly the stage's 1 % creep (0.05 µm on 5 µm),
+    # which no hysteresis model holds
+    assert rep["validation_rmse"][0] < 0.35 * lin, (rep["validation_rmse"], lin)
+    inv, irep = fit_preisach_lssvm([(d, u) for u, d in train], [(d, u) for u, d in val], 25.0, n_ops=20,
+                                   pso_options=opts, seed=0)
+    ref = val[0][1]                                                  # a displacement the stage can give
+    plant = Plant(load_model("stage_seed002_p752.yaml"), sample_rate_hz=25.0, seed=9)
+    got = plant.run(np.array([inv.step(v) for v in ref]))[0]
+    plant_l = Plant(load_model("stage_seed002_p752.yaml"), sample_rate_hz=25.0, seed=9)
+    got_l = plant_l.run((ref - c) / k)[0]
+    e, e_l = np.sqrt(np.mean((got[25:] - ref[25:]) ** 2)), np.sqrt(np.mean((got_l[25:] - ref[25:]) ** 2))
+    assert e < 0.5 * e_l, (e, e_l)

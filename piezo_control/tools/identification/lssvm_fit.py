@@ -20,7 +20,8 @@ import time
 import numpy as np
 from scipy import linalg
 
-from piezo_control.core.models.preisach_lssvm import LSSVM, rbf_kernel
+from piezo_control.core.models.preisach_lssvm import (LSSVM, PreisachLSSVM, StopOperators, features, rbf_kernel,
+                                                      stop_thresholds)
 
 
 def fit_lssvm(Z, y, C: float, sigma2: float) -> LSSVM:
@@ -88,4 +89,70 @@ def pso(f, bounds, n_particles: int = 30, iterations: int = 100, c1: float = 2.0
                                              "seed": int(seed)}
 
 
-__all__ = ["fit_lssvm", "pso"]
+
+
+
+#: PSO's search box for (log10 C, log10 σ²) (Table 1's C = 3.81e3 and σ² = 3.135 lie well inside)
+LOG_BOUNDS = ((0.0, 6.0), (-2.0, 3.0))
+
+
+def preisach_features(x, fs: float, n_ops: int, x_max: float, rate_ref: float):
+    """(thresholds, feature scale, Z) for an input record x: the stop outputs of Eq. 6's thresholds and the
+    input's rate, the rate scaled by x_max / rate_ref so that its column spans about what a stop does."""
+    r = stop_thresholds(n_ops, x_max)
+    scale = np.r_[np.ones(n_ops), x_max / rate_ref]
+    return r, scale, features(StopOperators(r).run(x), x, fs, scale)
+
+
+def fit_preisach_lssvm(train, validation, fs: float, n_ops: int = 55, pso_options: dict | None = None,
+                       seed: int = 0):
+    """Seed 002's modified Preisach model (Fig. 8) from records: ``train`` and ``validation`` are lists of
+    (x, y) arrays at ``fs`` (the model's input and output: (u, d) for the forward model, (d, u) for the
+    inverse, §4.1).  C and σ² by ``pso`` on the validation records' RMSE (Table 1's population, iterations,
+    c₁, c₂ and inertia unless ``pso_options`` says otherwise), searched in log10 over ``LOG_BOUNDS``; each
+    record's stop operators start from rest at its first sample.
+
+    Returns (PreisachLSSVM, report: ``C``, ``sigma2``, ``bias``, ``train_rmse``, ``validation_rmse`` (one per
+    record), ``n_support``, ``pso`` (the swarm's report), ``fit_s``)."""
+    t0 = time.perf_counter()
+    if not train or not validation:
+        raise ValueError("the Preisach LS-SVM needs at least one training and one validation record")
+    recs = [(np.asarray(x, dtype=float), np.asarray(y, dtype=float)) for x, y in list(train) + list(validation)]
+    for x, y in recs:
+        if x.shape != y.shape or x.ndim != 1 or x.size < 3 or not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+            raise ValueError("each record needs finite input and output of one length (at least 3 samples)")
+    x_max = max(float(np.max(np.abs(x))) for x, _ in recs)
+    rate_ref = max(float(np.max(np.abs(np.diff(x)))) * fs for x, _ in recs)
+    if not (x_max > 0 and rate_ref > 0):
+        raise ValueError("the input must move")
+    feats = [preisach_features(x, fs, n_ops, x_max, rate_ref) for x, _ in recs]
+    r, scale = feats[0][0], feats[0][1]
+    nt = len(train)
+    Zt = np.vstack([f[2] for f in feats[:nt]])
+    yt = np.concatenate([y for _, y in recs[:nt]])
+    Zv = [f[2] for f in feats[nt:]]
+    yv = [y for _, y in recs[nt:]]
+
+    def val_rmse(m):
+        return [float(np.sqrt(np.mean((m.predict(Z) - y) ** 2))) for Z, y in zip(Zv, yv)]
+
+    def cost(P):
+        out = np.empty(P.shape[0])
+        for i, (lc, ls) in enumerate(P):
+            try:
+                out[i] = float(np.mean(val_rmse(fit_lssvm(Zt, yt, 10.0 ** lc, 10.0 ** ls))))
+            except (ValueError, np.linalg.LinAlgError):
+                out[i] = np.inf
+        return out
+
+    opts = dict(pso_options or {})
+    best, _, rep = pso(cost, LOG_BOUNDS, seed=seed, **opts)
+    C, s2 = 10.0 ** best[0], 10.0 ** best[1]
+    lssvm = fit_lssvm(Zt, yt, C, s2)
+    model = PreisachLSSVM(r, lssvm, scale, fs)
+    return model, {"C": C, "sigma2": s2, "bias": lssvm.b, "n_support": int(yt.size),
+                   "train_rmse": float(np.sqrt(np.mean((lssvm.predict(Zt) - yt) ** 2))),
+                   "validation_rmse": val_rmse(lssvm), "pso": {k: v for k, v in rep.items() if k != "history"},
+                   "fit_s": time.perf_counter() - t0}
+
+__all__ = ["LOG_BOUNDS", "fit_lssvm", "fit_preisach_lssvm", "preisach_features", "pso"]
