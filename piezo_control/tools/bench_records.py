@@ -6,11 +6,13 @@ not finite, ``paper_value`` null where the paper has none); an ordering is ``{"n
 """
 from __future__ import annotations
 
+import json
 import math
 import sys
+from pathlib import Path
 
 from piezo_control.core.modelfile import ModelFileError, dump_model
-from piezo_control.tools.outputs import OutputError, check_output_dir
+from piezo_control.tools.outputs import OutputError, check_output_dir, staged_dir
 
 
 def record(table, trajectory, frequency_hz, scheme, metric, value, unit, paper_value) -> dict:
@@ -40,10 +42,20 @@ def public(res: dict) -> dict:
     return {k: v for k, v in res.items() if not k.startswith("_")}
 
 
-def bench_main(name: str, a, run_bench, format_markdown, write_outputs, nominal_model=None) -> int:
+def write_bench_outputs(name: str, res: dict, out_dir, format_markdown, plot) -> Path:
+    """DIR/<name>.json (the contract), DIR/<name>.md and the figures (``plot(res, dir)``), all or nothing."""
+    with staged_dir(out_dir) as tmp:
+        (tmp / f"{name}.json").write_text(json.dumps(public(res), indent=1) + "\n")
+        (tmp / f"{name}.md").write_text(format_markdown(res))
+        plot(res, tmp)
+    return Path(out_dir)
+
+
+def bench_main(name: str, a, run_bench, format_markdown, plot, nominal_model=None) -> int:
     """The command body of ``piezo-bench <name>`` (seed003, seed004): with ``--write-model FILE`` only the
     nominal model (``nominal_model()`` -> (model dict, summary line)); else the bench, its tables on
-    stdout and, with ``--out DIR``, the outputs (all or nothing).  Bad input: one error line, exit 1."""
+    stdout and, with ``--out DIR``, the outputs (``write_bench_outputs``).  Bad input: one error line,
+    exit 1."""
     try:
         if getattr(a, "write_model", None):
             model, line = nominal_model()
@@ -55,7 +67,7 @@ def bench_main(name: str, a, run_bench, format_markdown, write_outputs, nominal_
         res = run_bench(a.quick)
         print(format_markdown(res).replace("| ", " ").replace(" |", ""))
         if a.out:
-            out = write_outputs(res, a.out)
+            out = write_bench_outputs(name, res, a.out, format_markdown, plot)
             print(f"wrote {out}/{name}.json, {name}.md and figures ({res['wall_s']:.1f} s)")
     except (ModelFileError, ValueError, OSError, OutputError) as exc:
         print(f"piezo-bench {name}: error: {exc}", file=sys.stderr)

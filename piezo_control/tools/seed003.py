@@ -35,7 +35,6 @@ all or nothing.  ``--write-model FILE`` writes the nominal model instead.
 """
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -48,8 +47,7 @@ from piezo_control.core.modelfile import load_model, load_spec, resolve_config_p
 from piezo_control.core.models.bouc_wen import BoucWenParams
 from piezo_control.core.models.linear import SecondOrder
 from piezo_control.core.scenario import load_scenario
-from piezo_control.tools.bench_records import bench_main, fmt, ordering_lines, public, record
-from piezo_control.tools.outputs import staged_dir
+from piezo_control.tools.bench_records import bench_main, fmt, ordering_lines, record
 from piezo_control.tools.seed003_model import PAPER_TABLE1, TABLE1_FREQS, identify, nominal_model, table1
 
 FS = 10000.0
@@ -401,14 +399,6 @@ def plot(res: dict, out: Path) -> list[str]:
     return names
 
 
-def write_outputs(res: dict, out_dir) -> Path:
-    with staged_dir(out_dir) as tmp:
-        (tmp / "seed003.json").write_text(json.dumps(public(res), indent=1) + "\n")
-        (tmp / "seed003.md").write_text(format_markdown(res))
-        plot(res, tmp)
-    return Path(out_dir)
-
-
 def add_arguments(ap):
     ap.add_argument("--out", help="write DIR/seed003.json, seed003.md and the figures")
     ap.add_argument("--quick", action="store_true", help="Table 1 of the shipped model (no identification)")
@@ -423,7 +413,7 @@ def _nominal_model():
 
 
 def main(a) -> int:
-    return bench_main("seed003", a, run_bench, format_markdown, write_outputs, _nominal_model)
+    return bench_main("seed003", a, run_bench, format_markdown, plot, _nominal_model)
 
 
 __all__ = ["ALL_SCHEMES", "FREQS", "LIGHT", "LIGHT_DAMPING", "PAPER_TABLE2", "SCHEMES", "errors", "lag_floor", "run", "run_bench", "step_metrics"]

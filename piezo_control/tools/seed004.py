@@ -26,7 +26,6 @@ all or nothing.
 """
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -38,8 +37,7 @@ from piezo_control.core.laws.prefilters import path_start
 from piezo_control.core.modelfile import (LINEAR_TYPES, linear_system, load_model,
                                          load_spec, resolve_config_path)
 from piezo_control.core.scenario import load_scenario
-from piezo_control.tools.bench_records import bench_main, fmt, ordering_lines, public, record
-from piezo_control.tools.outputs import staged_dir
+from piezo_control.tools.bench_records import bench_main, fmt, ordering_lines, record
 from piezo_control.tools.seed004_model import nominal_model
 
 FS = 1000.0
@@ -387,14 +385,6 @@ def plot(res: dict, out: Path) -> list[str]:
     return names
 
 
-def write_outputs(res: dict, out_dir) -> Path:
-    with staged_dir(out_dir) as tmp:
-        (tmp / "seed004.json").write_text(json.dumps(public(res), indent=1) + "\n")
-        (tmp / "seed004.md").write_text(format_markdown(res))
-        plot(res, tmp)
-    return Path(out_dir)
-
-
 def add_arguments(ap):
     ap.add_argument("--out", help="write DIR/seed004.json, seed004.md and the figures")
     ap.add_argument("--quick", action="store_true", help=f"{len(FREQS_QUICK)} frequencies, {RUN_S_QUICK:g} s runs")
@@ -409,4 +399,4 @@ def _nominal_model():
 
 
 def main(a) -> int:
-    return bench_main("seed004", a, run_bench, format_markdown, write_outputs, _nominal_model)
+    return bench_main("seed004", a, run_bench, format_markdown, plot, _nominal_model)
