@@ -99,7 +99,7 @@ def test_mrpi_and_dbpnn_inverses_run_from_a_model_file(tmp_path):
     y = 8.7 + 8.7 * np.sin(2 * np.pi * 20 * np.arange(400) / FS)
     u, _ = ff.run(y)
     ref = MRPI(mrpi_paper(17.4), FS).run(y / spec.gain_after_hysteresis) / spec.gain_before_hysteresis
-    np.testing.assert_allclose(u, ref, rtol=1e-12)
+    np.testing.assert_allclose(u, ref, rtol=1e-12, atol=1e-12 * np.max(np.abs(ref)))   # near-zero samples: to the scale
     # dbpnn: a small trained network, through the model file's YAML and back
     t = np.arange(2000) / 5000.0
     v = 50 + 50 * np.sin(2 * np.pi * 5 * t)
@@ -108,7 +108,7 @@ def test_mrpi_and_dbpnn_inverses_run_from_a_model_file(tmp_path):
     ff = Feedforward.from_model(spec, FS, prefilter="none")
     u, _ = ff.run(y)
     ref = DBPNN(par, FS).run(y / spec.gain_after_hysteresis) / spec.gain_before_hysteresis
-    np.testing.assert_allclose(u, ref, rtol=1e-12)
+    np.testing.assert_allclose(u, ref, rtol=1e-12, atol=1e-12 * np.max(np.abs(ref)))   # near-zero samples: to the scale
 
 
 def test_an_inverse_parameter_that_cannot_use_the_section_says_so(tmp_path):

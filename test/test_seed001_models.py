@@ -131,7 +131,7 @@ def test_network_is_eq5_and_its_jacobian_is_eq6():
     W1, W2, W3, B1, b2 = c[:m], c[m:2 * m], c[2 * m:3 * m], c[3 * m:4 * m], c[4 * m]
     ref = np.array([sum(W3[j] / (1 + math.exp(-(W1[j] * a + W2[j] * b + B1[j]))) for j in range(m)) + b2
                     for a, b in zip(x1, x2)])
-    np.testing.assert_allclose(y, ref, rtol=1e-12)
+    np.testing.assert_allclose(y, ref, rtol=1e-12, atol=1e-12 * np.max(np.abs(ref)))
     J = network_jacobian(c, m, x1, x2)
     h = 1e-6
     Jfd = np.column_stack([(network(c + h * np.eye(c.size)[i], m, x1, x2)[0] - network(c - h * np.eye(c.size)[i], m, x1, x2)[0]) / (2 * h)
@@ -183,7 +183,9 @@ def test_train_dbpnn_learns_an_inverse_and_is_seeded():
     assert par3.weights != par.weights
     # step == run, and the model round-trips through its dict
     m = DBPNN(DBPNNParams(**par.to_dict()), 5000.0)
-    np.testing.assert_allclose([m.step(x) for x in p[:300]], vh[:300], rtol=1e-12)
+    # to the precision the sums determine: 1e-12 of the output's scale (an element near zero differs in its
+    # last digits between the scalar and the vector paths: 2.7e-15 at -3e-4, seen once on a loaded machine)
+    np.testing.assert_allclose([m.step(x) for x in p[:300]], vh[:300], rtol=0, atol=1e-12 * np.max(np.abs(vh)))
 
 
 def test_dbpnn_params_are_validated_with_a_reason():
@@ -222,7 +224,7 @@ def test_mrpi_thresholds_scale_with_the_displacement_and_the_paper_preset_runs()
     # the printed b dominates: v ~ b1 p^3 + b2 p plus a loop of the q's scale
     assert 0.5 * (0.0003 * 17.4 ** 3 + 0.6871 * 17.4) < np.max(v) < 1.5 * (0.0003 * 17.4 ** 3 + 0.6871 * 17.4)
     m.reset()
-    np.testing.assert_allclose([m.step(x) for x in p], v, rtol=1e-12)
+    np.testing.assert_allclose([m.step(x) for x in p], v, rtol=1e-12, atol=1e-12 * np.max(np.abs(v)))   # v starts at 0
 
 
 def test_fit_mrpi_recovers_a_known_mrpi():
