@@ -17,7 +17,7 @@ from piezo_control.core.feedforward import Feedforward
 from piezo_control.core.laws.inverses import build_inverse
 from piezo_control.core.laws.adaptive_control import DEFAULTS as MRC_DEFAULTS
 from piezo_control.core.laws.controllers import gains_from
-from piezo_control.core.modelfile import DEFAULT_UNITS, ModelFileError, load_spec, resolve_config_path
+from piezo_control.core.modelfile import DEFAULT_UNITS, ModelFileError, cascade_tf, load_spec, resolve_config_path
 from piezo_control.core.params import spec_map
 from piezo_control.core.trajectories import trajectory_from_params
 
@@ -103,10 +103,7 @@ def reference_model_of(spec, damping: float = 0.0) -> tuple[list, list]:
     """(num, den) of the adaptive controllers' reference model G_m from the model file: its linear dynamics
     after the hysteresis (seed 003's G_0); with ``damping`` > 0 a second order of the same natural frequency
     (the same high-frequency gain, so that Eq. 10's unit gain on y_r still matches) and that damping."""
-    num, den = np.array([1.0]), np.array([1.0])
-    for sysm in spec.after_systems:
-        num = np.polymul(num, np.asarray(sysm.num, dtype=float))
-        den = np.polymul(den, np.asarray(sysm.den, dtype=float))
+    num, den = cascade_tf(spec.after_systems)
     if damping > 0:
         den = np.trim_zeros(den, "f")
         if den.size != 3:
@@ -201,8 +198,8 @@ def _set_law(core, p, changes, dry):
                                      combine=p.get("combine") or core.combine)
     if combine == "series" and core.series_inverse is None:
         raise ValueError("combine: series needs an 'inverse' section in the model file")
-    if controller != core.controller_name:
-        core.check_controller(controller)          # a law that cannot be built is refused now, with the reason
+    if dry and controller != core.controller_name:
+        core.check_controller(controller)          # refused now, with the reason (set_law checks when applying)
     if not dry:
         core.set_law(combine, controller)
     # the parameters mirror what now runs: mode is seed 000's name of the law, or unset

@@ -43,6 +43,7 @@ import math
 import os
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 # libyaml's loader where installed (same YAML 1.1 rules as yaml.SafeLoader, ~10x faster)
@@ -258,6 +259,15 @@ def _inverse_params(m: dict, path: str | None = None) -> dict:
     if isinstance(sc, str) and not os.path.isabs(sc) and base and base != "model":
         out["sidecar"] = str(Path(base).parent / sc)
     return out
+
+
+def cascade_tf(systems) -> tuple[np.ndarray, np.ndarray]:
+    """(num, den) of linear systems in series (each with ``num``/``den``): the products of their polynomials."""
+    num, den = np.array([1.0]), np.array([1.0])
+    for sysm in systems:
+        num = np.polymul(num, np.asarray(sysm.num, dtype=float))
+        den = np.polymul(den, np.asarray(sysm.den, dtype=float))
+    return num, den
 
 
 def linear_system(b: dict):

@@ -38,7 +38,7 @@ import numpy as np
 import yaml
 from scipy import signal
 
-from piezo_control.core.modelfile import ModelFileError, load_spec
+from piezo_control.core.modelfile import ModelFileError, cascade_tf, load_spec
 
 #: seed 002 Eq. 1 (the P-752 stage's linear dynamics, V -> µm) and Eqs. 29–30 (the weights)
 G_NUM, G_DEN = [5095.0, 1.2e8, 7e11, 4.65e15], [1.0, 9501.0, 2.44e8, 1.3e12, 5.2e15]
@@ -120,10 +120,7 @@ def discretise(K, fs: float) -> tuple:
 def model_dynamics(model) -> "ct.TransferFunction":
     """The model file's linear dynamics (every linear block, in order) as one transfer function."""
     spec = load_spec(model)
-    num, den = np.array([1.0]), np.array([1.0])
-    for sysm in tuple(spec.lead_systems) + tuple(spec.after_systems):
-        num = np.polymul(num, np.asarray(sysm.num, dtype=float))
-        den = np.polymul(den, np.asarray(sysm.den, dtype=float))
+    num, den = cascade_tf(tuple(spec.lead_systems) + tuple(spec.after_systems))
     if den.size < 2:
         raise ValueError(f"{spec.path}: no linear dynamics to design for")
     return ct.tf(num, den)
