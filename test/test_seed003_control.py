@@ -287,6 +287,15 @@ def test_the_shipped_nominal_model_is_what_its_command_writes(seed003_nominal):
     assert lin["natural_freq_hz"] == pytest.approx(632.6, rel=0.01) and lin["damping"] == pytest.approx(0.4025, rel=0.02)
 
 
+def test_write_model_to_an_unwritable_place_is_refused_before_the_fit(tmp_path, capsys):
+    from piezo_control.ros.bench import main
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    assert main(["seed003", "--write-model", str(blocker / "model.yaml")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"piezo-bench seed003: error: cannot write {blocker / 'model.yaml'}: {blocker} is not a directory"]
+
+
 def test_quick_bench_writes_the_contract(tmp_path):
     from piezo_control.ros.bench import main
     from piezo_control.tools import seed003 as S

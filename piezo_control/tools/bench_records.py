@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from piezo_control.core.modelfile import ModelFileError, dump_model
-from piezo_control.tools.outputs import OutputError, check_output_dir, staged_dir
+from piezo_control.tools.outputs import OutputError, check_output_dir, check_output_file, staged_dir
 
 
 def record(table, trajectory, frequency_hz, scheme, metric, value, unit, paper_value) -> dict:
@@ -58,6 +58,7 @@ def bench_main(name: str, a, run_bench, format_markdown, plot, nominal_model=Non
     exit 1."""
     try:
         if getattr(a, "write_model", None):
+            check_output_file(a.write_model)       # before the fit, not after it
             model, line = nominal_model()
             dump_model(model, a.write_model)
             print(f"wrote {a.write_model}: {line}")

@@ -49,6 +49,25 @@ def _one_blas_thread():
         threadpool_limits(limits=1)
 
 
+class one_blas_thread_here:
+    """A context in which this process's BLAS runs one thread (``threadpoolctl``; a no-op without it).
+
+    For work made of many small matrix products (seed 001's network training: 10-20 hidden units, a
+    Jacobian of a few thousand rows): BLAS threads buy nothing there and, on a loaded machine, cost a
+    lot (measured with both cores busy: ``piezo-bench seed001 --quick`` 76 s with the default threads,
+    30 s with one).
+    """
+
+    def __enter__(self):
+        self._ctl = threadpool_limits(limits=1) if threadpool_limits is not None else None
+        return self
+
+    def __exit__(self, *exc):
+        if self._ctl is not None:
+            self._ctl.restore_original_limits()
+        return False
+
+
 def usable_cores() -> int:
     """The number of cores this process may run on (its affinity mask), at least 1."""
     try:

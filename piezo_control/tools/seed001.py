@@ -56,6 +56,7 @@ from piezo_control.core.scenario import load_scenario
 from piezo_control.tools.identification.data import Record
 from piezo_control.tools.bench_records import fmt, ordering_lines, public, record
 from piezo_control.tools.outputs import staged_dir
+from piezo_control.tools.parallel import one_blas_thread_here
 from piezo_control.tools.identification.pipeline import Options as IdentifyOptions, identify
 from piezo_control.tools.identification.rate_dependent import (excitation_eq10, excitation_eq11,
                                                                eis_ambiguity_rmse, max_relative_error, predict, rmse,
@@ -407,7 +408,7 @@ def main(a) -> int:
     try:
         if a.out:
             check_output_dir(a.out)
-        with tempfile.TemporaryDirectory(prefix="piezo-seed001-") as work:
+        with tempfile.TemporaryDirectory(prefix="piezo-seed001-") as work, one_blas_thread_here():
             res = run_bench(a.quick, a.seed, work)
             print(format_text(res))
             if a.out:
