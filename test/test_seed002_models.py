@@ -65,6 +65,21 @@ def test_lssvm_solves_eq16_as_an_independent_dense_solve_does():
         fit_lssvm(Z, y[:-1], C, s2)
 
 
+def test_the_centred_rate_is_the_derivative_without_the_backward_differences_lag():
+    """rate(centred=True) at 50 Hz on a 5 Hz sine: within 0.6 % of the derivative's amplitude and in phase;
+    the backward difference lags half a sample (18 degrees) — what made a 50 Hz fit misread at 20 kHz."""
+    from piezo_control.core.models.preisach_lssvm import rate
+    fs, f = 50.0, 5.0
+    t = np.arange(200) / fs
+    x = np.sin(2 * np.pi * f * t)
+    true = 2 * np.pi * f * np.cos(2 * np.pi * f * t)
+    c = rate(x, fs, centred=True)
+    assert np.max(np.abs(c[2:-2] - true[2:-2])) < 0.006 * 2 * np.pi * f
+    b = rate(x, fs)
+    assert np.max(np.abs(b[1:] - true[1:])) > 0.25 * 2 * np.pi * f
+    np.testing.assert_allclose(rate(x[:4], fs, centred=True), rate(x[:4], fs))       # too short: backward
+
+
 def test_the_kernel_is_the_squared_distance_rbf():
     a, b = np.array([[0.0, 0.0]]), np.array([[3.0, 4.0]])
     assert rbf_kernel(a, b, 2.0)[0, 0] == pytest.approx(math.exp(-25.0 / 2.0))
@@ -101,6 +116,10 @@ def test_the_preisach_lssvm_model_steps_as_it_runs():
     b = np.array([model.step(v) for v in (model.reset() or x)])
     np.testing.assert_allclose(a, b, atol=1e-12)
     assert np.sqrt(np.mean((a - y) ** 2)) < 0.05
+    # run() carries on from the present state, as step() does
+    model.reset()
+    c = np.r_[model.run(x[:137]), [model.step(v) for v in x[137:250]], model.run(x[250:])]
+    np.testing.assert_allclose(c, a, atol=1e-12)
     with pytest.raises(ValueError, match="features"):
         PreisachLSSVM(r[:-1], model.lssvm, scale[1:], 50.0)
     with pytest.raises(ValueError, match="support vectors but"):
@@ -274,8 +293,15 @@ def test_the_preisach_lssvm_inverse_loads_its_checksummed_sidecar(tmp_path):
     (d / "model.yaml").write_text(yaml.safe_dump(doc))
     spec = load_spec(d / "model.yaml")
     inv = build_inverse(spec.inverse_type, spec.inverse, spec.gain_before_hysteresis, spec.gain_after_hysteresis)
-    np.testing.assert_allclose([inv.step(v) for v in x], model.run(x), atol=1e-12)
-    np.testing.assert_allclose(load_sidecar(d / "inv.npz", sha).run(x), model.run(x), atol=0)
+    want = model.run(x)
+    np.testing.assert_allclose([inv.step(v) for v in x], want, atol=1e-12)
+    np.testing.assert_allclose(load_sidecar(d / "inv.npz", sha).run(x), want, atol=0)
+    # the rate is a derivative: the law built for a 4x faster loop is the model run at that rate
+    inv4 = build_inverse(spec.inverse_type, spec.inverse, fs=400.0)
+    x4 = np.interp(np.arange(1200) / 4.0, np.arange(300), x)
+    model.reset()
+    np.testing.assert_allclose([inv4.step(v) for v in x4], model.at_rate(400.0).run(x4), atol=1e-12)
+    assert inv4.model.fit_fs == 100.0 and inv4.model.fs == 400.0
     doc["inverse"]["sha256"] = "0" * 64
     (d / "bad.yaml").write_text(yaml.safe_dump(doc))
     with pytest.raises(ModelFileError, match="does not match its model file") as e:
@@ -317,20 +343,23 @@ def test_the_preisach_lssvm_fits_another_familys_loops_and_its_swapped_inverse_c
     from piezo_control.tools.identification.lssvm_fit import fit_preisach_lssvm
     train, val = _p752_records()
     opts = {"n_particles": 8, "iterations": 12}
-    fwd, rep = fit_preisach_lssvm(train, val, 25.0, n_ops=20, pso_options=opts, seed=0)
+    fwd, rep = fit_preisach_lssvm(train, 25.0, n_ops=20, pso_options=opts, seed=0, held_out=val)
     x = np.concatenate([u for u, _ in train])
     y = np.concatenate([d for _, d in train])
     k, c = np.polyfit(x, y, 1)
     lin = np.sqrt(np.mean((k * val[0][0] + c - val[0][1]) ** 2))
     # measured 0.046 against 0.178 µm: what is left is mostly the stage's 1 % creep (0.05 µm on 5 µm),
     # which no hysteresis model holds
-    assert rep["validation_rmse"][0] < 0.35 * lin, (rep["validation_rmse"], lin)
-    inv, irep = fit_preisach_lssvm([(d, u) for u, d in train], [(d, u) for u, d in val], 25.0, n_ops=20,
-                                   pso_options=opts, seed=0)
-    ref = val[0][1]                                                  # a displacement the stage can give
-    plant = Plant(load_model("stage_seed002_p752.yaml"), sample_rate_hz=25.0, seed=9)
-    got = plant.run(np.array([inv.step(v) for v in ref]))[0]
-    plant_l = Plant(load_model("stage_seed002_p752.yaml"), sample_rate_hz=25.0, seed=9)
+    assert rep["held_out_rmse"][0] < 0.35 * lin, (rep["held_out_rmse"], lin)
+    assert rep["cv_rmse"] < 0.7 * lin          # each fold a record unlike the others: 0.10 measured
+    inv, irep = fit_preisach_lssvm([(d, u) for u, d in train], 25.0, n_ops=20, pso_options=opts, seed=0)
+    # identified at the DAQ's 25 Hz, run at a 2 kHz loop (its rate feature is a derivative)
+    fs = 2000.0
+    ref = np.interp(np.arange(int(10 * fs)) / fs, np.arange(val[0][1].size) / 25.0, val[0][1])
+    plant = Plant(load_model("stage_seed002_p752.yaml"), sample_rate_hz=fs, seed=9)
+    got = plant.run(inv.at_rate(fs).run(ref))[0]
+    plant_l = Plant(load_model("stage_seed002_p752.yaml"), sample_rate_hz=fs, seed=9)
     got_l = plant_l.run((ref - c) / k)[0]
-    e, e_l = np.sqrt(np.mean((got[25:] - ref[25:]) ** 2)), np.sqrt(np.mean((got_l[25:] - ref[25:]) ** 2))
+    k0 = int(fs)
+    e, e_l = np.sqrt(np.mean((got[k0:] - ref[k0:]) ** 2)), np.sqrt(np.mean((got_l[k0:] - ref[k0:]) ** 2))
     assert e < 0.5 * e_l, (e, e_l)

@@ -140,6 +140,7 @@ def load_model(path: str | os.PathLike, simulate: bool = True) -> dict:
         raise ModelFileError(f"{p}: cannot read ({exc.strerror})") from None
     if key not in _MODEL_CACHE:
         m = load_yaml(p)
+        _resolve_block_sidecars(m, p)
         check_model(m, str(p), simulate=simulate)
         m["_path"] = str(p)
         _MODEL_CACHE[key] = m
@@ -248,6 +249,15 @@ def limits_of(m: dict) -> dict:
 
 
 LINEAR_TYPES = ("amplifier", "pea_dynamics", "linear")
+
+
+def _resolve_block_sidecars(m: dict, path: Path) -> None:
+    """A block's relative ``sidecar`` (seed 002's forward Preisach arrays) found next to the model file: the
+    resolved path is kept as ``_sidecar`` (not written back by ``dump_model``)."""
+    for b in m.get("blocks") or []:
+        if isinstance(b, dict) and isinstance(b.get("sidecar"), str):
+            sc = b["sidecar"]
+            b["_sidecar"] = sc if os.path.isabs(sc) else str(Path(path).parent / sc)
 
 
 def _inverse_params(m: dict, path: str | None = None) -> dict:
@@ -363,6 +373,9 @@ def dump_model(m: dict, path: str | os.PathLike) -> None:
     """Write atomically (temp file + rename): a failed write leaves no half-written model."""
     p = Path(path)
     out = {k: v for k, v in m.items() if not k.startswith("_")}
+    if isinstance(out.get("blocks"), list):
+        out["blocks"] = [{k: v for k, v in b.items() if not str(k).startswith("_")} if isinstance(b, dict) else b
+                         for b in out["blocks"]]
     tmp = p.with_name(p.name + ".tmp")
     p.parent.mkdir(parents=True, exist_ok=True)
     try:

@@ -17,6 +17,7 @@ from scipy import signal
 from piezo_control.core.models.bouc_wen import BoucWen, BoucWenParams, advance as bouc_wen_advance
 from piezo_control.core.models.linear import DiscreteCascade, LinearSystem
 from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI, play_step, polynomial
+from piezo_control.core.models.preisach_lssvm import load_sidecar
 from piezo_control.core.numeric import is_scalar
 
 from piezo_control.core.blocks.base import Block, ModelBlock, _finite, register
@@ -272,6 +273,23 @@ class _BoucWenBatch:
         self.H = bouc_wen_advance(self.H, x - self.v, self.a, self.b, self.c)
         self.v = x
         return self.d * x - self.H
+
+
+@register("preisach_lssvm")
+class PreisachLSSVMHysteresis(ModelBlock):
+    """Seed 002's modified Preisach model (stop operators and an LS-SVM, Eqs. 6–19,
+    ``core/models/preisach_lssvm.py``) as a forward block: its arrays in a sidecar ``.npz`` the spec names
+    (``sidecar``, resolved next to the model file) and checksums (``sha256``).  Its rate feature is the
+    input's derivative at the rate the block runs at (``fs``).  The batch path is the per-row fallback."""
+
+    def __init__(self, spec: dict, fs: float, seed: int = 0):
+        unknown = sorted(set(spec) - {"type", "name", "sidecar", "sha256", "_sidecar"})
+        if unknown:
+            raise ValueError(f"unknown key(s) {', '.join(map(str, unknown))} (known: sidecar, sha256)")
+        for k in ("sidecar", "sha256"):
+            if k not in spec:
+                raise ValueError(f"preisach_lssvm needs {k}")
+        self.model = load_sidecar(spec.get("_sidecar", spec["sidecar"]), spec["sha256"], fs)
 
 
 # --- creep ------------------------------------------------------------------------------------------

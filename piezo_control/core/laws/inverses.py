@@ -224,10 +224,10 @@ class PreisachLSSVMInverse(Inverse):
     required = ("sidecar", "sha256")
 
     def __init__(self, spec: dict, g_before: float = 1.0, g_after: float = 1.0, fs: float | None = None):
-        self.model = self.check(spec)
+        self.model = self.check(spec, fs)
 
     @classmethod
-    def check(cls, spec: dict):
+    def check(cls, spec: dict, fs: float | None = None):
         if not isinstance(spec, dict):
             raise ValueError("expected a mapping with sidecar and sha256")
         unknown = sorted(set(spec) - set(cls.required))
@@ -236,7 +236,7 @@ class PreisachLSSVMInverse(Inverse):
         missing = [k for k in cls.required if k not in spec]
         if missing:
             raise ValueError(f"missing {', '.join(missing)}")
-        return load_sidecar(spec["sidecar"], spec["sha256"])
+        return load_sidecar(spec["sidecar"], spec["sha256"], fs)       # the rate is a derivative: run at fs
 
     def reset(self):
         self.model.reset()

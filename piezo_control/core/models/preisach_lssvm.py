@@ -15,9 +15,15 @@ Where the print is wrong or silent, and what we do:
   toolbox the paper used, its ``RBF_kernel``) squares it, ``exp(-||z - z_k||^2 / σ^2)``, and Table 1's
   σ^2 = 3.135 is that toolbox's σ^2: we square it.
 * The features are the n stop outputs and the input's rate (§3.2: "we included the derivative of the
-  input"), the rate as a backward difference over the sample period of the model's own rate, each
-  feature scaled by a fixed factor stored with the model (``feature_scale``), so that σ^2 has one
-  meaning for every feature.
+  input"), each feature scaled by a fixed factor stored with the model (``feature_scale``: 1 / its standard
+  deviation over the training rows, as LS-SVMlab's default preprocessing standardises its inputs), so
+  that σ^2 has the toolbox's meaning.  The rate is the input's time derivative in units per second, so
+  that a model identified at a DAQ's rate runs at the loop's: stepping (``step``, ``run``) it is the
+  backward difference at the rate the model runs at (``fs``: at a 20 kHz loop within 0.05 degrees of the
+  derivative of a 5 Hz signal); identifying from records at 50 Hz (§3.3: 0.02 s), where the backward
+  difference of a 5 Hz sine lags 18 degrees, it is the centred five-point difference (``rate(...,
+  centred=True)``: 0.5 % low at 5 Hz, no lag; offline, it may look ahead).  The rate the model was
+  identified at is kept as ``fit_fs``.
 """
 from __future__ import annotations
 
@@ -87,6 +93,7 @@ class LSSVM:
     b: float
     sigma2: float
     C: float = field(default=math.nan)     # the regularisation it was fitted with (a record)
+    _sq: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)   # |z_k|^2, for predict
 
     def validate(self) -> "LSSVM":
         self.support = np.atleast_2d(np.asarray(self.support, dtype=float))
@@ -97,26 +104,52 @@ class LSSVM:
             raise ValueError("lssvm: support vectors, multipliers and bias must be finite")
         if not (math.isfinite(self.sigma2) and self.sigma2 > 0):
             raise ValueError(f"lssvm: sigma2 must be finite and > 0 (got {self.sigma2})")
+        self._sq = np.sum(self.support * self.support, axis=1)
+        self.support = np.ascontiguousarray(self.support)
+        # one row's Eq. 19 as exp(c + G f - f.f / σ²) . α + b (``predict_one``): the same kernel, fewer passes
+        self._c = -self._sq / self.sigma2
+        self._G = np.ascontiguousarray(self.support * (2.0 / self.sigma2))
         return self
 
+    def predict_one(self, f) -> float:
+        """Eq. 19 for one feature vector f (d,): ``predict(f[None])[0]`` in one matrix-vector product."""
+        arg = self._c + self._G @ f
+        arg -= float(f @ f) / self.sigma2
+        np.minimum(arg, 0.0, out=arg)          # d² >= 0, as rbf_kernel clamps it
+        return float(np.exp(arg, out=arg) @ self.alpha) + self.b
+
     def predict(self, Z) -> np.ndarray:
-        """Eq. 19 for each row of Z (M, d)."""
-        return rbf_kernel(Z, self.support, self.sigma2) @ self.alpha + self.b
+        """Eq. 19 for each row of Z (M, d) (the kernel of ``rbf_kernel``, with the support vectors' norms
+        computed once)."""
+        Z = np.atleast_2d(np.asarray(Z, dtype=float))
+        d2 = np.sum(Z * Z, axis=1)[:, None] + self._sq[None, :] - 2.0 * Z @ self.support.T
+        return np.exp(-np.maximum(d2, 0.0) / self.sigma2) @ self.alpha + self.b
 
 
-def features(stops: np.ndarray, x, fs: float, scale) -> np.ndarray:
-    """The regression's inputs: the stop outputs (T, n) and the input's rate (backward difference, the
-    first sample's rate 0), each column times ``scale`` (n + 1,)."""
+def rate(x, fs: float, centred: bool = False) -> np.ndarray:
+    """dx/dt of a record at ``fs``: the backward difference (the first sample's rate 0), as ``step`` does;
+    ``centred``: the five-point centred difference ``(x[k-2] - 8 x[k-1] + 8 x[k+1] - x[k+2]) / 12 T``
+    (second order at the two samples of each end), for identifying at a DAQ's low rate (module note)."""
     x = np.asarray(x, dtype=float)
-    rate = np.r_[0.0, np.diff(x)] * float(fs)
-    return np.column_stack([stops, rate]) * np.asarray(scale, dtype=float)
+    if not centred or x.size < 5:
+        return np.r_[0.0, np.diff(x)] * float(fs) if x.size else x.copy()
+    r = np.gradient(x, edge_order=2)
+    r[2:-2] = (x[:-4] - 8.0 * x[1:-3] + 8.0 * x[3:-1] - x[4:]) / 12.0
+    return r * float(fs)
+
+
+def features(stops: np.ndarray, x, fs: float, scale, centred: bool = False) -> np.ndarray:
+    """The regression's inputs: the stop outputs (T, n) and the input's rate (``rate``), each column times
+    ``scale`` (n + 1,)."""
+    return np.column_stack([stops, rate(x, fs, centred)]) * np.asarray(scale, dtype=float)
 
 
 class PreisachLSSVM:
     """The modified Preisach model of Fig. 8 as a small stateful object: x -> y.  ``step(x)``, ``run(xs)``,
-    ``reset()``.  Its thresholds, feature scale and sample rate are the ones it was fitted with."""
+    ``reset()``.  Its thresholds and feature scale are the ones it was fitted with; ``fs`` is the rate it
+    runs at (the rate's backward difference), ``fit_fs`` the one it was identified at (default ``fs``)."""
 
-    def __init__(self, thresholds, lssvm: LSSVM, feature_scale, fs: float):
+    def __init__(self, thresholds, lssvm: LSSVM, feature_scale, fs: float, fit_fs: float | None = None):
         self.stops = StopOperators(thresholds)
         self.lssvm = lssvm.validate()
         self.scale = np.asarray(feature_scale, dtype=float)
@@ -128,7 +161,13 @@ class PreisachLSSVM:
         if not (math.isfinite(fs) and fs > 0):
             raise ValueError(f"the model's sample rate must be finite and > 0 (got {fs})")
         self.fs = float(fs)
+        self.fit_fs = float(fs if fit_fs is None else fit_fs)
+        self._f = np.empty(self.scale.size)
         self.reset()
+
+    def at_rate(self, fs: float) -> "PreisachLSSVM":
+        """The same model run at ``fs`` (fresh state)."""
+        return PreisachLSSVM(self.stops.r, self.lssvm, self.scale, fs, self.fit_fs)
 
     def reset(self):
         self.stops.reset()
@@ -136,17 +175,23 @@ class PreisachLSSVM:
 
     def step(self, x: float) -> float:
         x = float(x)
-        z = self.stops.step(x)
-        rate = 0.0 if self.prev is None else (x - self.prev) * self.fs
+        f = self._f
+        f[:-1] = self.stops.step(x)
+        f[-1] = 0.0 if self.prev is None else (x - self.prev) * self.fs
         self.prev = x
-        f = np.r_[z, rate] * self.scale
-        return float(self.lssvm.predict(f[None, :])[0])
+        f *= self.scale
+        return self.lssvm.predict_one(f)
 
     def run(self, xs) -> np.ndarray:
+        """``step`` over xs, from the present state (vectorised)."""
         xs = np.asarray(xs, dtype=float)
-        self.reset()
-        Z = features(self.stops.run(xs), xs, self.fs, self.scale)
-        self.prev = float(xs[-1]) if xs.size else None
+        if xs.size == 0:
+            return xs.copy()
+        r = np.empty(xs.size)
+        r[0] = 0.0 if self.prev is None else (xs[0] - self.prev) * self.fs
+        r[1:] = np.diff(xs) * self.fs
+        Z = np.column_stack([self.stops.run(xs), r]) * self.scale
+        self.prev = float(xs[-1])
         return self.lssvm.predict(Z)
 
 
@@ -159,15 +204,15 @@ def file_sha256(path) -> str:
 
 
 def save_sidecar(path, model: "PreisachLSSVM") -> str:
-    """The model's arrays (thresholds, support vectors, multipliers, bias, σ², C, feature scale, rate) in
-    an ``.npz`` (written through a temporary file and a rename); returns its sha256, which the model file
-    records next to the sidecar's name."""
+    """The model's arrays (thresholds, support vectors, multipliers, bias, σ², C, feature scale, and as
+    ``fs`` the rate it was identified at) in an ``.npz`` (written through a temporary file and a rename);
+    returns its sha256, which the model file records next to the sidecar's name."""
     p = Path(path)
     tmp = p.with_name(p.name + ".tmp.npz")
     m = model.lssvm
     try:
         np.savez(tmp, thresholds=model.stops.r, support=m.support, alpha=m.alpha, b=np.float64(m.b),
-                 sigma2=np.float64(m.sigma2), C=np.float64(m.C), feature_scale=model.scale, fs=np.float64(model.fs))
+                 sigma2=np.float64(m.sigma2), C=np.float64(m.C), feature_scale=model.scale, fs=np.float64(model.fit_fs))
         os.replace(tmp, p)
     finally:
         if tmp.exists():
@@ -175,9 +220,9 @@ def save_sidecar(path, model: "PreisachLSSVM") -> str:
     return file_sha256(p)
 
 
-def load_sidecar(path, sha256: str) -> "PreisachLSSVM":
-    """The model of a sidecar, after checking that it is the file the model file names (its sha256);
-    ValueError with one line otherwise."""
+def load_sidecar(path, sha256: str, fs: float | None = None) -> "PreisachLSSVM":
+    """The model of a sidecar, after checking that it is the file the model file names (its sha256), run
+    at ``fs`` (default: the rate it was identified at); ValueError with one line otherwise."""
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"sidecar {p} is missing")
@@ -191,8 +236,9 @@ def load_sidecar(path, sha256: str) -> "PreisachLSSVM":
     except (OSError, ValueError, KeyError) as exc:
         raise ValueError(f"sidecar {p}: not a Preisach LS-SVM model ({exc})") from None
     lssvm = LSSVM(d["support"], d["alpha"], float(d["b"]), float(d["sigma2"]), float(d["C"]))
-    return PreisachLSSVM(d["thresholds"], lssvm, d["feature_scale"], float(d["fs"]))
+    fit_fs = float(d["fs"])
+    return PreisachLSSVM(d["thresholds"], lssvm, d["feature_scale"], fit_fs if fs is None else float(fs), fit_fs)
 
 
-__all__ = ["LSSVM", "PreisachLSSVM", "StopOperators", "features", "file_sha256", "load_sidecar", "rbf_kernel",
-           "save_sidecar", "stop_thresholds"]
+__all__ = ["LSSVM", "PreisachLSSVM", "StopOperators", "features", "file_sha256", "load_sidecar", "rate",
+           "rbf_kernel", "save_sidecar", "stop_thresholds"]

@@ -16,12 +16,16 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy import linalg
 
+from piezo_control.core.modelfile import dump_model
 from piezo_control.core.models.preisach_lssvm import (LSSVM, PreisachLSSVM, StopOperators, features, rbf_kernel,
-                                                      stop_thresholds)
+                                                      save_sidecar, stop_thresholds)
+from piezo_control.tools.outputs import output_files
+from piezo_control.tools.parallel import fork_map, usable_cores
 
 
 def fit_lssvm(Z, y, C: float, sigma2: float) -> LSSVM:
@@ -89,70 +93,166 @@ def pso(f, bounds, n_particles: int = 30, iterations: int = 100, c1: float = 2.0
                                              "seed": int(seed)}
 
 
+#: PSO's search box for (log10 C, log10 σ²) (Table 1's C = 3.81e3 and σ² = 3.135 lie well inside; σ² on
+#: standardised features, ``standard_scale``)
+LOG_BOUNDS = ((0.0, 7.0), (-2.0, 4.0))
 
 
-
-#: PSO's search box for (log10 C, log10 σ²) (Table 1's C = 3.81e3 and σ² = 3.135 lie well inside)
-LOG_BOUNDS = ((0.0, 6.0), (-2.0, 3.0))
-
-
-def preisach_features(x, fs: float, n_ops: int, x_max: float, rate_ref: float):
-    """(thresholds, feature scale, Z) for an input record x: the stop outputs of Eq. 6's thresholds and the
-    input's rate, the rate scaled by x_max / rate_ref so that its column spans about what a stop does."""
+def preisach_features(x, fs: float, n_ops: int, x_max: float):
+    """(thresholds, Z) for an input record x at ``fs``: the stop outputs of Eq. 6's thresholds and the input's
+    rate (the centred difference: ``preisach_lssvm``'s note), unscaled."""
     r = stop_thresholds(n_ops, x_max)
-    scale = np.r_[np.ones(n_ops), x_max / rate_ref]
-    return r, scale, features(StopOperators(r).run(x), x, fs, scale)
+    return r, features(StopOperators(r).run(x), x, fs, np.ones(n_ops + 1), centred=True)
 
 
-def fit_preisach_lssvm(train, validation, fs: float, n_ops: int = 55, pso_options: dict | None = None,
-                       seed: int = 0):
-    """Seed 002's modified Preisach model (Fig. 8) from records: ``train`` and ``validation`` are lists of
+def standard_scale(Z) -> np.ndarray:
+    """1 / the standard deviation of each feature over the training rows (LS-SVMlab's default
+    'preprocess' standardises the inputs: the kernel is shift-invariant, so only the scale matters; a
+    constant column keeps scale 1), so that σ² means what the toolbox's does."""
+    sd = np.std(Z, axis=0)
+    return np.where(sd > 1e-12 * max(float(np.max(sd)), 1e-300), 1.0 / np.where(sd > 0, sd, 1.0), 1.0)
+
+
+def _sq_distances(Z) -> np.ndarray:
+    sq = np.sum(Z * Z, axis=1)
+    return np.maximum(sq[:, None] + sq[None, :] - 2.0 * Z @ Z.T, 0.0)
+
+
+def _cholesky_fit(K, y, C):
+    """Eq. 16 through the Schur complement of its bordered matrix: with A = Ω + I/C (positive definite)
+    factored once, b = 1ᵀA⁻¹y / 1ᵀA⁻¹1 and α = A⁻¹(y - b 1) — the same solution as ``fit_lssvm``'s LDLᵀ
+    (a test checks it), in half the time: the swarm's cost."""
+    A = K + np.eye(y.size) / C
+    f = linalg.cho_factor(A, lower=True, check_finite=False)
+    s = linalg.cho_solve(f, np.column_stack([y, np.ones_like(y)]), check_finite=False)
+    b = s[:, 0].sum() / s[:, 1].sum()
+    return s[:, 0] - b * s[:, 1], float(b)
+
+
+def cv_rmse(D2, y, folds, C: float, sigma2: float) -> float:
+    """The pooled RMSE of ``folds`` (lists of row indices) each predicted by the LS-SVM fitted on the other
+    rows, from the rows' squared distances D2 (N, N): the swarm's objective."""
+    K = np.exp(D2 * (-1.0 / sigma2))
+    sse, n = 0.0, 0
+    for test in folds:
+        keep = np.ones(y.size, dtype=bool)
+        keep[test] = False
+        alpha, b = _cholesky_fit(K[np.ix_(keep, keep)], y[keep], C)
+        e = K[np.ix_(test, keep)] @ alpha + b - y[test]
+        sse += float(e @ e)
+        n += len(test)
+    return math.sqrt(sse / n)
+
+
+def fit_preisach_lssvm(train, fs: float, n_ops: int = 55, folds: int = 3, pso_options: dict | None = None,
+                       seed: int = 0, held_out=()):
+    """Seed 002's modified Preisach model (Fig. 8) from records: ``train`` and ``held_out`` are lists of
     (x, y) arrays at ``fs`` (the model's input and output: (u, d) for the forward model, (d, u) for the
-    inverse, §4.1).  C and σ² by ``pso`` on the validation records' RMSE (Table 1's population, iterations,
-    c₁, c₂ and inertia unless ``pso_options`` says otherwise), searched in log10 over ``LOG_BOUNDS``; each
-    record's stop operators start from rest at its first sample.
+    inverse, §4.1).  C and σ² by ``pso`` (Table 1's population, iterations, c₁, c₂ and inertia unless
+    ``pso_options`` says otherwise), searched in log10 over ``LOG_BOUNDS``, on the training rows' ``folds``-
+    fold cross-validated RMSE (contiguous folds in time: neighbouring samples are near copies, and a
+    random split would reward interpolating between them) — LS-SVMlab's ``tunelssvm`` tunes on a
+    cross-validation too; the held-out records are never seen by the fit.  Each record's stop operators
+    start from rest at its first sample; the final LS-SVM is fitted on all training rows by ``fit_lssvm``.
 
-    Returns (PreisachLSSVM, report: ``C``, ``sigma2``, ``bias``, ``train_rmse``, ``validation_rmse`` (one per
-    record), ``n_support``, ``pso`` (the swarm's report), ``fit_s``)."""
+    Returns (PreisachLSSVM at ``fs``, report: ``C``, ``sigma2``, ``bias``, ``n_support``, ``train_rmse``,
+    ``cv_rmse``, ``held_out_rmse`` (one per held-out record, the model run from rest on it as
+    identification reads it: centred rate), ``pso`` (the swarm's report), ``fit_s``)."""
     t0 = time.perf_counter()
-    if not train or not validation:
-        raise ValueError("the Preisach LS-SVM needs at least one training and one validation record")
-    recs = [(np.asarray(x, dtype=float), np.asarray(y, dtype=float)) for x, y in list(train) + list(validation)]
+    if not train:
+        raise ValueError("the Preisach LS-SVM needs at least one training record")
+    if not (isinstance(folds, int) and folds >= 2):
+        raise ValueError(f"folds must be an integer >= 2 (got {folds})")
+    recs = [(np.asarray(x, dtype=float), np.asarray(y, dtype=float)) for x, y in list(train) + list(held_out)]
     for x, y in recs:
-        if x.shape != y.shape or x.ndim != 1 or x.size < 3 or not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
-            raise ValueError("each record needs finite input and output of one length (at least 3 samples)")
-    x_max = max(float(np.max(np.abs(x))) for x, _ in recs)
-    rate_ref = max(float(np.max(np.abs(np.diff(x)))) * fs for x, _ in recs)
-    if not (x_max > 0 and rate_ref > 0):
-        raise ValueError("the input must move")
-    feats = [preisach_features(x, fs, n_ops, x_max, rate_ref) for x, _ in recs]
-    r, scale = feats[0][0], feats[0][1]
+        if x.shape != y.shape or x.ndim != 1 or x.size < 5 or not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+            raise ValueError("each record needs finite input and output of one length (at least 5 samples)")
     nt = len(train)
-    Zt = np.vstack([f[2] for f in feats[:nt]])
+    x_max = max(float(np.max(np.abs(x))) for x, _ in recs[:nt])
+    if not (x_max > 0 and max(float(np.ptp(x)) for x, _ in recs[:nt]) > 0):
+        raise ValueError("the training input must move")
+    feats = [preisach_features(x, fs, n_ops, x_max) for x, _ in recs]
+    r = feats[0][0]
+    scale = standard_scale(np.vstack([f[1] for f in feats[:nt]]))
+    feats = [(f[0], f[1] * scale) for f in feats]
+    Zt = np.vstack([f[1] for f in feats[:nt]])
     yt = np.concatenate([y for _, y in recs[:nt]])
-    Zv = [f[2] for f in feats[nt:]]
-    yv = [y for _, y in recs[nt:]]
-
-    def val_rmse(m):
-        return [float(np.sqrt(np.mean((m.predict(Z) - y) ** 2))) for Z, y in zip(Zv, yv)]
+    if yt.size < 2 * folds:
+        raise ValueError(f"{yt.size} training samples are too few for {folds} folds")
+    fold_idx = np.array_split(np.arange(yt.size), folds)
+    D2 = _sq_distances(Zt)
 
     def cost(P):
         out = np.empty(P.shape[0])
         for i, (lc, ls) in enumerate(P):
             try:
-                out[i] = float(np.mean(val_rmse(fit_lssvm(Zt, yt, 10.0 ** lc, 10.0 ** ls))))
+                out[i] = cv_rmse(D2, yt, fold_idx, 10.0 ** lc, 10.0 ** ls)
             except (ValueError, np.linalg.LinAlgError):
                 out[i] = np.inf
         return out
 
     opts = dict(pso_options or {})
-    best, _, rep = pso(cost, LOG_BOUNDS, seed=seed, **opts)
+    best, best_cv, rep = pso(cost, LOG_BOUNDS, seed=seed, **opts)
     C, s2 = 10.0 ** best[0], 10.0 ** best[1]
     lssvm = fit_lssvm(Zt, yt, C, s2)
     model = PreisachLSSVM(r, lssvm, scale, fs)
-    return model, {"C": C, "sigma2": s2, "bias": lssvm.b, "n_support": int(yt.size),
-                   "train_rmse": float(np.sqrt(np.mean((lssvm.predict(Zt) - yt) ** 2))),
-                   "validation_rmse": val_rmse(lssvm), "pso": {k: v for k, v in rep.items() if k != "history"},
+    held = [float(np.sqrt(np.mean((lssvm.predict(f[1]) - y) ** 2))) for f, (_, y) in zip(feats[nt:], recs[nt:])]
+    return model, {"C": C, "sigma2": s2, "bias": lssvm.b, "n_support": int(yt.size), "folds": folds,
+                   "train_rmse": float(np.sqrt(np.mean((lssvm.predict(Zt) - yt) ** 2))), "cv_rmse": best_cv,
+                   "held_out_rmse": held, "pso": {k: v for k, v in rep.items() if k != "history"},
                    "fit_s": time.perf_counter() - t0}
 
-__all__ = ["LOG_BOUNDS", "fit_lssvm", "fit_preisach_lssvm", "preisach_features", "pso"]
+
+def fit_forward_and_inverse(train, held_out, fs: float, n_ops: int = 55, folds: int | None = None,
+                            pso_options: dict | None = None, seed: int = 0, out_gain: float = 1.0,
+                            jobs: int | None = None) -> dict:
+    """Both of §3–4.1's models from (u, d) records at ``fs``: the forward one u -> d / ``out_gain`` (the block
+    before linear dynamics of DC gain ``out_gain``) and the inverse d -> u (input and output swapped), each by
+    ``fit_preisach_lssvm`` (``folds`` default: one per training record, at least 2), in two processes when
+    two cores are free.  Returns {"forward": (model, report), "inverse": (model, report), "fit_s", "pso",
+    "seed"}; the forward report's ``*_um`` entries are in the data's output unit (times ``out_gain``)."""
+    t0 = time.perf_counter()
+    folds = max(2, len(train)) if folds is None else int(folds)
+    tasks = [([(u, d / out_gain) for u, d in train], [(u, d / out_gain) for u, d in held_out]),
+             ([(d, u) for u, d in train], [(d, u) for u, d in held_out])]
+
+    def fit(i):
+        tr, ho = tasks[i]
+        return fit_preisach_lssvm(tr, fs, n_ops=n_ops, folds=folds, pso_options=pso_options, seed=seed, held_out=ho)
+
+    (fwd, frep), inv = fork_map(fit, 2, usable_cores() if jobs is None else jobs)
+    frep = dict(frep, held_out_rmse_um=[out_gain * v for v in frep["held_out_rmse"]], bias_um=out_gain * frep["bias"],
+                cv_rmse_um=out_gain * frep["cv_rmse"], train_rmse_um=out_gain * frep["train_rmse"])
+    return {"forward": (fwd, frep), "inverse": inv, "fit_s": time.perf_counter() - t0,
+            "pso": dict(pso_options or {}), "seed": int(seed)}
+
+
+def sidecar_names(path) -> tuple:
+    """The sidecars' file names of a model file MODEL.yaml: (MODEL.forward.npz, MODEL.inverse.npz)."""
+    name = Path(path).name
+    stem = name[:-5] if name.endswith(".yaml") else name
+    return f"{stem}.forward.npz", f"{stem}.inverse.npz"
+
+
+def write_model_with_sidecars(model: dict, path, forward: PreisachLSSVM, inverse: PreisachLSSVM,
+                              extra: tuple = ()) -> tuple:
+    """MODEL.yaml and its sidecars MODEL.forward.npz, MODEL.inverse.npz beside it, all or nothing: the model
+    dict's ``preisach_lssvm`` block and inverse section get the sidecars' names and sha256.  ``extra``:
+    (path, write(tmp_path)) pairs written in the same all-or-nothing step.  Returns the sidecars' names."""
+    p = Path(path)
+    names = sidecar_names(p)
+    extra = list(extra)
+    with output_files(p, p.with_name(names[0]), p.with_name(names[1]), *(e[0] for e in extra)) as tmps:
+        tm, tf, ti = tmps[:3]
+        for (_, write), t in zip(extra, tmps[3:]):
+            write(t)
+        m = dict(model, blocks=[dict(b) for b in model["blocks"]], inverse=dict(model["inverse"]))
+        blk = next(b for b in m["blocks"] if b.get("type") == "preisach_lssvm")
+        blk.update(sidecar=names[0], sha256=save_sidecar(tf, forward))
+        m["inverse"].update(sidecar=names[1], sha256=save_sidecar(ti, inverse))
+        dump_model(m, tm)
+    return names
+
+
+__all__ = ["LOG_BOUNDS", "cv_rmse", "fit_lssvm", "fit_preisach_lssvm", "fit_forward_and_inverse", "preisach_features", "pso",
+           "sidecar_names", "standard_scale", "write_model_with_sidecars"]
