@@ -8,9 +8,11 @@ when present), a headerless numeric table (.dat; columns by 1-based number), .np
 The slow sine and the sweep may be two DATA or one after the other in one file.  STRUCT: ``mpi``,
 ``amplifier+mpi`` or ``amplifier+mpi+pea`` (see piezo_control.tools.identification.pipeline), or seed
 001's inverses ``raio+dbpnn`` and ``mrpi`` (the first DATA fitted, the others validation; see
-piezo_control.tools.identification.rate_dependent), seed 004's ``mpi-one-sided-inverse``, or seed 003's
+piezo_control.tools.identification.rate_dependent), seed 004's ``mpi-one-sided-inverse``, seed 003's
 Hammerstein ``bouc-wen+linear`` (the first DATA a quasi-static record from rest, the second a sweep; see
-piezo_control.tools.identification.bouc_wen_fit).
+piezo_control.tools.identification.bouc_wen_fit), or seed 002's ``preisach-lssvm`` (forward and inverse;
+the first ``--fit-records`` DATA fitted, the others held out; the sidecars MODEL.forward.npz and
+MODEL.inverse.npz are written beside MODEL.yaml; see piezo_control.tools.identification.lssvm_fit).
 
 Errors (missing column, NaN, too few samples, non-uniform time, an input that does not excite the
 model, ...): one line ``piezo-identify: error: ...`` on stderr, exit code 1, and no model file
@@ -22,11 +24,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from piezo_control.tools.cli_util import ArgumentParser, finite, positive, positive_int
 from piezo_control.core.modelfile import ModelFileError, dump_model
 from piezo_control.tools.outputs import check_output_files, output_files
 from piezo_control.tools.identification.data import Columns, DataError, load_record
+from piezo_control.tools.identification.lssvm_fit import sidecar_names, write_model_with_sidecars
 from piezo_control.tools.identification.pipeline import STRUCTURES, Options, format_report, identify
 
 
@@ -55,7 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", required=True, metavar="MODEL.yaml")
     add_column_options(ap)
     g = ap.add_argument_group("model")
-    g.add_argument("--operators", type=positive_int, default=10, help="backlash operators (default 10, as seed 000)")
+    g.add_argument("--operators", type=positive_int, default=None,
+                   help="backlash operators (default 10, as seed 000); preisach-lssvm: stop operators (default 55)")
     g.add_argument("--poly-order", type=positive_int, default=5, help="highest odd polynomial order (default 5)")
     g.add_argument("--amplifier-gain", type=positive,
                    help="amplifier gain k1 to assume when U is not recorded (default: PEA limit / input limit, 15)")
@@ -76,6 +81,17 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--raio-d2", type=positive, default=0.18, help="raio+dbpnn: RAIO dilatation factor d2 (default 0.18)")
     g.add_argument("--seed", type=int, default=0, help="raio+dbpnn: seed of the initial weights; bouc-wen+linear: "
                    "of the differential evolution (default 0)")
+    g = ap.add_argument_group("seed 002 (preisach-lssvm)")
+    g.add_argument("--fit-records", type=positive_int, metavar="N",
+                   help="the first N DATA are fitted, the others held out (default: all but the last)")
+    g.add_argument("--folds", type=positive_int, help="cross-validation folds of the swarm's objective (default: one per "
+                   "fitted record, at least 2)")
+    g.add_argument("--pso-particles", type=positive_int, default=30, help="swarm population (default 30, Table 1)")
+    g.add_argument("--pso-iterations", type=positive_int, default=100, help="swarm iterations (default 100, Table 1)")
+    g.add_argument("--dynamics", metavar="MODEL.yaml", help="a model file whose linear blocks follow the hysteresis "
+                   "(e.g. the stage's identified dynamics; seed 002 identifies G apart, with a 1 V chirp)")
+    g.add_argument("--model-rate", type=positive, metavar="HZ",
+                   help="the model file's sample rate (default: the --dynamics file's, else the data's)")
     g = ap.add_argument_group("segments")
     g.add_argument("--split-at", type=positive, metavar="S", help="one-file data: the sweep starts at S seconds")
     g.add_argument("--slow-max-hz", type=positive, default=5.0, help="local frequency up to which the input is the slow sine")
@@ -84,28 +100,46 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _sidecar_paths(a) -> list:
+    if a.structure.strip().lower() != "preisach-lssvm":
+        return []
+    return [str(Path(a.out).with_name(n)) for n in sidecar_names(a.out)]
+
+
 def run(a) -> int:
     try:
-        check_output_files(a.out, *([a.report_json] if a.report_json else []))     # before the fit, not after it
+        # before the fit, not after it
+        check_output_files(a.out, *_sidecar_paths(a), *([a.report_json] if a.report_json else []))
         cols = columns_of(a)
         records = [load_record(p, cols) for p in a.data]
-        opts = Options(structure=a.structure, n_operators=a.operators, poly_order=a.poly_order,
+        n_ops = a.operators if a.operators is not None else (55 if a.structure.strip().lower() == "preisach-lssvm" else 10)
+        opts = Options(structure=a.structure, n_operators=n_ops, poly_order=a.poly_order,
                        amplifier_gain=a.amplifier_gain, input_limits=tuple(a.input_limits),
                        pea_limits=tuple(a.pea_limits) if a.pea_limits else None, split_at_s=a.split_at,
                        slow_max_hz=a.slow_max_hz, name=a.name, progress=(not a.quiet) and sys.stderr.isatty(),
                        hidden=a.hidden, raio_d1=a.raio_d1, raio_d2=a.raio_d2, seed=a.seed,
                        output_range=tuple(a.output_range) if a.output_range else None,
-                       model_units=tuple(a.model_units) if a.model_units else (a.input_unit, a.output_unit))
+                       model_units=tuple(a.model_units) if a.model_units else (a.input_unit, a.output_unit),
+                       fit_records=a.fit_records, folds=a.folds, pso_particles=a.pso_particles,
+                       pso_iterations=a.pso_iterations, dynamics=a.dynamics, model_rate_hz=a.model_rate)
         model, rep = identify(records, opts)
     except (DataError, ModelFileError, ValueError) as exc:
         print(f"piezo-identify: error: {exc}", file=sys.stderr)
         return 1
+    def write_report(path):
+        with open(path, "w") as f:
+            json.dump(model["identification"], f, indent=1)
+
     try:
-        with output_files(a.out, *([a.report_json] if a.report_json else [])) as tmps:
-            dump_model(model, tmps[0])
-            if a.report_json:
-                with open(tmps[1], "w") as f:
-                    json.dump(model["identification"], f, indent=1)
+        sidecars = model.get("_sidecar_models")
+        if sidecars:                           # the model, its sidecars and the report, all or nothing
+            write_model_with_sidecars(model, a.out, *sidecars,
+                                      extra=[(a.report_json, write_report)] if a.report_json else [])
+        else:
+            with output_files(a.out, *([a.report_json] if a.report_json else [])) as tmps:
+                dump_model(model, tmps[0])
+                if a.report_json:
+                    write_report(tmps[1])
     except (OSError, ValueError) as exc:
         msg = f"cannot write {exc.filename}: {exc.strerror}" if isinstance(exc, OSError) and exc.filename else exc
         print(f"piezo-identify: error: {msg}", file=sys.stderr)

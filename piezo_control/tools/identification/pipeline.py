@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from piezo_control.core.metrics import rmse
-from piezo_control.core.modelfile import FORMAT, check_model
+from piezo_control.core.modelfile import FORMAT, LINEAR_TYPES, check_model, linear_system, load_model
 from piezo_control.core.models.bouc_wen import BoucWen
 from piezo_control.core.models.linear import SecondOrder
 from piezo_control.core.models.one_sided_pi import OneSidedMPI
@@ -51,6 +51,7 @@ from piezo_control.core.models.prandtl_ishlinskii import MPIParams, ModifiedPI, 
 from piezo_control.core.prehistory import estimate as estimate_prehistory
 from piezo_control.tools.identification.data import INPUT_UNITS, OUTPUT_UNITS, DataError, Record
 from piezo_control.tools.identification.one_sided_pi import fit_one_sided_mpi
+from piezo_control.tools.identification.lssvm_fit import fit_forward_and_inverse
 from piezo_control.tools.identification.bouc_wen_fit import fit_hammerstein, settle_samples
 from piezo_control.tools.identification.linear_fit import (b1_of, dominant_pole_hz, fit_percent, fit_second_order, simulate,
                          static_block)
@@ -60,7 +61,8 @@ from piezo_control.tools.identification.segments import split_record, settled_st
 
 STRUCTURES = {"mpi": {"mpi"}, "amplifier+mpi": {"amplifier", "mpi"}, "amplifier+mpi+pea": {"amplifier", "mpi", "pea"},
               "raio+dbpnn": {"raio", "dbpnn"}, "mrpi": {"mrpi"},
-              "mpi-one-sided-inverse": {"mpi-one-sided-inverse"}, "bouc-wen+linear": {"bouc-wen", "linear"}}
+              "mpi-one-sided-inverse": {"mpi-one-sided-inverse"}, "bouc-wen+linear": {"bouc-wen", "linear"},
+              "preisach-lssvm": {"preisach-lssvm"}}
 #: seed 001's inverses (tools/identification/rate_dependent.py): the first DATA fitted, the others validation
 RATE_DEPENDENT = ("raio+dbpnn", "mrpi")
 MIN_SWEEP_HZ = 50.0
@@ -102,6 +104,12 @@ class Options:
     seed: int = 0                       # raio+dbpnn: the initial weights' seed
     model_units: tuple = ("V", "um")    # mpi-one-sided-inverse: the model's (input, output) units
     output_range: tuple | None = None   # mpi-one-sided-inverse: the model's output_range (default: the record's)
+    fit_records: int | None = None      # preisach-lssvm: the first N DATA fitted (default all but the last)
+    folds: int | None = None            # preisach-lssvm: cross-validation folds (default one per fitted record)
+    pso_particles: int = 30             # preisach-lssvm: seed 002 Table 1's population
+    pso_iterations: int = 100           # preisach-lssvm: and iterations
+    dynamics: str | None = None         # preisach-lssvm: a model file whose linear blocks follow the hysteresis
+    model_rate_hz: float | None = None  # preisach-lssvm: the model file's sample rate (default: the dynamics')
 
 
 def _so_dict(b: SecondOrder) -> dict:
@@ -158,6 +166,8 @@ def identify(records: list[Record], opts: Options) -> tuple[dict, dict]:
         return _identify_one_sided(records, opts, t_all)
     if sname == "bouc-wen+linear":
         return _identify_bouc_wen(records, opts, t_all)
+    if sname == "preisach-lssvm":
+        return _identify_preisach(records, opts, t_all)
     if opts.pea_limits is not None:
         lo_p, hi_p = (float(v) for v in opts.pea_limits)
         if not (math.isfinite(lo_p) and math.isfinite(hi_p) and lo_p < hi_p):
@@ -495,6 +505,81 @@ def _identify_bouc_wen(records, opts, t0):
     return model, rep
 
 
+def _identify_preisach(records, opts, t0):
+    """Seed 002's modified Preisach model, forward and inverse (``lssvm_fit.fit_forward_and_inverse``): the
+    first ``fit_records`` DATA fitted (C and σ² by the particle swarm on their cross-validation), the others
+    held out and reported.  With ``dynamics`` (a model file), its linear blocks follow the forward block,
+    which then maps u to d over their DC gain; the model file's rate is theirs (or ``model_rate_hz``).
+    The model returned names its sidecars ``None``: ``lssvm_fit.write_model_with_sidecars`` writes them."""
+    n_fit = opts.fit_records if opts.fit_records is not None else max(1, len(records) - 1)
+    if not 1 <= n_fit <= len(records):
+        raise IdentificationError(f"--fit-records must be 1..{len(records)} (the DATA given), got {n_fit}")
+    if opts.n_operators < 1:
+        raise IdentificationError("--operators must be >= 1")
+    if opts.pso_particles < 2 or opts.pso_iterations < 1:
+        raise IdentificationError("--pso-particles must be >= 2 and --pso-iterations >= 1")
+    lo, hi = (float(v) for v in opts.input_limits)
+    _check_input_range(records, [r.u for r in records], lo, hi, "V", "--input-limits")
+    lin_blocks, gain, rate = [], 1.0, float(records[0].fs)
+    if opts.dynamics:
+        from_file = load_model(opts.dynamics)
+        lin_blocks = [dict(b) for b in from_file["blocks"] if b.get("type") in LINEAR_TYPES]
+        if not lin_blocks:
+            raise IdentificationError(f"{opts.dynamics}: no linear blocks for --dynamics")
+        gain = math.prod(linear_system(b).dc_gain() for b in lin_blocks)
+        if not (math.isfinite(gain) and gain > 0):
+            raise IdentificationError(f"{opts.dynamics}: the linear blocks' DC gain must be positive (got {gain})")
+        rate = float(from_file.get("sample_rate_hz", rate))
+    if opts.model_rate_hz is not None:
+        rate = float(opts.model_rate_hz)
+    fit, held = records[:n_fit], records[n_fit:]
+    folds = opts.folds if opts.folds is not None else max(2, n_fit)
+    try:
+        res = fit_forward_and_inverse([(r.u, r.d) for r in fit], [(r.u, r.d) for r in held], records[0].fs,
+                                      n_ops=opts.n_operators, folds=folds, seed=opts.seed, out_gain=gain,
+                                      pso_options={"n_particles": opts.pso_particles,
+                                                   "iterations": opts.pso_iterations})
+    except ValueError as exc:
+        raise IdentificationError(str(exc)) from None
+    (fwd, frep), (inv, irep) = res["forward"], res["inverse"]
+    rep = {"structure": "preisach-lssvm", "preisach_fit": True, "fs_hz": float(records[0].fs), "operators": opts.n_operators,
+           "fitted": [r.source for r in fit], "held_out": [r.source for r in held], "folds": folds,
+           "pso": dict(res["pso"], seed=opts.seed), "dynamics": opts.dynamics, "dynamics_dc_gain": gain,
+           "forward": {k: frep[k] for k in ("C", "sigma2", "bias_um", "cv_rmse_um", "train_rmse_um", "held_out_rmse_um",
+                                            "n_support")},
+           "inverse": {k: irep[k] for k in ("C", "sigma2", "bias", "cv_rmse", "train_rmse", "held_out_rmse", "n_support")},
+           "total_s": time.perf_counter() - t0}
+    model = {
+        "format": FORMAT, "name": opts.name or "identified-preisach-lssvm", "sample_rate_hz": rate,
+        "blocks": [{"type": "preisach_lssvm", "name": "preisach", "sidecar": None, "sha256": None}] + lin_blocks,
+        "inverse": {"type": "preisach_lssvm", "sidecar": None, "sha256": None},
+        "limits": {"input_v": [lo, hi]},
+        "identification": _r(rep),
+        "provenance": (f"Identified by piezo-identify --structure preisach-lssvm from {', '.join(rep['fitted'])} "
+                       f"({rep['fs_hz']:g} Hz; seed 002: {opts.n_operators} stop operators and an LS-SVM, C and sigma^2 "
+                       f"by particle swarm, {opts.pso_particles} x {opts.pso_iterations}, seed {opts.seed}, on a "
+                       f"{folds}-fold cross-validation)" + (f", then the linear blocks of {opts.dynamics}" if lin_blocks
+                                                           else "") + "."),
+        "_sidecar_models": (fwd, inv),
+    }
+    return model, rep
+
+
+def _format_preisach(rep: dict) -> str:
+    f, i = rep["forward"], rep["inverse"]
+    L = [f"preisach-lssvm: {rep['fs_hz']:g} Hz, {rep['operators']} stop operators, fitted on {', '.join(rep['fitted'])} "
+         f"({f['n_support']} rows, {rep['folds']}-fold cross-validation); swarm {rep['pso']}",
+         f"forward: C {f['C']:.4g}, sigma2 {f['sigma2']:.4g}, bias {f['bias_um']:.4g} um; RMSE training "
+         f"{f['train_rmse_um']:.4g} um, cross-validated {f['cv_rmse_um']:.4g} um",
+         f"inverse: C {i['C']:.4g}, sigma2 {i['sigma2']:.4g}, bias {i['bias']:.4g} V; RMSE training "
+         f"{i['train_rmse']:.4g} V, cross-validated {i['cv_rmse']:.4g} V"]
+    for k, src in enumerate(rep["held_out"]):
+        L.append(f"held out {src}: forward RMSE {f['held_out_rmse_um'][k]:.4g} um, inverse RMSE "
+                 f"{i['held_out_rmse'][k]:.4g} V")
+    L.append(f"total {rep['total_s']:.2f} s")
+    return "\n".join(L)
+
+
 def _format_bouc_wen(rep: dict) -> str:
     b, r, lin = rep["bouc_wen"], rep["bouc_wen_report"], rep["linear"]
     L = [f"bouc-wen+linear: {rep['fs_hz']:g} Hz; Bouc-Wen (Eq. 1, per volt) d = {b['d']:.5g}, a = {b['a']:.5g}, "
@@ -623,6 +708,8 @@ def format_report(rep: dict) -> str:
         return _format_one_sided(rep)
     if rep.get("bouc_wen_fit"):
         return _format_bouc_wen(rep)
+    if rep.get("preisach_fit"):
+        return _format_preisach(rep)
     L = []
     recs = rep["records"]
     L.append(f"data: {len(recs)} record(s), {sum(r['samples'] for r in recs)} samples at {rep['fs_hz']:g} Hz; "
