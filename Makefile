@@ -11,7 +11,7 @@ PIP        := $(PY) -m pip
 PIP_VERSION ?= 26.3
 STAMP      := $(VENV)/.installed
 DATA_STAMP := $(VENV)/.data-installed
-DATA_FILES := package.xml resource/piezo_control $(wildcard config/*.yaml launch/*.launch.py)
+DATA_FILES := package.xml resource/piezo_control $(wildcard config/*.yaml config/*.npz launch/*.launch.py)
 TEST_TIMEOUT ?= 300
 PYTEST_ARGS ?=
 

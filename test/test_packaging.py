@@ -126,6 +126,8 @@ def test_colcon_build_installs_ros_layout(colcon_install):
     share = colcon_install / 'share' / PACKAGE
     assert (share / 'package.xml').is_file()
     assert sorted(p.name for p in (share / 'config').glob('*.yaml'))
+    # a model file's sidecars are installed beside it (seed 002's Preisach arrays)
+    assert {p.name for p in (ROOT / 'config').glob('*.npz')} <= {p.name for p in (share / 'config').glob('*.npz')}
     assert (share / 'launch' / 'piezo.launch.py').is_file()
     marker = colcon_install / 'share' / 'ament_index' / 'resource_index' / 'packages' / PACKAGE
     assert marker.is_file()

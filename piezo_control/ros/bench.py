@@ -25,6 +25,7 @@ from piezo_control.tools.independent import EFFECTS as INDEPENDENT_EFFECTS, STAG
 from piezo_control.tools.diagnose.realdata import add_arguments as real_arguments, main as real_main
 from piezo_control.tools.outputs import OutputError, check_output_dir
 from piezo_control.tools.seed001 import add_arguments as seed001_arguments, main as seed001_main
+from piezo_control.tools.seed002 import add_arguments as seed002_arguments, main as seed002_main
 from piezo_control.tools.seed003 import add_arguments as seed003_arguments, main as seed003_main
 from piezo_control.tools.seed004 import add_arguments as seed004_arguments, main as seed004_main
 from piezo_control.tools.table3 import add_arguments as table3_arguments, main as table3_main
@@ -126,6 +127,7 @@ def _main(argv=None) -> int:
     t3 = sub.add_parser("table3", help="seed 000 Tables 3-5 on the simulated stage (offline engine)")
     table3_arguments(t3)
     seed001_arguments(sub.add_parser("seed001", help="seed 001 Tables 1-3 and Figs. 11-14 on the simulated stage"))
+    seed002_arguments(sub.add_parser("seed002", help="seed 002 Tables 1, 3, 5 and Figs. 15-19 on the simulated P-752"))
     seed003_arguments(sub.add_parser("seed003", help="seed 003 Tables 1-2 and Fig. 5 on the simulated P-AS"))
     seed004_arguments(sub.add_parser("seed004", help="seed 004's RE over frequency and Figs. 6-13 on the simulated DEA"))
     dg = diagnose_arguments(sub.add_parser("diagnose", help="piezo-diagnose on concealed effects (confusion matrix, FP rates)"))
@@ -136,6 +138,8 @@ def _main(argv=None) -> int:
         return stress_run(a, ap)
     if a.what == "seed001":
         return seed001_main(a)
+    if a.what == "seed002":
+        return seed002_main(a)
     if a.what == "seed003":
         return seed003_main(a)
     if a.what == "seed004":

@@ -51,16 +51,19 @@ def write_bench_outputs(name: str, res: dict, out_dir, format_markdown, plot) ->
     return Path(out_dir)
 
 
-def bench_main(name: str, a, run_bench, format_markdown, plot, nominal_model=None) -> int:
-    """The command body of ``piezo-bench <name>`` (seed003, seed004): with ``--write-model FILE`` only the
-    nominal model (``nominal_model()`` -> (model dict, summary line)); else the bench, its tables on
-    stdout and, with ``--out DIR``, the outputs (``write_bench_outputs``).  Bad input: one error line,
-    exit 1."""
+def bench_main(name: str, a, run_bench, format_markdown, plot, nominal_model=None, write_model=None) -> int:
+    """The command body of ``piezo-bench <name>`` (seed002, seed003, seed004): with ``--write-model FILE``
+    only the nominal model (``nominal_model()`` -> (model dict, summary line), or ``write_model(FILE)`` ->
+    summary line for a model that writes more than its file); else the bench, its tables on stdout and,
+    with ``--out DIR``, the outputs (``write_bench_outputs``).  Bad input: one error line, exit 1."""
     try:
         if getattr(a, "write_model", None):
             check_output_file(a.write_model)       # before the fit, not after it
-            model, line = nominal_model()
-            dump_model(model, a.write_model)
+            if write_model is not None:
+                line = write_model(a.write_model)
+            else:
+                model, line = nominal_model()
+                dump_model(model, a.write_model)
             print(f"wrote {a.write_model}: {line}")
             return 0
         if a.out:

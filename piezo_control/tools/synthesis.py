@@ -142,6 +142,50 @@ def controller_document(res: dict, fs: float, source: str) -> dict:
                            f"Tustin at {fs:g} Hz.")}
 
 
+def tune_pi(G=None, fs: float = 20000.0, ms_max_db: float = 6.0, ks_max_db: float = 20.0,
+            kp_grid=None, ki_grid=None) -> dict:
+    """The PI gains of the PID-Preisach scheme, by a stated rule: Table 3's robustness budget (‖S‖∞ <
+    ``ms_max_db``, ‖K S‖∞ < ``ks_max_db``), the same the H∞ design is held to, and within it the largest
+    integral gain (which sets |S| at the references' low frequencies, |S| ≈ ω / (ki G(0))).  The loop is
+    the graph's: the PID law of ``core/laws/controllers.py`` (u = kp e + ki T Σ_{i<k} e_i) on G's ZOH
+    discretisation at ``fs`` (a reading responds to the commands before it).  No derivative: G's
+    2.2 kHz mode is +6.7 dB, and a D term's gain there only spends the budget.  The paper's PID ([31],
+    incremental, tuned by trial) is not printed.
+
+    Returns ``kp``, ``ki``, ``kd`` (0), ``Ms_db``, ``KS_db``, ``S_1hz_db``."""
+    G = ct.tf(G_NUM, G_DEN) if G is None else G
+    T = 1.0 / float(fs)
+    f = np.r_[1.0, np.logspace(0, math.log10(0.499 * fs), 3000)]
+    z = np.exp(2j * np.pi * f * T)
+    Gd = ct.sample_system(G, T, method="zoh")
+    g = np.atleast_1d(np.squeeze(Gd(z)))
+    kp_grid = np.linspace(0.0, 2.0, 81) if kp_grid is None else np.asarray(kp_grid, dtype=float)
+    ki_grid = np.geomspace(10.0, 1e5, 161) if ki_grid is None else np.asarray(ki_grid, dtype=float)
+    integ = T / (z - 1.0)                              # T z^-1 / (1 - z^-1)
+    bn, an = (np.atleast_1d(np.squeeze(v)) for v in ct.tfdata(Gd))
+
+    def stable(kp, ki):                                # (z - 1) A(z) + (kp (z - 1) + ki T) B(z) = 0
+        char = np.polyadd(np.polymul([1.0, -1.0], an), np.polymul([kp, ki * T - kp], bn))
+        return bool(np.all(np.abs(np.roots(char)) < 1.0))
+
+    best = None
+    for kp in kp_grid:
+        C = kp + ki_grid[:, None] * integ[None, :]
+        S = 1.0 / (1.0 + C * g[None, :])
+        ms, ks = db(S).max(axis=1), db(C * S).max(axis=1)
+        ok = [i for i in np.nonzero((ms < ms_max_db) & (ks < ks_max_db))[0] if stable(kp, ki_grid[i])]
+        ok = np.array(ok, dtype=int)
+        if ok.size:
+            i = int(ok[-1])
+            cand = (float(ki_grid[i]), -float(ms[i]), float(kp), float(ms[i]), float(ks[i]), float(db(S[i, 0])))
+            if best is None or cand[:2] > best[:2]:
+                best = cand
+    if best is None:
+        raise ValueError("no PI gains on the grid meet the robustness budget")
+    ki, _, kp, ms, ks, s1 = best
+    return {"kp": kp, "ki": ki, "kd": 0.0, "Ms_db": ms, "KS_db": ks, "S_1hz_db": s1, "fs": float(fs)}
+
+
 def main(argv=None) -> int:
     """``piezo-synthesize hinf [--model MODEL.yaml] --fs HZ --out CONTROLLER.yaml``."""
     import argparse
@@ -186,7 +230,7 @@ def write_yaml_atomic(doc: dict, path) -> None:
 
 
 __all__ = ["PAPER_GAMMA", "constraints", "controller_document", "db", "discretise", "generalised_plant",
-           "loop_functions", "main", "model_dynamics", "synthesise"]
+           "loop_functions", "main", "model_dynamics", "synthesise", "tune_pi"]
 
 
 if __name__ == "__main__":
