@@ -193,3 +193,33 @@ def seed003_nominal():
     differential evolution takes ~35 s; the Table 1 test and the shipped-model test both need it)."""
     from piezo_control.tools.seed003_model import nominal_model
     return nominal_model()
+
+
+@pytest.fixture
+def graph_equals_offline(ros_env, tmp_path):
+    """``check(cfg, overrides, topics, n)``: ``piezo-launch CFG OVERRIDES --processes`` (the nodes over DDS)
+    records, on each of ``topics``, the offline engine's ``n`` samples of the same scenario to 1e-9;
+    returns (bag, offline record)."""
+    import subprocess
+    from pathlib import Path
+    import numpy as np
+    from piezo_control.core.engine import run_scenario
+    from piezo_control.core.scenario import load_scenario
+    from piezo_control.tools.bag import read_bag
+    repo = Path(__file__).resolve().parents[1]
+
+    def check(cfg, overrides, topics, n):
+        p = subprocess.run([str(Path(sys.executable).parent / "piezo-launch"), str(cfg), *overrides, "--processes",
+                            "--out", str(tmp_path)], env=ros_env, cwd=repo, capture_output=True, text=True,
+                           timeout=240)
+        assert p.returncode == 0, p.stdout[-1000:] + p.stderr[-2000:]
+        bag = read_bag(tmp_path / "bag")
+        rec = run_scenario(load_scenario([cfg], overrides))
+        assert rec.n == n
+        for topic in topics:
+            y = bag[f"/piezo/{topic}"].values
+            assert len(y) == rec.n, topic
+            assert np.max(np.abs(y - rec.signals[topic])) <= 1e-9, topic
+        return bag, rec
+
+    return check

@@ -2,14 +2,11 @@
 preisach-lssvm, the schemes' configurations, the bench's contract, and hinf_2dof with the Preisach
 inverse through the ROS graph equal to the offline engine."""
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from piezo_control.core.engine import run_scenario
 from piezo_control.core.modelfile import load_model, load_spec, resolve_config_path
 from piezo_control.core.plant import Plant
 from piezo_control.core.scenario import load_scenario
@@ -160,21 +157,10 @@ def test_quick_bench_writes_the_contract(tmp_path):
         assert (out / name).stat().st_size > 0, name
 
 
-def test_hinf_2dof_with_the_preisach_inverse_through_the_ros_graph_equals_the_offline_engine(ros_env, tmp_path):
+def test_hinf_2dof_with_the_preisach_inverse_through_the_ros_graph_equals_the_offline_engine(graph_equals_offline):
     """piezo-launch config/seed002_hinf_preisach.yaml --processes: the nodes over DDS (the Preisach inverse in
     the feed-forward node, hinf_2dof in the feedback node) give the offline engine's numbers."""
-    from piezo_control.tools.bag import read_bag
-    cfg = REPO / "config" / "seed002_hinf_preisach.yaml"
-    ov = ["piezo_launch.duration_s:=0.05"]
-    p = subprocess.run([str(Path(sys.executable).parent / "piezo-launch"), str(cfg), *ov, "--processes", "--out",
-                        str(tmp_path)], env=ros_env, cwd=REPO, capture_output=True, text=True, timeout=240)
-    assert p.returncode == 0, p.stdout[-1000:] + p.stderr[-2000:]
-    bag = read_bag(tmp_path / "bag")
-    rec = run_scenario(load_scenario([cfg], ov))
-    assert rec.n == 1000
-    for topic in ("u_ff", "u_fb", "u", "displacement", "mode"):
-        y = bag[f"/piezo/{topic}"].values
-        assert len(y) == rec.n
-        assert np.max(np.abs(y - rec.signals[topic])) <= 1e-9, topic
+    _, rec = graph_equals_offline(REPO / "config" / "seed002_hinf_preisach.yaml", ["piezo_launch.duration_s:=0.05"],
+                                  ("u_ff", "u_fb", "u", "displacement", "mode"), 1000)
     assert np.max(np.abs(rec.signals["u_ff"])) > 0.1 and np.max(np.abs(rec.signals["u_fb"])) > 1e-4
     assert resolve_config_path("model_seed002.inverse.npz").is_file()

@@ -335,24 +335,11 @@ def test_quick_bench_writes_the_contract(tmp_path):
         assert (out / name).stat().st_size > 0, name
 
 
-def test_hac_in_series_through_the_ros_graph_equals_the_offline_engine(ros_env, tmp_path):
+def test_hac_in_series_through_the_ros_graph_equals_the_offline_engine(graph_equals_offline):
     """piezo-launch config/seed003_hac.yaml --processes: the nodes over DDS give the offline engine's numbers,
     the adaptation included (Φ moved: /piezo/integral_gain carries ||Φ||)."""
-    import subprocess
-    import sys
     from pathlib import Path
-    from piezo_control.tools.bag import read_bag
     repo = Path(__file__).resolve().parents[1]
-    cfg = repo / "config" / "seed003_hac.yaml"
-    ov = ["piezo_launch.duration_s:=0.1"]
-    p = subprocess.run([str(Path(sys.executable).parent / "piezo-launch"), str(cfg), *ov, "--processes", "--out",
-                        str(tmp_path)], env=ros_env, cwd=repo, capture_output=True, text=True, timeout=240)
-    assert p.returncode == 0, p.stdout[-1000:] + p.stderr[-2000:]
-    bag = read_bag(tmp_path / "bag")
-    rec = run_scenario(load_scenario([cfg], ov))
-    assert rec.n == 1000
-    for topic in ("u_fb", "u", "displacement", "integral_gain", "mode"):
-        y = bag[f"/piezo/{topic}"].values
-        assert len(y) == rec.n
-        assert np.max(np.abs(y - rec.signals[topic])) <= 1e-9, topic
+    _, rec = graph_equals_offline(repo / "config" / "seed003_hac.yaml", ["piezo_launch.duration_s:=0.1"],
+                                  ("u_fb", "u", "displacement", "integral_gain", "mode"), 1000)
     assert rec.signals["integral_gain"][-1] > 1e-3 and np.all(rec.signals["mode"] == 125.0)

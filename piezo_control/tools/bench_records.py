@@ -37,6 +37,17 @@ def ordering_lines(orderings) -> list[str]:
             f"({', '.join(f'{k} {fmt(v)}' for k, v in o['values'].items())})" for o in orderings]
 
 
+def record_table(records, skip=lambda r: False) -> list[str]:
+    """The records as a markdown table (every field, the paper's beside ours), leaving out those ``skip``
+    names (a table the report prints in its own form)."""
+    L = ["| table | trajectory | f (Hz) | scheme | metric | ours | paper | unit |", "|---|---|---|---|---|---|---|---|"]
+    for r in records:
+        if not skip(r):
+            L.append(f"| {r['table']} | {r['trajectory']} | {fmt(r['frequency_hz'])} | {r['scheme']} | {r['metric']} | "
+                     f"{fmt(r['value'])} | {fmt(r['paper_value'])} | {r['unit']} |")
+    return L
+
+
 def public(res: dict) -> dict:
     """The result without its private (``_``-prefixed) entries: what the JSON holds."""
     return {k: v for k, v in res.items() if not k.startswith("_")}

@@ -36,7 +36,7 @@ from piezo_control.core.modelfile import load_model, resolve_config_path
 from piezo_control.core.laws.state_space import load_controller_file
 from piezo_control.core.scenario import load_scenario
 from piezo_control.tools import synthesis
-from piezo_control.tools.bench_records import bench_main, fmt, ordering_lines, record
+from piezo_control.tools.bench_records import bench_main, ordering_lines, record, record_table
 from piezo_control.tools.identification.lssvm_fit import sidecar_names
 from piezo_control.tools.seed002_model import (LOOP_FS, PAPER_MODEL_RMSE, PAPER_TABLE1, TABLE1_PSO,
                                                identify, model_rmse_um, records, trajectory_params,
@@ -97,6 +97,11 @@ def line_rmse(train, held) -> dict:
     y = np.concatenate([d for _, d in train])
     k, c = np.polyfit(x, y, 1)
     return {n: float(np.sqrt(np.mean((k * u + c - d) ** 2))) for n, (u, d) in held.items()}
+
+
+def sensor_noise_um(stage: str = "stage_seed002_p752.yaml") -> float:
+    """The stage's sensor noise (rms, µm): the floor of any scheme's RMSE against the reading."""
+    return float(next(b for b in load_model(stage)["blocks"] if b["type"] == "sensor")["noise_std_um"])
 
 
 def shipped_models(model: str = MODEL) -> tuple:
@@ -173,10 +178,11 @@ def run_bench(quick: bool = False) -> dict:
                     ("So_peak_hz", "Hz"), ("T_low", "-")):
         rec("table3", "design", 1.0 if k in ("So_low_db", "T_low") else None, "hinf", k, c[k], unit,
             PAPER_TABLE3.get(k))
-    for name, ok in c["holds"].items():
-        orderings.append({"name": f"Table 3: {name}", "holds": bool(ok), "values": {"measured_db": {
-            "||So||inf < 6 dB": c["So_peak_db"], "|So| < -23 dB at low frequency": c["So_low_db"],
-            "|Si K1| < 20 dB": c["SiK1_peak_db"], "|K2 So| < 20 dB": c["K2So_peak_db"]}[name]}})
+    for name, (label, key) in {"||So||inf < 6 dB": ("‖S_o‖∞ below 6 dB", "So_peak_db"),
+                               "|So| < -23 dB at low frequency": ("S_o below -23 dB at 1 Hz", "So_low_db"),
+                               "|Si K1| < 20 dB": ("‖S_i K1‖∞ below 20 dB", "SiK1_peak_db"),
+                               "|K2 So| < 20 dB": ("‖K2 S_o‖∞ below 20 dB", "K2So_peak_db")}.items():
+        orderings.append({"name": f"Table 3: {label}", "holds": bool(c["holds"][name]), "values": {"dB": c[key]}})
     orderings.append({"name": "γ within 1 % of the paper's 0.984", "holds": abs(res["gamma"] / PAPER_GAMMA - 1) < 0.01,
                       "values": {"gamma": res["gamma"]}})
     err = controller_file_error(res)
@@ -200,7 +206,9 @@ def run_bench(quick: bool = False) -> dict:
             if n == "A":
                 rec("performance", n, None, s, "us_per_sample", g.us_per_sample, "us", None)
             runs[(s, n)] = sig
+    noise = sensor_noise_um()
     for n in SIGNALS:
+        rec("table5", n, None, "sensor_noise", "rmse_floor", noise, "um", None)
         v = {s: t5[s][n] for s in SCHEMES}
         for a, b in (("hinf", "inverse"), ("inverse", "pid_preisach"), ("pid_preisach", "hinf_preisach")):
             f_ours, f_paper = v[a] / v[b], PAPER_RMSE[a][n] / PAPER_RMSE[b][n]
@@ -229,12 +237,7 @@ def format_markdown(res: dict) -> str:
     for s in ALL_SCHEMES:
         cells = [f"{res['_t5'][s][n]:.4f}" + (f" ({PAPER_RMSE[s][n]})" if s in PAPER_RMSE else "") for n in SIGNALS]
         L.append(f"| {SCHEME_NAMES[s]} | " + " | ".join(cells) + " |")
-    L += ["", "| table | signal | f (Hz) | scheme | metric | ours | paper | unit |", "|---|---|---|---|---|---|---|---|"]
-    for r in res["records"]:
-        if r["table"] == "table5" and r["metric"] == "rmse":
-            continue
-        L.append(f"| {r['table']} | {r['trajectory']} | {fmt(r['frequency_hz'])} | {r['scheme']} | {r['metric']} | "
-                 f"{fmt(r['value'])} | {fmt(r['paper_value'])} | {r['unit']} |")
+    L += [""] + record_table(res["records"], lambda r: r["table"] == "table5" and r["metric"] == "rmse")
     L += ["", "Orderings:", ""] + ordering_lines(res["orderings"])
     return "\n".join(L) + "\n"
 

@@ -47,7 +47,7 @@ from piezo_control.core.modelfile import load_model, load_spec, resolve_config_p
 from piezo_control.core.models.bouc_wen import BoucWenParams
 from piezo_control.core.models.linear import SecondOrder
 from piezo_control.core.scenario import load_scenario
-from piezo_control.tools.bench_records import bench_main, fmt, ordering_lines, record
+from piezo_control.tools.bench_records import bench_main, ordering_lines, record, record_table
 from piezo_control.tools.seed003_model import PAPER_TABLE1, TABLE1_FREQS, identify, nominal_model, table1
 
 FS = 10000.0
@@ -314,13 +314,9 @@ def format_markdown(res: dict) -> str:
         m = res["_drift"][s]
         L.append(f"| {SCHEME_NAMES[s]} | {'—' if s == 'compensator' else format(m['phi_norm'], '.3g')} | "
                  f"{m['maxae']:.4f}/{m['mae']:.4f} |")
-    L += ["", "| table | trajectory | f (Hz) | scheme | metric | ours | paper | unit |", "|---|---|---|---|---|---|---|---|"]
-    for r in res["records"]:
-        if r["table"] in ("table1", "table2", "fig5", "drift") and r["metric"] not in (
-                "fit_s", "max_rel_diff_to_shipped_bouc_wen", "lag_floor") and not r["metric"].startswith("mae_impr"):
-            continue
-        L.append(f"| {r['table']} | {r['trajectory']} | {fmt(r['frequency_hz'])} | {r['scheme']} | {r['metric']} | "
-                 f"{fmt(r['value'])} | {fmt(r['paper_value'])} | {r['unit']} |")
+    L += [""] + record_table(res["records"], lambda r: r["table"] in ("table1", "table2", "fig5", "drift") and r["metric"]
+                             not in ("fit_s", "max_rel_diff_to_shipped_bouc_wen", "lag_floor")
+                             and not r["metric"].startswith("mae_impr"))
     L += ["", f"The paper's text gives the 50 Hz sine's improvements as {PAPER_IMPROVEMENT_TEXT['compensator']} % and "
               f"{PAPER_IMPROVEMENT_TEXT['mrac']} %; its Table 2 gives {PAPER_IMPROVEMENT['compensator']} % and "
               f"{PAPER_IMPROVEMENT['mrac']} % (compared above).", "", "Orderings:", ""] + ordering_lines(res["orderings"])

@@ -37,7 +37,7 @@ from piezo_control.core.laws.prefilters import path_start
 from piezo_control.core.modelfile import (LINEAR_TYPES, linear_system, load_model,
                                          load_spec, resolve_config_path)
 from piezo_control.core.scenario import load_scenario
-from piezo_control.tools.bench_records import bench_main, fmt, ordering_lines, record
+from piezo_control.tools.bench_records import bench_main, fmt, ordering_lines, record, record_table
 from piezo_control.tools.seed004_model import nominal_model
 
 FS = 1000.0
@@ -244,12 +244,8 @@ def format_markdown(res: dict) -> str:
     for f in freqs:
         L.append(f"| {f:g} | {res['_re']['adaptive'][f]:.3g} | {fmt(PAPER_RE['adaptive'].get(f))} | "
                  f"{res['_re']['inverse'][f]:.3g} | {fmt(PAPER_RE['inverse'].get(f))} |")
-    L += ["", "| table | trajectory | f (Hz) | scheme | metric | ours | paper | unit |", "|---|---|---|---|---|---|---|---|"]
-    for r in res["records"]:
-        if r["table"] == "fig10" and r["metric"] == "re" and r["frequency_hz"] is not None:
-            continue
-        L.append(f"| {r['table']} | {r['trajectory']} | {fmt(r['frequency_hz'])} | {r['scheme']} | {r['metric']} | "
-                 f"{fmt(r['value'])} | {fmt(r['paper_value'])} | {r['unit']} |")
+    L += [""] + record_table(res["records"], lambda r: r["table"] == "fig10" and r["metric"] == "re"
+                             and r["frequency_hz"] is not None)
     L += ["", "Orderings:", ""] + ordering_lines(res["orderings"])
     return "\n".join(L) + "\n"
 
