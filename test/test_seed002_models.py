@@ -120,6 +120,15 @@ def test_the_preisach_lssvm_model_steps_as_it_runs():
     model.reset()
     c = np.r_[model.run(x[:137]), [model.step(v) for v in x[137:250]], model.run(x[250:])]
     np.testing.assert_allclose(c, a, atol=1e-12)
+    # a jump (a rate ten times the training's) is read at the training's largest rate, not far from every
+    # support vector (where an RBF gives its bias), in step() and run() alike
+    model.reset()
+    jump = [model.step(v) for v in (3.0, 5.0)][1]
+    z = StopOperators(r).run([3.0, 5.0])[-1]
+    want = model.lssvm.predict(np.r_[z * scale[:-1], model.rate_max][None, :])[0]
+    assert model.rate_max == pytest.approx(np.abs(Z[:, -1]).max()) and jump == pytest.approx(want, abs=1e-12)
+    model.reset()
+    assert model.run([3.0, 5.0])[1] == pytest.approx(want, abs=1e-12)
     with pytest.raises(ValueError, match="features"):
         PreisachLSSVM(r[:-1], model.lssvm, scale[1:], 50.0)
     with pytest.raises(ValueError, match="support vectors but"):

@@ -24,6 +24,10 @@ Where the print is wrong or silent, and what we do:
   difference of a 5 Hz sine lags 18 degrees, it is the centred five-point difference (``rate(...,
   centred=True)``: 0.5 % low at 5 Hz, no lag; offline, it may look ahead).  The rate the model was
   identified at is kept as ``fit_fs``.
+* Stepping, the rate is clipped to the largest the training rows had (their support vectors' rate
+  column): far from every support vector an RBF model returns its bias (23.8 V for the shipped inverse),
+  and a step in the reference is a rate of thousands of µm/s at 20 kHz.  Within the training range
+  nothing changes.
 """
 from __future__ import annotations
 
@@ -163,6 +167,7 @@ class PreisachLSSVM:
         self.fs = float(fs)
         self.fit_fs = float(fs if fit_fs is None else fit_fs)
         self._f = np.empty(self.scale.size)
+        self.rate_max = float(np.max(np.abs(self.lssvm.support[:, -1])))     # scaled, as the features are
         self.reset()
 
     def at_rate(self, fs: float) -> "PreisachLSSVM":
@@ -180,6 +185,7 @@ class PreisachLSSVM:
         f[-1] = 0.0 if self.prev is None else (x - self.prev) * self.fs
         self.prev = x
         f *= self.scale
+        f[-1] = min(max(f[-1], -self.rate_max), self.rate_max)
         return self.lssvm.predict_one(f)
 
     def run(self, xs) -> np.ndarray:
@@ -191,6 +197,7 @@ class PreisachLSSVM:
         r[0] = 0.0 if self.prev is None else (xs[0] - self.prev) * self.fs
         r[1:] = np.diff(xs) * self.fs
         Z = np.column_stack([self.stops.run(xs), r]) * self.scale
+        np.clip(Z[:, -1], -self.rate_max, self.rate_max, out=Z[:, -1])
         self.prev = float(xs[-1])
         return self.lssvm.predict(Z)
 
