@@ -5,6 +5,7 @@ one parameter file), with the recorder first, a stray subscriber and one node la
 domain; SIGINT and SIGKILL at awkward moments.  Every process a test starts is stopped by the test,
 SIGINT first.
 """
+import shutil
 import signal
 import subprocess
 import sys
@@ -251,21 +252,46 @@ def test_a_second_graph_on_the_domain_is_refused_and_the_first_runs_on(ros_env, 
         assert a.returncode != 0 and "shares ROS_DOMAIN_ID" in out_a, out_a[-3000:]
 
 
+def _samples(bagdir) -> int:
+    """The displacement samples a (recovered) bag holds, 0 when it has none."""
+    try:
+        return len(read_bag(bagdir)["/piezo/displacement"])
+    except (BagError, KeyError):
+        return 0
+
+
 def test_recorder_killed_mid_run_leaves_a_recoverable_bag(ros_env, tmp_path):
     """SIGKILL of the recorder mid-run: the launcher says so (non-zero exit); the .partial bag is not
-    readable as is (one line, no traceback) and piezo-recover gets back every chunk it had written."""
+    readable as is (one line, no traceback) and piezo-recover gets back every chunk it had written: at least
+    what a copy of the partial bag taken just before the kill recovers (how many samples that is depends
+    on how fast the loaded machine ran the graph: 638 beside a second suite, against > 1000 idle)."""
     out = tmp_path / "run"
+    partial = out / "bag.partial"
+    snap = tmp_path / "snap" / "bag.partial"
     p = launch_bg(ros_env, "--processes", "piezo_launch.duration_s:=30", "--out", str(out))
     try:
         lines = wait_started(p)
-        time.sleep(4.0)      # a few 1 s chunks
+        time.sleep(2.0)
+        deadline = time.monotonic() + 90.0
+        while True:                            # a copy of what is on disk that recovers some samples
+            shutil.rmtree(snap.parent, ignore_errors=True)
+            err = "no partial bag yet"
+            if partial.is_dir():
+                shutil.copytree(partial, snap)
+                r0 = subprocess.run([str(BIN / "piezo-recover"), str(snap)], env=ros_env, capture_output=True,
+                                    text=True, timeout=120)
+                err = r0.stderr
+                if r0.returncode == 0 and _samples(snap.parent / "bag") > 0:
+                    break
+            assert time.monotonic() < deadline, err
+            time.sleep(1.0)
         kill_child(p, "piezo_control.ros.nodes.recorder_node")
         rest, _ = p.communicate(timeout=120)
     finally:
         stop_process(p)
+    before = _samples(snap.parent / "bag")
     log = "".join(lines) + rest
     assert p.returncode == 2 and "recorder exited" in log, log[-3000:]
-    partial = out / "bag.partial"
     assert partial.is_dir() and not (out / "bag").exists()
     with pytest.raises(BagError) as e:
         read_bag(partial)
@@ -275,7 +301,7 @@ def test_recorder_killed_mid_run_leaves_a_recoverable_bag(ros_env, tmp_path):
     assert r.returncode == 0, r.stderr
     bag = read_bag(out / "bag")
     d = bag["/piezo/displacement"]
-    assert len(d) > 1000
+    assert len(d) >= before > 0
     # the recovered part is the run from its first sample on, without holes
     np.testing.assert_array_equal(np.diff(d.t_ns), 40_000)
     assert d.t_ns[0] == 0
