@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from piezo_control.core.engine import TOPICS, GraphCores
-from piezo_control.core.modelfile import load_model, resolve_config_path
+from piezo_control.core.modelfile import load_model, load_spec, resolve_config_path
 from piezo_control.core.laws.state_space import load_controller_file
 from piezo_control.core.scenario import load_scenario
 from piezo_control.tools import synthesis
@@ -106,12 +106,10 @@ def sensor_noise_um(stage: str = "stage_seed002_p752.yaml") -> float:
 
 def shipped_models(model: str = MODEL) -> tuple:
     """(forward, inverse) PreisachLSSVM of the shipped model file (its sidecars, checked), and the file's dict."""
-    m = load_model(model)
-    base = Path(m["_path"]).parent
+    m = load_model(model)                     # sidecar paths resolved next to the file, as the laws find them
     blk = next(b for b in m["blocks"] if b["type"] == "preisach_lssvm")
-    fwd = load_sidecar(base / blk["sidecar"], blk["sha256"])
-    inv = load_sidecar(base / m["inverse"]["sidecar"], m["inverse"]["sha256"])
-    return fwd, inv, m
+    inv = load_spec(model).inverse
+    return load_sidecar(blk["_sidecar"], blk["sha256"]), load_sidecar(inv["sidecar"], inv["sha256"]), m
 
 
 def controller_file_error(res: dict, path=CONTROLLER) -> float:

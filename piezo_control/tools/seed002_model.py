@@ -30,10 +30,10 @@ import numpy as np
 from scipy import signal
 
 from piezo_control.core.modelfile import load_model
-from piezo_control.core.models.preisach_lssvm import PreisachLSSVM, StopOperators, features
+from piezo_control.core.models.preisach_lssvm import PreisachLSSVM
 from piezo_control.core.plant import Plant
 from piezo_control.core.trajectories import TrajectoryGenerator, TrajectorySpec
-from piezo_control.tools.identification.lssvm_fit import fit_forward_and_inverse, write_model_with_sidecars
+from piezo_control.tools.identification.lssvm_fit import fit_forward_and_inverse, record_rmse, write_model_with_sidecars
 
 STAGE = "stage_seed002_p752.yaml"
 LOOP_FS = 20000.0
@@ -167,12 +167,9 @@ def write_nominal_model(path, ident: dict) -> str:
 
 
 def model_rmse_um(forward: PreisachLSSVM, held: dict) -> dict:
-    """The forward model's RMSE (µm) on the held-out records as identification reads them (centred rate)."""
-    out = {}
-    for n, (u, d) in held.items():
-        Z = features(StopOperators(forward.stops.r).run(u), u, DAQ_FS, forward.scale, centred=True)
-        out[n] = float(np.sqrt(np.mean((EQ1_DC * forward.lssvm.predict(Z) - d) ** 2)))
-    return out
+    """The forward model's RMSE (µm) on the held-out records as identification scores them
+    (``lssvm_fit.record_rmse``), its output in Eq. 1's DC-gain units scaled back."""
+    return {n: EQ1_DC * record_rmse(forward, u, d / EQ1_DC, DAQ_FS) for n, (u, d) in held.items()}
 
 
 __all__ = ["DAQ_FS", "EQ1", "EQ1_DC", "LOOP_FS", "PAPER_MODEL_RMSE", "PAPER_TABLE1", "TABLE1_PSO", "TEST_SIGNALS",

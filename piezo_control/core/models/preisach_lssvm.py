@@ -80,12 +80,18 @@ class StopOperators:
         return out
 
 
-def rbf_kernel(A, B, sigma2: float) -> np.ndarray:
-    """K_ij = exp(-||a_i - b_j||^2 / σ^2) (Eq. 18 with LS-SVMlab's square), A (N, d), B (M, d) -> (N, M)."""
+def sq_distances(A, B, b_sq=None) -> np.ndarray:
+    """||a_i - b_j||^2 for the rows of A (N, d) and B (M, d) -> (N, M), clamped at 0 (rounding); ``b_sq``:
+    B's squared row norms when already known."""
     A = np.atleast_2d(np.asarray(A, dtype=float))
     B = np.atleast_2d(np.asarray(B, dtype=float))
-    d2 = (np.sum(A * A, axis=1)[:, None] + np.sum(B * B, axis=1)[None, :] - 2.0 * A @ B.T)
-    return np.exp(-np.maximum(d2, 0.0) / float(sigma2))
+    b_sq = np.sum(B * B, axis=1) if b_sq is None else b_sq
+    return np.maximum(np.sum(A * A, axis=1)[:, None] + b_sq[None, :] - 2.0 * A @ B.T, 0.0)
+
+
+def rbf_kernel(A, B, sigma2: float) -> np.ndarray:
+    """K_ij = exp(-||a_i - b_j||^2 / σ^2) (Eq. 18 with LS-SVMlab's square), A (N, d), B (M, d) -> (N, M)."""
+    return np.exp(-sq_distances(A, B) / float(sigma2))
 
 
 @dataclass
@@ -125,9 +131,7 @@ class LSSVM:
     def predict(self, Z) -> np.ndarray:
         """Eq. 19 for each row of Z (M, d) (the kernel of ``rbf_kernel``, with the support vectors' norms
         computed once)."""
-        Z = np.atleast_2d(np.asarray(Z, dtype=float))
-        d2 = np.sum(Z * Z, axis=1)[:, None] + self._sq[None, :] - 2.0 * Z @ self.support.T
-        return np.exp(-np.maximum(d2, 0.0) / self.sigma2) @ self.alpha + self.b
+        return np.exp(-sq_distances(Z, self.support, self._sq) / self.sigma2) @ self.alpha + self.b
 
 
 def rate(x, fs: float, centred: bool = False) -> np.ndarray:
@@ -248,4 +252,4 @@ def load_sidecar(path, sha256: str, fs: float | None = None) -> "PreisachLSSVM":
 
 
 __all__ = ["LSSVM", "PreisachLSSVM", "StopOperators", "features", "file_sha256", "load_sidecar", "rate",
-           "rbf_kernel", "save_sidecar", "stop_thresholds"]
+           "rbf_kernel", "save_sidecar", "sq_distances", "stop_thresholds"]

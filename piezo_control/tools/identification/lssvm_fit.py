@@ -23,7 +23,7 @@ from scipy import linalg
 
 from piezo_control.core.modelfile import dump_model
 from piezo_control.core.models.preisach_lssvm import (LSSVM, PreisachLSSVM, StopOperators, features, rbf_kernel,
-                                                      save_sidecar, stop_thresholds)
+                                                      save_sidecar, sq_distances, stop_thresholds)
 from piezo_control.tools.outputs import output_files
 from piezo_control.tools.parallel import fork_map, usable_cores
 
@@ -113,9 +113,12 @@ def standard_scale(Z) -> np.ndarray:
     return np.where(sd > 1e-12 * max(float(np.max(sd)), 1e-300), 1.0 / np.where(sd > 0, sd, 1.0), 1.0)
 
 
-def _sq_distances(Z) -> np.ndarray:
-    sq = np.sum(Z * Z, axis=1)
-    return np.maximum(sq[:, None] + sq[None, :] - 2.0 * Z @ Z.T, 0.0)
+def record_rmse(model: PreisachLSSVM, x, y, fs: float) -> float:
+    """The RMSE of ``model`` on a record (x, y) at ``fs``, its stop operators from rest at the first sample,
+    the rate as identification reads it (centred): how a held-out record is scored."""
+    x = np.asarray(x, dtype=float)
+    Z = features(StopOperators(model.stops.r).run(x), x, fs, model.scale, centred=True)
+    return float(np.sqrt(np.mean((model.lssvm.predict(Z) - np.asarray(y, dtype=float)) ** 2)))
 
 
 def _cholesky_fit(K, y, C):
@@ -180,7 +183,7 @@ def fit_preisach_lssvm(train, fs: float, n_ops: int = 55, folds: int = 3, pso_op
     if yt.size < 2 * folds:
         raise ValueError(f"{yt.size} training samples are too few for {folds} folds")
     fold_idx = np.array_split(np.arange(yt.size), folds)
-    D2 = _sq_distances(Zt)
+    D2 = sq_distances(Zt, Zt)
 
     def cost(P):
         out = np.empty(P.shape[0])
@@ -196,7 +199,7 @@ def fit_preisach_lssvm(train, fs: float, n_ops: int = 55, folds: int = 3, pso_op
     C, s2 = 10.0 ** best[0], 10.0 ** best[1]
     lssvm = fit_lssvm(Zt, yt, C, s2)
     model = PreisachLSSVM(r, lssvm, scale, fs)
-    held = [float(np.sqrt(np.mean((lssvm.predict(f[1]) - y) ** 2))) for f, (_, y) in zip(feats[nt:], recs[nt:])]
+    held = [record_rmse(model, x, y, fs) for x, y in recs[nt:]]
     return model, {"C": C, "sigma2": s2, "bias": lssvm.b, "n_support": int(yt.size), "folds": folds,
                    "train_rmse": float(np.sqrt(np.mean((lssvm.predict(Zt) - yt) ** 2))), "cv_rmse": best_cv,
                    "held_out_rmse": held, "pso": {k: v for k, v in rep.items() if k != "history"},
@@ -254,5 +257,5 @@ def write_model_with_sidecars(model: dict, path, forward: PreisachLSSVM, inverse
     return names
 
 
-__all__ = ["LOG_BOUNDS", "cv_rmse", "fit_lssvm", "fit_preisach_lssvm", "fit_forward_and_inverse", "preisach_features", "pso",
+__all__ = ["LOG_BOUNDS", "cv_rmse", "record_rmse", "fit_lssvm", "fit_preisach_lssvm", "fit_forward_and_inverse", "preisach_features", "pso",
            "sidecar_names", "standard_scale", "write_model_with_sidecars"]

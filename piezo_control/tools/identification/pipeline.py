@@ -533,15 +533,15 @@ def _identify_preisach(records, opts, t0):
     if opts.model_rate_hz is not None:
         rate = float(opts.model_rate_hz)
     fit, held = records[:n_fit], records[n_fit:]
-    folds = opts.folds if opts.folds is not None else max(2, n_fit)
     try:
         res = fit_forward_and_inverse([(r.u, r.d) for r in fit], [(r.u, r.d) for r in held], records[0].fs,
-                                      n_ops=opts.n_operators, folds=folds, seed=opts.seed, out_gain=gain,
+                                      n_ops=opts.n_operators, folds=opts.folds, seed=opts.seed, out_gain=gain,
                                       pso_options={"n_particles": opts.pso_particles,
                                                    "iterations": opts.pso_iterations})
     except ValueError as exc:
         raise IdentificationError(str(exc)) from None
     (fwd, frep), (inv, irep) = res["forward"], res["inverse"]
+    folds = frep["folds"]
     rep = {"structure": "preisach-lssvm", "preisach_fit": True, "fs_hz": float(records[0].fs), "operators": opts.n_operators,
            "fitted": [r.source for r in fit], "held_out": [r.source for r in held], "folds": folds,
            "pso": dict(res["pso"], seed=opts.seed), "dynamics": opts.dynamics, "dynamics_dc_gain": gain,
