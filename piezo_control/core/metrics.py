@@ -73,6 +73,23 @@ def max_relative_error(ref, meas) -> float:
     return float(100.0 * np.max(np.abs(ref - meas)) / span) if span > 0 else float("nan")
 
 
+def benchmark_rmse(y_true, y_pred, n_init: int = 100, time_axis: int = 0) -> tuple[float, np.ndarray]:
+    """nonlinearbenchmark.org's figure for arrays of (samples, outputs, realisations, periods) (the CubeSpec
+    fine steering mirror): each channel's RMSE over time after the first ``n_init`` samples (which a model
+    may use to initialise its state), ``nonlinear_benchmarks.error_metrics.RMSE``, averaged over
+    realisations and periods per output, then over the outputs.  Returns (the figure, per-output RMSE), in
+    the arrays' unit."""
+    a = np.moveaxis(np.asarray(y_true, dtype=float), time_axis, 0)
+    b = np.moveaxis(np.asarray(y_pred, dtype=float), time_axis, 0)
+    if a.shape != b.shape:
+        raise ValueError(f"y_true and y_pred must have one shape, got {a.shape} and {b.shape}")
+    if not 0 <= n_init < a.shape[0]:
+        raise ValueError(f"n_init must be 0..{a.shape[0] - 1} (got {n_init})")
+    per = np.sqrt(np.mean((b[n_init:] - a[n_init:]) ** 2, axis=0))        # (outputs, ...)
+    per_out = per.reshape(per.shape[0], -1).mean(axis=1) if per.ndim > 1 else np.atleast_1d(per)
+    return float(per_out.mean()), per_out
+
+
 def tracking_metrics(ref, meas, *, hysteresis: bool = True) -> dict:
     """All metrics of one stretch of samples, as a JSON-ready dict (NaN where undefined).
 
