@@ -155,6 +155,9 @@ def check_model(m: dict, where: str = "model", simulate: bool = True) -> None:
     fmt = m.get("format", FORMAT)
     if fmt != FORMAT:
         raise ModelFileError(f"{where}: unknown format '{fmt}' (expected {FORMAT})")
+    if "mimo" in m:
+        raise ModelFileError(f"{where}: a MIMO model ({m['mimo']}); the single-axis plant cannot run it, "
+                             f"piezo-sim predict MODEL --mimo U.npy Y.npy does")
     fs = m.get("sample_rate_hz", 25000)
     if not isinstance(fs, (int, float)) or not math.isfinite(fs) or fs <= 0:
         raise ModelFileError(f"{where}: sample_rate_hz must be a positive number")

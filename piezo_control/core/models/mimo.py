@@ -1,7 +1,9 @@
-"""Multi-input multi-output linear dynamics: a discrete state space x[k+1] = A x[k] + B u[k], y[k] = C x[k]
-+ D u[k] (the CubeSpec fine steering mirror's three actuators and three sensors, issue 16).
+"""Multi-input multi-output blocks (the CubeSpec fine steering mirror's three actuators and three sensors,
+issue 16): a discrete state space x[k+1] = A x[k] + B u[k], y[k] = C x[k] + D u[k]; per-actuator
+Prandtl–Ishlinskii hysteresis before it (the Hammerstein structure of a piezo-driven stage); a static odd
+polynomial per actuator (memoryless amplitude dependence); a series.
 
-A small stateful object (``reset``, ``step``, ``run``) and the periodic simulation the benchmark's
+Small stateful objects (``reset``, ``step``, ``run``) and the periodic simulation the benchmark's
 records call for: an input that is one period of a multisine repeated, simulated after a warm-up of the
 input's own last samples (the baseline's ``offset``), so the record starts near the periodic steady state.
 """
@@ -9,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 from scipy import signal
+
+from piezo_control.core.models.prandtl_ishlinskii import play_step
 
 
 def _matrix(name, v, shape=None) -> np.ndarray:
@@ -73,6 +77,124 @@ class DiscreteStateSpace:
         return np.array([self.C @ np.linalg.solve(zk * eye - self.A, self.B) + self.D for zk in z])
 
 
+class PlayHysteresisBank:
+    """Per-actuator Prandtl–Ishlinskii hysteresis, the Hammerstein part before the linear MIMO block:
+    ``v_j = u_j + sum_i w_ji F_ri[u_j]`` with the play operator F_r of seed 000 Eq. 4 (``play_step``), one
+    set of thresholds r (in the input's unit, V) shared by the channels and a weight row per channel.
+
+    A play operator of threshold r follows its input once the input has moved more than 2 r since its
+    last reversal, and holds otherwise: at small amplitude the bank is the identity, at larger
+    amplitude its gain rises by up to ``sum_i w_ji`` and the loop it draws is as wide as the thresholds
+    that are active (the amplitude dependence and the lag of a piezo stack's hysteresis).
+
+    Parameters
+    ----------
+    thresholds : array_like, (n_r,)
+        r_i >= 0, increasing.
+    weights : array_like, (nu, n_r)
+        w_ji, finite.
+    """
+
+    def __init__(self, thresholds, weights):
+        r = np.asarray(thresholds, dtype=float).ravel()
+        if r.size == 0 or not np.all(np.isfinite(r)) or np.any(r < 0) or np.any(np.diff(r) <= 0):
+            raise ValueError("thresholds must be a non-empty increasing list of numbers >= 0")
+        W = _matrix("weights", weights)
+        if W.shape[1] != r.size:
+            raise ValueError(f"weights must have {r.size} columns, one per threshold (got {W.shape[1]})")
+        self.r, self.W = r, W
+        self.nu = self.ny = W.shape[0]
+        self.reset()
+
+    def reset(self, u0=None):
+        """The operators at rest at u0 (default 0): h_i = u0."""
+        u0 = np.zeros(self.nu) if u0 is None else np.asarray(u0, dtype=float).reshape(self.nu)
+        self.h = np.repeat(u0[:, None], self.r.size, axis=1)
+
+    def step(self, u) -> np.ndarray:
+        u = np.asarray(u, dtype=float).reshape(self.nu)
+        self.h = play_step(u, self.r, self.h)
+        return u + np.sum(self.W * self.h, axis=1)
+
+    def run(self, U) -> np.ndarray:
+        U = np.asarray(U, dtype=float).reshape(-1, self.nu)
+        out = np.empty_like(U)
+        h, r, W = self.h, self.r, self.W
+        for k in range(U.shape[0]):
+            h = play_step(U[k], r, h)
+            out[k] = U[k] + np.sum(W * h, axis=1)
+        self.h = h
+        return out
+
+    def operators(self, U) -> np.ndarray:
+        """The play outputs F_ri[u_j] (T, nu, n_r) along U (T, nu) from the present state (the
+        regressors of the weights: v is linear in them)."""
+        U = np.asarray(U, dtype=float).reshape(-1, self.nu)
+        out = np.empty(U.shape + (self.r.size,))
+        h = self.h
+        for k in range(U.shape[0]):
+            h = play_step(U[k], self.r, h)
+            out[k] = h
+        self.h = h
+        return out
+
+
+class OddPolynomialBank:
+    """A static odd polynomial per channel, ``v_j = u_j + a3_j u_j^3 + a5_j u_j^5``: amplitude dependence
+    without memory (the diagnosis' alternative to the hysteresis bank).
+
+    Parameters
+    ----------
+    coeffs : array_like, (nu, 2)
+        [a3_j, a5_j] per channel, in V^-2 and V^-4.
+    """
+
+    def __init__(self, coeffs):
+        c = _matrix("coeffs", coeffs)
+        if c.shape[1] != 2:
+            raise ValueError(f"coeffs must have 2 columns, a3 and a5 (got {c.shape[1]})")
+        self.c = c
+        self.nu = self.ny = c.shape[0]
+
+    def reset(self):
+        pass
+
+    def step(self, u) -> np.ndarray:
+        u = np.asarray(u, dtype=float).reshape(self.nu)
+        return u + self.c[:, 0] * u ** 3 + self.c[:, 1] * u ** 5
+
+    def run(self, U) -> np.ndarray:
+        U = np.asarray(U, dtype=float).reshape(-1, self.nu)
+        return U + self.c[:, 0] * U ** 3 + self.c[:, 1] * U ** 5
+
+
+class Series:
+    """MIMO blocks in a row (u -> block 0 -> block 1 -> ... -> y), each with reset/step/run."""
+
+    def __init__(self, blocks):
+        self.blocks = list(blocks)
+        if not self.blocks:
+            raise ValueError("a series needs at least one block")
+        for a, b in zip(self.blocks, self.blocks[1:]):
+            if a.ny != b.nu:
+                raise ValueError(f"a block with {a.ny} outputs cannot feed one with {b.nu} inputs")
+        self.nu, self.ny = self.blocks[0].nu, self.blocks[-1].ny
+
+    def reset(self):
+        for b in self.blocks:
+            b.reset()
+
+    def step(self, u) -> np.ndarray:
+        for b in self.blocks:
+            u = b.step(u)
+        return u
+
+    def run(self, U) -> np.ndarray:
+        for b in self.blocks:
+            U = b.run(U)
+        return U
+
+
 def simulate_periodic(model, u, warmup: int = 1000) -> np.ndarray:
     """The response to benchmark-layout inputs u (N, nu, R, P): each realisation's P periods in a row, after
     a warm-up on the last ``warmup`` samples of its first period (the input is periodic), from rest.  Returns
@@ -94,4 +216,4 @@ def simulate_periodic(model, u, warmup: int = 1000) -> np.ndarray:
     return out
 
 
-__all__ = ["DiscreteStateSpace", "simulate_periodic"]
+__all__ = ["DiscreteStateSpace", "OddPolynomialBank", "PlayHysteresisBank", "Series", "simulate_periodic"]
