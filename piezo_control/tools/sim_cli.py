@@ -17,6 +17,13 @@ is negated.  The hysteresis state at the start of a real record is unknown: ``--
 (default) prepends the pre-history that fits the first samples best (``core.prehistory``, the estimate
 piezo-diagnose uses), ``rest`` simulates from rest; ``--skip S`` leaves the first S seconds out of the
 RMSE as well.
+
+    piezo-sim predict MODEL.yaml --mimo U.npy Y.npy [--init-samples 100] [--out PRED.npz]
+
+runs a MIMO model file (issue 16) on benchmark arrays (samples, channels, realisations, periods), each
+realisation's periods in a row after one period of the known periodic input as warm-up, and prints
+nonlinearbenchmark.org's RMSE per output and the figure to submit (µm); ``--out`` writes ``y_pred`` in the
+arrays' own layout and unit.
 """
 from __future__ import annotations
 
@@ -35,6 +42,7 @@ from piezo_control.core.scenario import scenario_from_cli
 from piezo_control.tools.bag import BagError, write_recording
 from piezo_control.tools.cli_util import error_line, ArgumentParser, nonnegative, positive
 from piezo_control.tools.identification.cli import add_column_options, columns_of
+from piezo_control.tools.mimo_cli import add_mimo_options, predict_main
 from piezo_control.tools.identification.data import DataError, load_record
 from piezo_control.tools.outputs import check_output_dir, check_output_file, output_dir, output_files
 
@@ -129,7 +137,7 @@ def main(argv=None) -> int:
     r.add_argument("--overwrite", action="store_true")
     p = sub.add_parser("predict", help="simulate a model file on a recording's input and compare with its output")
     p.add_argument("model", metavar="MODEL.yaml")
-    p.add_argument("data", metavar="DATA", help="bag dir/.mcap, .csv, .dat, .npy, .npz (as piezo-identify)")
+    p.add_argument("data", metavar="DATA", nargs="?", help="bag dir/.mcap, .csv, .dat, .npy, .npz (as piezo-identify)")
     p.add_argument("--out", metavar="PRED.csv", help="write t,u,d,d_pred")
     p.add_argument("--offset", choices=["fit", "model", "none"], default="fit",
                    help="sensor offset added to the prediction (default: least-squares fit)")
@@ -137,7 +145,12 @@ def main(argv=None) -> int:
     p.add_argument("--initial-state", choices=["estimate", "rest"], default="estimate",
                    help="the hysteresis state at the record's start: estimated from its first samples (default), or rest")
     add_column_options(p)
+    add_mimo_options(p, identify=False)
     a = ap.parse_args(argv)
+    if a.cmd == "predict" and a.mimo:
+        return predict_main(a)
+    if a.cmd == "predict" and a.data is None:
+        ap.error("predict needs DATA, or --mimo U.npy Y.npy")
     if a.cmd == "predict":
         if a.amplified is None:
             a.amplified = "none"

@@ -1,5 +1,7 @@
 """piezo-identify DATA [DATA ...] --structure STRUCT --out MODEL.yaml [--time COL --input COL --output COL
                   --sample-rate HZ]
+piezo-identify --mimo U.npy Y.npy [--mimo U2.npy Y2.npy ...] --sample-rate HZ
+               --structure linear-mimo|hysteresis+linear-mimo --out MODEL.yaml [--order 28]
 
 Identifies a plant model (seed 000 §2.4) from recordings and writes a ``piezo-model/1`` file that the
 ``plant`` node, ``piezo-sim`` and the ``feedforward`` node load as they are.  DATA: a bag directory (or
@@ -13,6 +15,8 @@ Hammerstein ``bouc-wen+linear`` (the first DATA a quasi-static record from rest,
 piezo_control.tools.identification.bouc_wen_fit), or seed 002's ``preisach-lssvm`` (forward and inverse;
 the first ``--fit-records`` DATA fitted, the others held out; the sidecars MODEL.forward.npz and
 MODEL.inverse.npz are written beside MODEL.yaml; see piezo_control.tools.identification.lssvm_fit).
+With ``--mimo``, arrays in nonlinearbenchmark.org's layout (samples, channels, realisations, periods) of
+periodic multisines give a multi-axis model (see piezo_control.tools.identification.mimo_fit).
 
 Errors (missing column, NaN, too few samples, non-uniform time, an input that does not excite the
 model, ...): one line ``piezo-identify: error: ...`` on stderr, exit code 1, and no model file
@@ -31,7 +35,9 @@ from piezo_control.core.modelfile import ModelFileError, dump_model
 from piezo_control.tools.outputs import check_output_files, output_files
 from piezo_control.tools.identification.data import Columns, DataError, load_record
 from piezo_control.tools.identification.lssvm_fit import sidecar_names, write_model_with_sidecars
+from piezo_control.tools.identification.mimo_fit import STRUCTURES as MIMO_STRUCTURES
 from piezo_control.tools.identification.pipeline import STRUCTURES, Options, format_report, identify
+from piezo_control.tools.mimo_cli import add_mimo_options, identify_main
 
 
 def add_column_options(ap: argparse.ArgumentParser) -> None:
@@ -43,21 +49,23 @@ def add_column_options(ap: argparse.ArgumentParser) -> None:
                    help="amplified voltage U [V] (default 'U' / /piezo/amplified_voltage when present; 'none' to ignore)")
     g.add_argument("--sample-rate", metavar="HZ", type=positive, help="sample rate (needed without a time column)")
     g.add_argument("--input-unit", default="V", choices=["V", "mV", "kV"], help="the data's input unit (default V)")
-    g.add_argument("--output-unit", default="um", choices=["um", "nm", "mm", "m"],
-                   help="the data's output unit (default um)")
+    g.add_argument("--output-unit", default=None, choices=["um", "nm", "mm", "m"],
+                   help="the data's output unit (default um; m for --mimo arrays)")
 
 
 def columns_of(a) -> Columns:
     return Columns(time=a.time, input=a.input, output=a.output, amplified=a.amplified, sample_rate=a.sample_rate,
-                   input_unit=a.input_unit, output_unit=a.output_unit)
+                   input_unit=a.input_unit, output_unit=a.output_unit or "um")
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = ArgumentParser(prog="piezo-identify", description=__doc__.split("\n\n")[1].replace("\n", " "))
-    ap.add_argument("data", nargs="+", metavar="DATA", help="recording(s): bag dir/.mcap, .csv, .dat, .npy, .npz")
-    ap.add_argument("--structure", required=True, metavar="STRUCT", help=f"model family: {', '.join(STRUCTURES)}")
+    ap.add_argument("data", nargs="*", metavar="DATA", help="recording(s): bag dir/.mcap, .csv, .dat, .npy, .npz")
+    ap.add_argument("--structure", required=True, metavar="STRUCT",
+                    help=f"model family: {', '.join(STRUCTURES)}; with --mimo: {', '.join(MIMO_STRUCTURES)}")
     ap.add_argument("--out", required=True, metavar="MODEL.yaml")
     add_column_options(ap)
+    add_mimo_options(ap, identify=True)
     g = ap.add_argument_group("model")
     g.add_argument("--operators", type=positive_int, default=None,
                    help="backlash operators (default 10, as seed 000); preisach-lssvm: stop operators (default 55)")
@@ -107,7 +115,13 @@ def _sidecar_paths(a) -> list:
 
 
 def run(a) -> int:
+    if a.mimo:
+        return identify_main(a)
+    if a.output_unit is None:
+        a.output_unit = "um"
     try:
+        if not a.data:
+            raise DataError("give the recording(s) DATA, or --mimo U.npy Y.npy for multi-axis arrays")
         # before the fit, not after it
         check_output_files(a.out, *_sidecar_paths(a), *([a.report_json] if a.report_json else []))
         cols = columns_of(a)
