@@ -1,10 +1,12 @@
 """piezo-diagnose DATA --model MODEL.yaml [--out DIR] [--time COL --input COL --output COL --sample-rate HZ]
+piezo-diagnose --mimo U.npy Y.npy [--mimo U2.npy Y2.npy ...] --model LINEAR.yaml --sample-rate HZ [--out DIR]
 
 Replays a recording's input through a plant model, compares with the recorded output, locates the
 mismatch, names the physics the model leaves out (the catalog of piezo_control.core.blocks.effects), fits it
 and shows the fit improve on held-out data.  Writes DIR/report.json, DIR/report.md, DIR/residual.png,
 DIR/spectrum.png, DIR/heldout.png and DIR/augmented.yaml (the model with the missing physics added;
-the plant node and piezo-sim load it as they are).
+the plant node and piezo-sim load it as they are).  With ``--mimo``: the multi-axis diagnosis of
+periodic multisine arrays against a linear MIMO model (piezo_control.tools.diagnose.mimo_report).
 
 Errors (a recording or model that cannot be used, columns that do not exist, NaN, a wrong sample
 rate, an input that never moves, a record too short): one line ``piezo-diagnose: error: ...`` on
@@ -24,6 +26,7 @@ from piezo_control.core.blocks.effects import EFFECT_NAMES
 from piezo_control.core.modelfile import ModelFileError, dump_model, load_model
 from piezo_control.tools.cli_util import ArgumentParser, Interrupt, nonnegative, nonnegative_int, positive, positive_int
 from piezo_control.tools.diagnose.engine import DiagnoseError, Options, diagnose
+from piezo_control.tools.diagnose.mimo_report import run as run_mimo
 from piezo_control.tools.diagnose.report import figures, markdown, write_json
 from piezo_control.tools.identification.data import Columns, DataError, load_record
 from piezo_control.tools.outputs import check_output_dir, output_dir
@@ -34,7 +37,7 @@ OUTPUTS = ("report.json", "report.md", "residual.png", "spectrum.png", "heldout.
 
 def build_parser() -> argparse.ArgumentParser:
     ap = ArgumentParser(prog="piezo-diagnose", description=__doc__.split("\n\n")[1].replace("\n", " "))
-    ap.add_argument("data", metavar="DATA", help="recording: bag dir/.mcap, .csv, .dat, .npy, .npz")
+    ap.add_argument("data", metavar="DATA", nargs="?", help="recording: bag dir/.mcap, .csv, .dat, .npy, .npz")
     ap.add_argument("--model", required=True, metavar="MODEL.yaml", help="the simulation's plant model (preset or identified)")
     ap.add_argument("--out", default="diagnosis", metavar="DIR", help="output directory (default ./diagnosis)")
     g = ap.add_argument_group("columns")
@@ -43,7 +46,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--output", metavar="COL", help="output d [µm] (default 'd'; bags: /piezo/displacement)")
     g.add_argument("--sample-rate", metavar="HZ", type=positive, help="sample rate (needed without a time column)")
     g.add_argument("--input-unit", default="V", choices=["V", "mV"])
-    g.add_argument("--output-unit", default="um", choices=["um", "nm", "mm", "m"])
+    g.add_argument("--output-unit", default=None, choices=["um", "nm", "mm", "m"], help="default um; m for --mimo arrays")
+    g = ap.add_argument_group("MIMO arrays (issue 16: (samples, channels, realisations, periods), u in V)")
+    g.add_argument("--mimo", nargs=2, action="append", metavar=("U.npy", "Y.npy"),
+                   help="the diagnosed pair; repeated: the others are held out (default: half the realisations)")
+    g.add_argument("--reference", nargs=2, action="append", metavar=("U.npy", "Y.npy"),
+                   help="the records the nominal was identified on (the amplitude dependence FRM against FRM)")
     g = ap.add_argument_group("diagnosis")
     g.add_argument("--alpha", type=float, default=0.01, help="family-wise significance level (default 0.01)")
     g.add_argument("--heldout-fraction", type=float, default=0.5, help="last part of the record held out (default 0.5)")
@@ -63,6 +71,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run(a) -> int:
+    if a.mimo:
+        return run_mimo(a)
+    if a.reference:
+        print("piezo-diagnose: error: --reference goes with --mimo", file=sys.stderr)
+        return 1
+    if a.data is None:
+        print("piezo-diagnose: error: give the recording DATA, or --mimo U.npy Y.npy for multi-axis arrays", file=sys.stderr)
+        return 1
+    if a.output_unit is None:
+        a.output_unit = "um"
     out = Path(a.out)
     try:
         if not 0.1 <= a.heldout_fraction <= 0.9:
