@@ -101,3 +101,216 @@ def test_frm_and_subspace_recover_a_system_they_do_not_share_code_with():
     assert np.max(np.abs(low.frequency_response(w) - Gt)) > 1e-2 * scale
     with pytest.raises(ValueError, match="realisations"):
         frm(u[:, :, :2], y[:, :, :2], lines)
+
+
+# ---------------------------------------------------------------------------------------------------
+# The MIMO blocks, model files, identification, prediction and diagnosis (issue 16)
+# ---------------------------------------------------------------------------------------------------
+import json
+from pathlib import Path
+
+from piezo_control.core.mimo_modelfile import dump_mimo_model, load_mimo_model, MimoModel
+from piezo_control.core.modelfile import ModelFileError, load_model
+from piezo_control.core.models.mimo import OddPolynomialBank, PlayHysteresisBank
+from piezo_control.tools import sim_cli
+from piezo_control.tools.diagnose import cli as diagnose_cli
+from piezo_control.tools.diagnose.mimo import diagnose_mimo, loop_width
+from piezo_control.tools.identification import cli as ident_cli
+from piezo_control.tools.identification.mimo_fit import MimoRecord, fit_linear, identify_mimo, score
+from piezo_control.tools.independent import BoucWen
+
+REAL = Path(__file__).resolve().parent / "data" / "cubespec_fsm_piezo_mimo"
+SYN_N, SYN_FS = 1024, 6400.0
+
+
+def test_the_hysteresis_bank_steps_as_it_runs_holds_below_its_thresholds_and_turns_as_a_piezo():
+    bank = PlayHysteresisBank([0.1, 0.3], [[0.2, 0.1], [0.0, 0.5]])
+    U = np.column_stack([0.8 * np.sin(np.linspace(0, 6 * np.pi, 600)), 0.05 * np.cos(np.linspace(0, 9, 600))])
+    a = bank.run(U)
+    bank.reset()
+    np.testing.assert_allclose(np.array([bank.step(x) for x in U]), a, rtol=0, atol=1e-15)
+    # channel 2 moves within +-0.05 V about rest: its operators (r >= 0.1) never move, v = u exactly
+    np.testing.assert_allclose(a[:, 1], U[:, 1], rtol=0, atol=1e-15)
+    # channel 1: rising below falling at u = 0 (a counter-clockwise loop, width 2 sum w_i r_i for 0.8 V > 2 r_i)
+    width = loop_width(bank, 0, 0.8)
+    assert width == pytest.approx(2 * (0.2 * 0.1 + 0.1 * 0.3), rel=1e-2)
+    assert loop_width(bank, 1, 0.05) == pytest.approx(0.0, abs=1e-15)
+    p = OddPolynomialBank([[0.1, 0.01], [0.0, 0.0]])
+    np.testing.assert_allclose(p.run(U)[:, 0], U[:, 0] + 0.1 * U[:, 0] ** 3 + 0.01 * U[:, 0] ** 5, rtol=1e-14)
+    with pytest.raises(ValueError, match="increasing"):
+        PlayHysteresisBank([0.3, 0.1], [[1, 1]])
+    with pytest.raises(ValueError, match="2 columns"):
+        PlayHysteresisBank([0.1, 0.3], [[1, 1, 1]])
+
+
+def test_a_mimo_model_file_round_trips_and_the_siso_loader_refuses_it_in_one_line(tmp_path):
+    A, B, C, D = _true_system()
+    m = MimoModel([PlayHysteresisBank([0.05, 0.2], np.full((3, 2), 0.03)), DiscreteStateSpace(A, B, C, D)], 6400.0,
+                  {"input": "V", "output": "m"})
+    path = tmp_path / "m.yaml"
+    dump_mimo_model(m, path, "round-trip")
+    back = load_mimo_model(path)
+    u = _orthogonal_multisine(256, np.arange(1, 60), R=3)
+    np.testing.assert_array_equal(simulate_periodic(back, u), simulate_periodic(m, u))   # repr floats: exact
+    assert back.units == {"input": "V", "output": "m"} and back.fs == 6400.0
+    with pytest.raises(ModelFileError, match="MIMO model.*piezo-sim predict MODEL --mimo"):
+        load_model(path)
+    text = path.read_text()
+    for bad, words in ((text.replace("order: 6", "order: 5"), "order is 5"),
+                       (text.replace("type: play_hysteresis", "type: mpi"), "unknown MIMO type 'mpi'"),
+                       (text.replace("inputs: 3", "inputs: 2"), "take 3 inputs")):
+        (tmp_path / "bad.yaml").write_text(bad)
+        with pytest.raises(ModelFileError, match=words):
+            load_mimo_model(tmp_path / "bad.yaml")
+
+
+def _synthetic_stage(u, kind, seed):
+    """Per-actuator truth written apart from the fit (tools.independent's Bouc-Wen, RK4 on sub-steps; or
+    a static cubic; or nothing), then the 3 x 3 system through scipy's dlsim; three periods from rest, the
+    last P kept; 0.1 % noise.  Actuator 2 stays linear throughout."""
+    rng = np.random.default_rng(seed)
+    A, B, C, D = _true_system()
+    N, nu, R, P = u.shape
+    y = np.empty_like(u)
+    for r in range(R):
+        seq = np.tile(u[:, :, r, 0], (P + 1, 1))
+        v = seq.copy()
+        for j in (0, 2):
+            if kind == "hysteresis":
+                v[:, j] = BoucWen(d_p=1.0, A=0.3, beta=3.0, gamma=1.0, fs=SYN_FS).run(seq[:, j])
+            elif kind == "cubic":
+                v[:, j] = seq[:, j] + 0.3 * seq[:, j] ** 3
+        _, yy, _ = signal.dlsim((A, B, C, D, 1.0), v)
+        for p in range(P):
+            y[:, :, r, p] = yy[(p + 1) * N:(p + 2) * N]
+    return y + 1e-3 * np.std(y) * rng.standard_normal(y.shape)
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    """Low (0.1 V) and high (0.3 V) levels, train (6 realisations) and test (3), for each kind of truth."""
+    lines = excited_lines(SYN_N, SYN_FS, 1500.0)       # 1.5-3.2 kHz not excited: room for distortion
+    out = {}
+    for kind in ("hysteresis", "linear", "cubic"):
+        for lv, amp in (("low", 0.1), ("high", 0.3)):
+            for part, R, sd in (("train", 6, 1), ("test", 3, 7)):
+                u = amp * _orthogonal_multisine(SYN_N, lines, R=R, seed=sd + 10 * (lv == "high"))
+                out[kind, lv, part] = MimoRecord(u, _synthetic_stage(u, kind, sd), f"{kind} {lv} {part}")
+    return out, lines
+
+
+def _diagnose(synthetic, kind):
+    recs, lines = synthetic
+    G = fit_linear([recs[kind, "low", "train"]], lines, 6)
+    return diagnose_mimo([recs[kind, "high", "train"]], G, SYN_FS, heldout=[recs[kind, "high", "test"]],
+                         reference=[recs[kind, "low", "train"]])
+
+
+def test_the_diagnosis_names_bouc_wen_hysteresis_at_the_actuators_that_have_it(synthetic):
+    """Truth: Bouc-Wen (another family than the play operators fitted) at actuators 1 and 3, none at 2."""
+    rep = _diagnose(synthetic, "hysteresis")
+    f = rep["finding"]
+    assert f["effect"] == "hysteresis"
+    assert f["named_actuators"] == [1, 3]
+    w = {a["actuator"]: a["loop_width_V"] for a in f["actuators"]}
+    assert w[2] < 0.05 * min(w[1], w[3])
+    assert rep["detectability"]["hysteresis"]["improvement_over_gain"] > 0.1          # measured 0.23
+    assert rep["detectability"]["static_nonlinearity"]["improvement_over_gain"] < 0.05   # measured -0.02
+    assert f["heldout_rmse_after"] < 0.7 * f["heldout_rmse_before"]                    # measured 0.58
+    assert f["heldout_rmse_full_band_after"] < f["heldout_rmse_full_band_before"]
+    assert rep["noise"][0]["distortion_detected"] is True
+    assert "leaves out hysteresis" in rep["verdict"] and "actuator(s) 1, 3" in rep["verdict"]
+
+
+def test_the_diagnosis_claims_no_nonlinearity_on_a_linear_stage_and_tells_a_cubic_from_hysteresis(synthetic):
+    lin = _diagnose(synthetic, "linear")
+    assert lin["finding"] is None or lin["finding"]["effect"] == "gain"
+    assert not any(d["detected"] for d in lin["detectability"].values())
+    assert lin["noise"][0]["distortion_detected"] is False
+    assert "no actuator-side nonlinearity is detected" in lin["verdict"]
+    cub = _diagnose(synthetic, "cubic")
+    assert cub["finding"]["effect"] == "static_nonlinearity"
+    assert cub["detectability"]["hysteresis"]["detected"] is False
+    assert "_augmented" in cub
+
+
+def test_hammerstein_identification_beats_the_linear_one_on_both_levels_of_a_hysteretic_stage(synthetic):
+    recs, lines = synthetic
+    both = [recs["hysteresis", "low", "train"], recs["hysteresis", "high", "train"]]
+    lin = identify_mimo(both, "linear-mimo", 6, lines=lines)
+    ham = identify_mimo(both, "hysteresis+linear-mimo", 6, lines=lines)
+    for lv in ("low", "high"):
+        t = recs["hysteresis", lv, "test"]
+        a, b = score(lin.model, t)["rmse"], score(ham.model, t)["rmse"]
+        assert b < 0.95 * a, (lv, a, b)            # measured 0.85 and 0.92 of the linear figure
+    W = ham.model.blocks[0].W
+    assert np.all(W >= -1e-12), W                   # bounded least squares (bvls): 0 to rounding
+    assert W[1].sum() < 0.2 * min(W[0].sum(), W[2].sum()), W
+
+
+def test_identify_predict_and_diagnose_on_a_slice_of_the_real_cubespec_arrays(tmp_path, capsys):
+    """The commands end to end on the benchmark's arrays (3 of the 6 training realisations: one orthogonal
+    group); the figure is the benchmark's, within 20 % of the published per-level BLA even from half
+    the data."""
+    u = np.load(REAL / "u_100mV_train.npy")[:, :, :3]
+    y = np.load(REAL / "y_100mV_train.npy")[:, :, :3]
+    np.save(tmp_path / "u.npy", u)
+    np.save(tmp_path / "y.npy", y)
+    model = tmp_path / "lin.yaml"
+    assert ident_cli.main(["--mimo", str(tmp_path / "u.npy"), str(tmp_path / "y.npy"), "--sample-rate", "6400",
+                           "--structure", "linear-mimo", "--out", str(model), "--quiet"]) == 0
+    m = load_mimo_model(model)
+    assert m.units == {"input": "V", "output": "m"} and m.blocks[-1].n == 28
+    pred = tmp_path / "pred.npz"
+    assert sim_cli.main(["predict", str(model), "--mimo", str(REAL / "u_100mV_test.npy"), str(REAL / "y_100mV_test.npy"),
+                         "--init-samples", "100", "--out", str(pred)]) == 0
+    out = capsys.readouterr().out
+    fig = float(out.split("benchmark RMSE:")[1].split()[0])
+    assert fig < 1.2 * 0.1142, out
+    z = np.load(pred)
+    yt = np.load(REAL / "y_100mV_test.npy")
+    assert z["y_pred"].shape == yt.shape
+    assert float(z["rmse_um"]) == pytest.approx(fig, abs=5e-5)
+    assert float(z["rmse_um"]) == pytest.approx(1e6 * benchmark_rmse(yt, z["y_pred"])[0], rel=1e-12)
+    d = tmp_path / "diag"
+    assert diagnose_cli.main(["--mimo", str(REAL / "u_300mV_train.npy"), str(REAL / "y_300mV_train.npy"),
+                              "--mimo", str(REAL / "u_300mV_test.npy"), str(REAL / "y_300mV_test.npy"),
+                              "--reference", str(tmp_path / "u.npy"), str(tmp_path / "y.npy"),
+                              "--model", str(model), "--sample-rate", "6400", "--out", str(d), "--no-figures"]) == 0
+    rep = json.loads((d / "report.json").read_text())
+    assert rep["finding"]["effect"] == "hysteresis"
+    assert rep["noise"][0]["distortion_detected"] is True
+    assert rep["finding"]["heldout_rmse_after"] < rep["finding"]["heldout_rmse_before"]
+    assert (d / "augmented.yaml").exists() and load_mimo_model(d / "augmented.yaml").blocks[0].W.shape[0] == 3
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--structure", "linear-mimo", "--out", "{t}/m.yaml"], "give the recording"),
+    (["--mimo", "{u}", "{y}", "--structure", "linear-mimo", "--out", "{t}/m.yaml"], "--sample-rate HZ is needed"),
+    (["--mimo", "{u}", "{t}/missing.npy", "--sample-rate", "6400", "--structure", "linear-mimo", "--out", "{t}/m.yaml"],
+     "cannot read"),
+    (["--mimo", "{u}", "{y}", "--sample-rate", "6400", "--structure", "mpi", "--out", "{t}/m.yaml"], "unknown structure"),
+    (["--mimo", "{u}", "{ybad}", "--sample-rate", "6400", "--structure", "linear-mimo", "--out", "{t}/m.yaml"], "NaN"),
+    (["--mimo", "{u2}", "{y2}", "--sample-rate", "6400", "--structure", "linear-mimo", "--out", "{t}/m.yaml"],
+     "cannot separate 3 inputs"),
+])
+def test_bad_mimo_input_is_one_error_line_and_no_model(tmp_path, capsys, argv, words):
+    u = _orthogonal_multisine(256, np.arange(1, 60), R=3)
+    np.save(tmp_path / "u.npy", u)
+    np.save(tmp_path / "y.npy", u)
+    ybad = u.copy()
+    ybad[5, 1, 0, 0] = np.nan
+    np.save(tmp_path / "ybad.npy", ybad)
+    np.save(tmp_path / "u2.npy", u[:, :, :2])
+    np.save(tmp_path / "y2.npy", u[:, :, :2])
+    sub = {"{t}": str(tmp_path), "{u}": str(tmp_path / "u.npy"), "{y}": str(tmp_path / "y.npy"),
+           "{ybad}": str(tmp_path / "ybad.npy"), "{u2}": str(tmp_path / "u2.npy"), "{y2}": str(tmp_path / "y2.npy")}
+    args = []
+    for a in argv:
+        for k, v in sub.items():
+            a = a.replace(k, v)
+        args.append(a)
+    assert ident_cli.main(args) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("piezo-identify: error:") and words in err[0], err
+    assert not (tmp_path / "m.yaml").exists()

@@ -28,6 +28,7 @@ from piezo_control.tools.seed001 import add_arguments as seed001_arguments, main
 from piezo_control.tools.seed002 import add_arguments as seed002_arguments, main as seed002_main
 from piezo_control.tools.seed003 import add_arguments as seed003_arguments, main as seed003_main
 from piezo_control.tools.seed004 import add_arguments as seed004_arguments, main as seed004_main
+from piezo_control.tools.fsm import add_arguments as fsm_arguments, main as fsm_main
 from piezo_control.tools.table3 import add_arguments as table3_arguments, main as table3_main
 
 
@@ -130,6 +131,7 @@ def _main(argv=None) -> int:
     seed002_arguments(sub.add_parser("seed002", help="seed 002 Tables 1, 3, 5 and Figs. 15-19 on the simulated P-752"))
     seed003_arguments(sub.add_parser("seed003", help="seed 003 Tables 1-2 and Fig. 5 on the simulated P-AS"))
     seed004_arguments(sub.add_parser("seed004", help="seed 004's RE over frequency and Figs. 6-13 on the simulated DEA"))
+    fsm_arguments(sub.add_parser("fsm", help="the CubeSpec fine steering mirror benchmark (real data) beside its baselines"))
     dg = diagnose_arguments(sub.add_parser("diagnose", help="piezo-diagnose on concealed effects (confusion matrix, FP rates)"))
     real_arguments(sub.add_parser("diagnose-real", help="piezo-diagnose on the real PICMA record, with injected effects"))
     stress_arguments(sub)
@@ -144,6 +146,8 @@ def _main(argv=None) -> int:
         return seed003_main(a)
     if a.what == "seed004":
         return seed004_main(a)
+    if a.what == "fsm":
+        return fsm_main(a)
     if a.what == "table3":
         try:
             if a.out:
