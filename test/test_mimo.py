@@ -314,3 +314,74 @@ def test_bad_mimo_input_is_one_error_line_and_no_model(tmp_path, capsys, argv, w
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("piezo-identify: error:") and words in err[0], err
     assert not (tmp_path / "m.yaml").exists()
+
+
+def test_piezo_bench_fsm_writes_its_contract_beside_the_published_baselines(tmp_path, capsys):
+    from piezo_control.ros import bench
+    out = tmp_path / "fsm"
+    assert bench.main(["fsm", "--quick", "--out", str(out)]) == 0
+    res = json.loads((out / "fsm.json").read_text())
+    keys = {"model", "trained_on", "tested_on", "rmse_um", "nrmse", "baseline_bla_um", "baseline_nllfr_um"}
+    assert len(res["records"]) == 9 and all(keys <= set(r) for r in res["records"]) and res["wall_s"] > 0
+    per_level = {r["tested_on"]: r for r in res["records"] if r["baseline"] == "BLA per level"}
+    assert per_level["100mV"]["baseline_bla_um"] == 0.1142 and per_level["300mV"]["baseline_nllfr_um"] == 0.1686
+    for r in per_level.values():                      # the linear part as good as the baseline's (measured 1.05, 0.94)
+        assert r["rmse_um"] < 1.2 * r["baseline_bla_um"]
+    gap = next(r for r in res["records"] if r["baseline"] == "BLA trained at 100 mV")
+    assert gap["rmse_um"] == pytest.approx(1.319, rel=0.1)      # the hysteresis gap, measured 1.333
+    assert res["checks"]["linear within 20 % of the per-level BLA"] is True
+    assert res["diagnosis"]["300mV"]["effect"] == "hysteresis"
+    assert res["diagnosis"]["100mV"]["effect"] != "hysteresis"
+    for name in ("fsm.md", "fsm_measured_vs_predicted.png", "fsm_error_spectra.png", "fsm_hysteresis_loops.png"):
+        assert (out / name).stat().st_size > 1000, name
+    assert "0.2523" in (out / "fsm.md").read_text() and "Floren" in (out / "fsm.md").read_text()
+
+
+def test_the_feedback_hysteresis_block_steps_as_it_runs_is_the_linear_model_without_weights_and_round_trips(tmp_path):
+    from piezo_control.core.models.mimo import FeedbackHysteresisStateSpace
+    A, B, C, D = _true_system()
+    F = np.linalg.solve(C @ np.linalg.solve(np.eye(6) - A, B) + D, C)
+    r = [0.0, 0.05, 0.2]
+    W = np.array([[0.05, 0.02, 0.01], [0.0, 0.0, 0.0], [0.03, 0.0, 0.04]])
+    m = FeedbackHysteresisStateSpace(A, B, C, D, F, r, W)
+    U = 0.3 * np.random.default_rng(4).standard_normal((500, 3))
+    a = m.run(U)
+    m.reset()
+    np.testing.assert_allclose(np.array([m.step(x) for x in U]), a, rtol=0, atol=1e-12 * np.abs(a).max())
+    m.reset()
+    np.testing.assert_allclose(np.vstack([m.run(U[:200]), m.run(U[200:])]), a, rtol=0, atol=1e-12 * np.abs(a).max())
+    lin = FeedbackHysteresisStateSpace(A, B, C, D, F, r, np.zeros((3, 3)))
+    np.testing.assert_allclose(lin.run(U), DiscreteStateSpace(A, B, C, D).run(U), rtol=0, atol=1e-9 * np.abs(a).max())
+
+    def rest(model, x):
+        model.reset()
+        return model.run(x)
+
+    # without the linear (r = 0) operators, the loop acts only once the strokes pass the thresholds: nothing at
+    # a small input, a quarter of the response at a large one
+    W0 = W.copy()
+    W0[:, 0] = 0.0
+    h = FeedbackHysteresisStateSpace(A, B, C, D, F, r, W0)
+    rel = [np.abs(rest(h, k * U) - rest(lin, k * U)).max() / np.abs(rest(lin, k * U)).max() for k in (0.002, 1.0)]
+    assert rel[0] < 1e-3 * rel[1] and rel[1] > 0.05, rel
+    path = tmp_path / "fb.yaml"
+    dump_mimo_model(MimoModel([m], 6400.0, {"input": "V", "output": "m"}), path, "feedback")
+    back = load_mimo_model(path)
+    u = _orthogonal_multisine(256, np.arange(1, 60), R=3)
+    np.testing.assert_array_equal(simulate_periodic(back, u), simulate_periodic(MimoModel([m], 6400.0, {}), u))
+
+
+def test_the_feedback_hysteresis_fit_on_a_slice_of_the_real_arrays_improves_on_its_linear_start():
+    """Two Levenberg-Marquardt steps on half the realisations of each level (the bench runs 22 on all):
+    the training cost falls, and the 300 mV test figure improves on the 100 mV linear start's 1.33 um."""
+    from piezo_control.tools.identification.mimo_fit import load_pair
+    recs = []
+    for lv in ("100mV", "300mV"):
+        r = load_pair(REAL / f"u_{lv}_train.npy", REAL / f"y_{lv}_train.npy", output_scale=1e6)
+        recs.append(MimoRecord(r.u[:, :, :3], r.y[:, :, :3], lv))
+    fit = identify_mimo(recs, "hysteresis-feedback+linear-mimo", 28, iterations=2, fs=6400.0)
+    rep = fit.report
+    assert rep["cost_end"] < 0.7 * rep["cost_start"], rep                 # measured 0.35 with all realisations
+    t3 = load_pair(REAL / "u_300mV_test.npy", REAL / "y_300mV_test.npy", output_scale=1e6)
+    assert score(fit.model, t3)["rmse"] < 0.8 * 1.333
+    assert len(rep["weights"]) == 3 and rep["thresholds_V"][0] == 0.0

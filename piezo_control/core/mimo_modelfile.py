@@ -19,6 +19,8 @@ blocks:
     B: [[...]]
     C: [[...]]
     D: [[...]]
+  # or, alone: type: state_space_hysteresis_feedback with A, B, C, D, F (the strokes z = F x), thresholds
+  # and weights (h_j = sum_i W_ji play_ri(z_j) added to input j): core.models.mimo.FeedbackHysteresisStateSpace
 identification: {...}              # what the fit measured (report), free form
 ```
 
@@ -33,7 +35,8 @@ import os
 import numpy as np
 
 from piezo_control.core.modelfile import FORMAT, KNOWN_UNITS, ModelFileError, dump_model, load_yaml
-from piezo_control.core.models.mimo import DiscreteStateSpace, OddPolynomialBank, PlayHysteresisBank, Series
+from piezo_control.core.models.mimo import (DiscreteStateSpace, FeedbackHysteresisStateSpace, OddPolynomialBank,
+                                            PlayHysteresisBank, Series)
 
 
 def _state_space(b: dict):
@@ -51,7 +54,14 @@ def _poly(b: dict):
     return OddPolynomialBank(np.column_stack([b["a3"], b["a5"]]))
 
 
-MIMO_BLOCKS = {"state_space": _state_space, "play_hysteresis": _play, "odd_polynomial": _poly}
+def _feedback(b: dict):
+    if "order" in b and b["order"] != np.asarray(b["A"]).shape[0]:
+        raise ValueError(f"order is {b['order']} but A is {np.asarray(b['A']).shape[0]} square")
+    return FeedbackHysteresisStateSpace(b["A"], b["B"], b["C"], b["D"], b["F"], b["thresholds"], b["weights"])
+
+
+MIMO_BLOCKS = {"state_space": _state_space, "play_hysteresis": _play, "odd_polynomial": _poly,
+               "state_space_hysteresis_feedback": _feedback}
 
 
 class MimoModel(Series):
@@ -129,6 +139,10 @@ def mimo_to_dict(model: MimoModel, name: str, identification: dict | None = None
             blocks.append({"type": "play_hysteresis", "thresholds": _rows(b.r), "weights": _rows(b.W)})
         elif isinstance(b, OddPolynomialBank):
             blocks.append({"type": "odd_polynomial", "a3": _rows(b.c[:, 0]), "a5": _rows(b.c[:, 1])})
+        elif isinstance(b, FeedbackHysteresisStateSpace):
+            blocks.append({"type": "state_space_hysteresis_feedback", "order": int(b.n), "thresholds": _rows(b.r),
+                           "weights": _rows(b.W), "A": _rows(b.A), "B": _rows(b.B), "C": _rows(b.C), "D": _rows(b.D),
+                           "F": _rows(b.F)})
         elif isinstance(b, DiscreteStateSpace):
             blocks.append({"type": "state_space", "order": int(b.n), "A": _rows(b.A), "B": _rows(b.B),
                            "C": _rows(b.C), "D": _rows(b.D)})

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from piezo_control.core.models.mimo import PlayHysteresisBank
 from piezo_control.tools.bench_records import bench_main, fmt
 from piezo_control.tools.diagnose.mimo import diagnose_mimo
 from piezo_control.tools.identification.mimo_fit import excited_lines_of, identify_mimo, load_pair, score
@@ -39,6 +40,8 @@ BLA_ALL_LEVELS = {"100mV": 0.2523, "300mV": 0.6575}
 NLLFR = {"100mV": 0.0866, "300mV": 0.1686}
 BLA_100_AT_300 = 1.319
 GOAL = {"100mV": 0.1, "300mV": 0.2}
+STRUCTURES = ("linear-mimo", "hysteresis+linear-mimo", "hysteresis-feedback+linear-mimo")
+QUICK_ITERATIONS = {"hysteresis+linear-mimo": 1, "hysteresis-feedback+linear-mimo": 3}
 
 
 def load_level(data_dir: Path, level: str, part: str):
@@ -60,7 +63,7 @@ def run_bench(quick: bool = False, data_dir: Path = DEFAULT_DATA) -> dict:
         train = {lv: load_level(data_dir, lv, "train") for lv in LEVELS}
         test = {lv: load_level(data_dir, lv, "test") for lv in LEVELS}
         lines = excited_lines_of(list(train.values()))
-        records, preds, models = [], {}, {}
+        records, preds, models, fit_s = [], {}, {}, {}
         for lv in LEVELS:                                   # the 28th-order BLA per level
             fit = identify_mimo([train[lv]], "linear-mimo", ORDER, lines=lines)
             models[f"linear {lv}"] = fit.model
@@ -74,8 +77,9 @@ def run_bench(quick: bool = False, data_dir: Path = DEFAULT_DATA) -> dict:
                                     BLA_100_AT_300, None, "BLA trained at 100 mV"))
                 preds["linear 100mV on 300mV"] = s3["y_pred"]
         both = [train[lv] for lv in LEVELS]
-        for st in ("linear-mimo", "hysteresis+linear-mimo"):
-            fit = identify_mimo(both, st, ORDER, lines=lines, iterations=1 if quick else 3)
+        for st in STRUCTURES:
+            fit = identify_mimo(both, st, ORDER, lines=lines, iterations=(QUICK_ITERATIONS if quick else {}).get(st), fs=FS)
+            fit_s[st] = fit.report["fit_s"]
             models[st] = fit.model
             for lv in LEVELS:
                 s = score(fit.model, test[lv])
@@ -88,16 +92,19 @@ def run_bench(quick: bool = False, data_dir: Path = DEFAULT_DATA) -> dict:
             diagnosis[lv] = _diagnosis_summary(rep)
             if lv == "300mV":
                 diag_bank = rep["_augmented"].blocks[0] if rep["finding"] and rep["finding"]["effect"] == "hysteresis" else None
-    ham = {r["tested_on"]: r["rmse_um"] for r in records if r["model"].startswith("hysteresis")}
+    ham = {r["tested_on"]: r["rmse_um"] for r in records if r["model"].startswith("hysteresis+")}
+    fb = {r["tested_on"]: r["rmse_um"] for r in records if r["model"].startswith("hysteresis-feedback")}
     lin_both = {r["tested_on"]: r["rmse_um"] for r in records if r["model"].startswith("linear")
                 and r["trained_on"] == "100mV+300mV"}
     per_level = {r["tested_on"]: r["rmse_um"] for r in records if r["baseline"] == "BLA per level"}
     bank = models["hysteresis+linear-mimo"].blocks[0]
+    fbm = models["hysteresis-feedback+linear-mimo"].blocks[0]
     checks = {
         "linear within 20 % of the per-level BLA": all(per_level[lv] <= 1.2 * BLA_PER_LEVEL[lv] for lv in LEVELS),
-        "hammerstein below the all-levels BLA at both levels": all(ham[lv] < BLA_ALL_LEVELS[lv] for lv in LEVELS),
-        "hammerstein at the NL-LFR goal (<= 0.1 / 0.2 um)": all(ham[lv] <= GOAL[lv] for lv in LEVELS),
-        "hammerstein better than the same linear part trained on both": all(ham[lv] < lin_both[lv] for lv in LEVELS),
+        "hysteresis-feedback below the all-levels BLA at both levels": all(fb[lv] < BLA_ALL_LEVELS[lv] for lv in LEVELS),
+        "hysteresis-feedback at the goal (<= 0.1 / 0.2 um)": all(fb[lv] <= GOAL[lv] for lv in LEVELS),
+        "hysteresis-feedback better than the linear model trained on both": all(fb[lv] < lin_both[lv] for lv in LEVELS),
+        "hammerstein better than the linear model trained on both": all(ham[lv] < lin_both[lv] for lv in LEVELS),
         "diagnosis names actuator hysteresis at 300 mV": (diagnosis["300mV"]["effect"] == "hysteresis"),
         "diagnosis improves the 300 mV test RMSE in its band": diagnosis["300mV"]["inband_after_um"] is not None
         and diagnosis["300mV"]["inband_after_um"] < diagnosis["300mV"]["inband_before_um"],
@@ -106,9 +113,12 @@ def run_bench(quick: bool = False, data_dir: Path = DEFAULT_DATA) -> dict:
     }
     return {"records": records, "checks": checks, "quick": bool(quick), "data": str(data_dir),
             "hysteresis": {"thresholds_V": bank.r.tolist(), "weights": bank.W.tolist()},
+            "hysteresis_feedback": {"thresholds_V": fbm.r.tolist(), "weights": fbm.W.tolist()},
+            "fit_s": fit_s,
             "diagnosis": diagnosis,
             "wall_s": time.perf_counter() - t0,
-            "_test": test, "_preds": preds, "_bank": bank, "_diag_bank": diag_bank}
+            "_test": test, "_preds": preds, "_bank": bank, "_diag_bank": diag_bank,
+            "_fb_bank": PlayHysteresisBank(fbm.r, fbm.W)}
 
 
 def _diagnosis_summary(rep: dict) -> dict:
@@ -138,6 +148,11 @@ def format_markdown(res: dict) -> str:
     L += ["", "Identified play-operator weights per actuator (thresholds " +
           ", ".join(f"{r:.3g}" for r in h["thresholds_V"]) + " V):", ""]
     L += [f"- actuator {j + 1}: " + ", ".join(f"{w:+.4f}" for w in row) for j, row in enumerate(h["weights"])]
+    h = res["hysteresis_feedback"]
+    L += ["", "Identified stroke-feedback play weights per actuator (thresholds " +
+          ", ".join(f"{r:.3g}" for r in h["thresholds_V"]) + " V; the first is a linear feedback):", ""]
+    L += [f"- actuator {j + 1}: " + ", ".join(f"{w:+.4f}" for w in row) for j, row in enumerate(h["weights"])]
+    L += ["", "Fit times: " + ", ".join(f"{k} {v:.1f} s" for k, v in res["fit_s"].items())]
     L += ["", "## Diagnosis (nominal: the linear model of the 100 mV records; held out: the test set)", "",
           "| records | named | test RMSE in its band, before -> after (um) | full band, before -> after (um) | "
           "hysteresis beyond a gain | static nonlinearity beyond a gain | non-excited lines over noise (dB) |",
@@ -160,6 +175,7 @@ def plot(res: dict, out: Path) -> list[str]:
     names = []
     yt = res["_test"]["300mV"].y
     p_lin, p_ham = res["_preds"]["linear-mimo 300mV"], res["_preds"]["hysteresis+linear-mimo 300mV"]
+    p_fb = res["_preds"]["hysteresis-feedback+linear-mimo 300mV"]
     t = np.arange(yt.shape[0]) / FS
     w = slice(1000, 1400)
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
@@ -167,6 +183,7 @@ def plot(res: dict, out: Path) -> list[str]:
         ax.plot(t[w], yt[w, j, 0, 1], "k", lw=1.2, label="measured")
         ax.plot(t[w], p_lin[w, j, 0, 1], "--", lw=0.9, label="linear (100+300 mV)")
         ax.plot(t[w], p_ham[w, j, 0, 1], ":", lw=1.2, label="hysteresis+linear")
+        ax.plot(t[w], p_fb[w, j, 0, 1], "-.", lw=1.0, label="hysteresis-feedback+linear")
         ax.set_ylabel(f"y{j + 1} (um)")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
@@ -184,6 +201,7 @@ def plot(res: dict, out: Path) -> list[str]:
         ax.semilogy(f, spec(yt - res["_preds"]["linear 100mV on 300mV"])[:, j], lw=0.5, label="error, linear (100 mV)")
         ax.semilogy(f, spec(yt - p_lin)[:, j], lw=0.5, label="error, linear (100+300 mV)")
         ax.semilogy(f, spec(yt - p_ham)[:, j], lw=0.5, label="error, hysteresis+linear")
+        ax.semilogy(f, spec(yt - p_fb)[:, j], lw=0.5, label="error, hysteresis-feedback+linear")
         ax.set_ylabel(f"|Y{j + 1}| (um)")
         ax.grid(alpha=0.3, which="both")
     axes[0].legend(fontsize=7)
@@ -196,6 +214,7 @@ def plot(res: dict, out: Path) -> list[str]:
     banks = [("Hammerstein (100+300 mV)", res["_bank"])]
     if res.get("_diag_bank") is not None:
         banks.append(("diagnosis (300 mV vs the 100 mV nominal)", res["_diag_bank"]))
+    banks.append(("stroke feedback h(z) (x = z)", res["_fb_bank"]))
     nu = banks[0][1].nu
     fig, axes = plt.subplots(1, nu, figsize=(11, 3.8))
     for j, ax in enumerate(np.atleast_1d(axes)):
@@ -220,7 +239,9 @@ def plot(res: dict, out: Path) -> list[str]:
 
 def add_arguments(ap):
     ap.add_argument("--out", help="write DIR/fsm.json, fsm.md and the figures")
-    ap.add_argument("--quick", action="store_true", help="one alternation of the Hammerstein fit (not three)")
+    ap.add_argument("--quick", action="store_true",
+                    help="one alternation of the Hammerstein fit (not three), three Levenberg-Marquardt steps of the "
+                         "feedback model's (not 22)")
     ap.add_argument("--data", default=str(DEFAULT_DATA), metavar="DIR",
                     help="the benchmark's arrays {u,y}_{100,300}mV_{train,test}.npy (default: the copy in test/data)")
 

@@ -35,8 +35,9 @@ def add_mimo_options(ap, identify: bool) -> None:
         g.add_argument("--thresholds", type=float, nargs="+", metavar="V",
                        help="hysteresis+linear-mimo: the play operators' thresholds in V (default: 7 geometric from "
                             "2 %% to 60 %% of the largest |u|)")
-        g.add_argument("--iterations", type=int, default=3,
-                       help="hysteresis+linear-mimo: alternations of the weights' and the linear block's fits (default 3)")
+        g.add_argument("--iterations", type=int, default=None,
+                       help="hysteresis+linear-mimo: alternations of the weights' and the linear block's fits (default "
+                            "3); hysteresis-feedback+linear-mimo: Levenberg-Marquardt steps (default 22)")
     else:
         g.add_argument("--init-samples", type=int, default=100, metavar="N",
                        help="samples at each record's start left out of the RMSE (the benchmark's n_init, default 100)")
@@ -60,7 +61,7 @@ def identify_main(a, prog: str = "piezo-identify") -> int:
             raise DataError("--mimo: the arrays' input must be in V (--input-unit V)")
         if a.order < 1:
             raise DataError(f"--order must be a positive integer (got {a.order})")
-        if a.iterations < 1:
+        if a.iterations is not None and a.iterations < 1:
             raise DataError(f"--iterations must be a positive integer (got {a.iterations})")
         check_output_files(a.out, *([a.report_json] if a.report_json else []))
         records = []
@@ -72,7 +73,8 @@ def identify_main(a, prog: str = "piezo-identify") -> int:
         pooled = sum(r.u.shape[2] for r in records)
         if pooled < nu:
             raise DataError(f"{pooled} realisations in all cannot separate {nu} inputs")
-        fit = identify_mimo(records, a.structure, order=a.order, thresholds=a.thresholds, iterations=a.iterations)
+        fit = identify_mimo(records, a.structure, order=a.order, thresholds=a.thresholds, iterations=a.iterations,
+                            fs=a.sample_rate)
     except (DataError, ModelFileError, ValueError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 1

@@ -1,7 +1,8 @@
 """Multi-input multi-output blocks (the CubeSpec fine steering mirror's three actuators and three sensors,
 issue 16): a discrete state space x[k+1] = A x[k] + B u[k], y[k] = C x[k] + D u[k]; per-actuator
 Prandtl–Ishlinskii hysteresis before it (the Hammerstein structure of a piezo-driven stage); a static odd
-polynomial per actuator (memoryless amplitude dependence); a series.
+polynomial per actuator (memoryless amplitude dependence); a state space with hysteresis on the
+actuators' strokes in its feedback (an LFR); a series.
 
 Small stateful objects (``reset``, ``step``, ``run``) and the periodic simulation the benchmark's
 records call for: an input that is one period of a multisine repeated, simulated after a warm-up of the
@@ -139,6 +140,97 @@ class PlayHysteresisBank:
         return out
 
 
+def feedback_hysteresis_run(A, B, F, r, W, U, C, x0=None, p0=None, keep=None):
+    """The batched path of ``FeedbackHysteresisStateSpace``: P parameter sets x R input sequences at once.
+
+    ``x[k+1] = A x[k] + B (u[k] + h[k])``, ``z[k] = F x[k]``, ``h_j[k] = sum_i W_ji F_ri[z_j][k]`` (the play
+    operators of seed 000 Eq. 4 on the stroke z_j, started at z_j[0]); returns ``C x[k]`` (without D u)
+    at the samples ``keep`` (default all): A (P, n, n), B (P, n, nu), F (nu, n), r (n_r,), W (P, nu, n_r),
+    U (T, R, nu), C (ny, n) -> (len(keep), P, R, ny); and the final (x, play states)."""
+    A, B, W = np.asarray(A, float), np.asarray(B, float), np.asarray(W, float)
+    U = np.asarray(U, float)
+    P, n = A.shape[0], A.shape[1]
+    T, R = U.shape[0], U.shape[1]
+    keep = np.arange(T) if keep is None else np.asarray(keep)
+    out = np.empty((keep.size, P, R, C.shape[0]))
+    x = np.zeros((P, R, n)) if x0 is None else np.array(x0, dtype=float)
+    p = None if p0 is None else np.array(p0, dtype=float)
+    At, Bt, Ft, Ct = np.swapaxes(A, 1, 2), np.swapaxes(B, 1, 2), F.T, C.T
+    Wb = W[:, None]                                              # (P, 1, nu, n_r)
+    slot = np.full(T, -1)
+    slot[keep] = np.arange(keep.size)
+    for k in range(T):
+        z = (x @ Ft)[..., None]                                  # (P, R, nu, 1)
+        p = np.repeat(z, r.size, axis=-1) if p is None else np.clip(p, z - r, z + r)
+        if slot[k] >= 0:
+            out[slot[k]] = x @ Ct
+        x = x @ At + (U[k][None] + np.sum(Wb * p, axis=-1)) @ Bt
+    return out, (x, p)
+
+
+class FeedbackHysteresisStateSpace:
+    """A linear MIMO state space with play-operator hysteresis on the actuators' strokes fed back into
+    their inputs (a linear fractional representation; issue 16, the CubeSpec fine steering mirror):
+
+        x[k+1] = A x[k] + B (u[k] + h[k]),  y[k] = C x[k] + D u[k],
+        z[k] = F x[k],  h_j[k] = sum_i W_ji F_ri[z_j][k]
+
+    z_j is actuator j's stroke in volts (F = G(1)^-1 C of the linear part: the voltage that would hold
+    that displacement statically); F_r is seed 000 Eq. 4's play operator.  With W >= 0 the feedback is a
+    Prandtl–Ishlinskii hysteretic negative stiffness of the actuator that grows with the stroke: the
+    modes soften and the gain rises with the level, and the loops add damping -- what a piezo stack's
+    hysteresis does inside a structure (its compliance, not only its drive, is hysteretic).  The r = 0
+    operator is z itself: a linear feedback.
+
+    Parameters
+    ----------
+    A, B, C, D : array_like
+        The linear part (n x n, n x nu, ny x n, ny x nu); A need not be stable alone, the loop must be.
+    F : array_like, (nu, n)
+        The strokes.
+    thresholds : array_like, (n_r,)
+        r_i >= 0, increasing, in V.
+    weights : array_like, (nu, n_r)
+        W_ji.
+    """
+
+    def __init__(self, A, B, C, D, F, thresholds, weights):
+        self.A, self.B, self.C = _matrix("A", A), _matrix("B", B), _matrix("C", C)
+        n = self.A.shape[0]
+        if self.A.shape != (n, n) or self.B.shape[0] != n or self.C.shape[1] != n:
+            raise ValueError("A must be n x n, B n x nu, C ny x n")
+        self.nu, self.ny, self.n = self.B.shape[1], self.C.shape[0], n
+        self.D = _matrix("D", D, (self.ny, self.nu))
+        self.F = _matrix("F", F, (self.nu, n))
+        r = np.asarray(thresholds, dtype=float).ravel()
+        if r.size == 0 or not np.all(np.isfinite(r)) or np.any(r < 0) or np.any(np.diff(r) <= 0):
+            raise ValueError("thresholds must be a non-empty increasing list of numbers >= 0")
+        self.r = r
+        self.W = _matrix("weights", weights, (self.nu, r.size))
+        self.reset()
+
+    def reset(self):
+        self.x = np.zeros(self.n)
+        self.p = None
+
+    def step(self, u) -> np.ndarray:
+        u = np.asarray(u, dtype=float).reshape(self.nu)
+        y = self.C @ self.x + self.D @ u
+        z = (self.F @ self.x)[:, None]
+        self.p = np.repeat(z, self.r.size, axis=1) if self.p is None else np.clip(self.p, z - self.r, z + self.r)
+        self.x = self.A @ self.x + self.B @ (u + np.sum(self.W * self.p, axis=1))
+        return y
+
+    def run(self, U) -> np.ndarray:
+        """``step`` over the rows of U (T, nu), by the batched path (one parameter set, one sequence)."""
+        U = np.asarray(U, dtype=float).reshape(-1, self.nu)
+        Cx, (x, p) = feedback_hysteresis_run(self.A[None], self.B[None], self.F, self.r, self.W[None], U[:, None],
+                                             self.C, x0=self.x[None, None],
+                                             p0=None if self.p is None else self.p[None, None])
+        self.x, self.p = x[0, 0], p[0, 0]
+        return Cx[:, 0, 0] + U @ self.D.T
+
+
 class OddPolynomialBank:
     """A static odd polynomial per channel, ``v_j = u_j + a3_j u_j^3 + a5_j u_j^5``: amplitude dependence
     without memory (the diagnosis' alternative to the hysteresis bank).
@@ -216,4 +308,4 @@ def simulate_periodic(model, u, warmup: int = 1000) -> np.ndarray:
     return out
 
 
-__all__ = ["DiscreteStateSpace", "OddPolynomialBank", "PlayHysteresisBank", "Series", "simulate_periodic"]
+__all__ = ["DiscreteStateSpace", "FeedbackHysteresisStateSpace", "OddPolynomialBank", "feedback_hysteresis_run", "PlayHysteresisBank", "Series", "simulate_periodic"]

@@ -9,6 +9,9 @@ non-iterative step (``mimo_fd.fd_subspace``; chosen over ``freq-statespace`` and
 is installable pinned here with its JAX/pandas stack, and the subspace step alone already lands within
 5 % of the baseline's BFGS-refined BLA, see the README).
 
+``hysteresis-feedback+linear-mimo``: hysteresis on the actuators' strokes in the linear model's feedback,
+fitted jointly in the time domain (``mimo_lfr``; the structure that holds the CubeSpec's mode softening).
+
 ``hysteresis+linear-mimo`` (a Hammerstein model): per-actuator Prandtl–Ishlinskii banks v_j = u_j +
 sum_i w_ji F_ri[u_j] (``core.models.mimo.PlayHysteresisBank``) before the linear block G.  For a fixed G
 the periodic output is linear in the weights: each regressor is G's column j driven by one operator's
@@ -31,8 +34,11 @@ from piezo_control.core.metrics import benchmark_rmse
 from piezo_control.core.models.mimo import DiscreteStateSpace, PlayHysteresisBank, Series, simulate_periodic
 from piezo_control.tools.identification.data import DataError
 from piezo_control.tools.identification.mimo_fd import fd_subspace, frm
+from piezo_control.tools.identification.mimo_lfr import fit_feedback_hysteresis
 
-STRUCTURES = ("linear-mimo", "hysteresis+linear-mimo")
+STRUCTURES = ("linear-mimo", "hysteresis+linear-mimo", "hysteresis-feedback+linear-mimo")
+#: the default iterations per structure: alternations (Hammerstein), Levenberg-Marquardt steps (feedback)
+ITERATIONS = {"hysteresis+linear-mimo": 3, "hysteresis-feedback+linear-mimo": 22}
 
 
 @dataclass
@@ -202,8 +208,8 @@ class MimoFit:
     report: dict = field(default_factory=dict)
 
 
-def identify_mimo(records, structure: str, order: int = 28, lines=None, thresholds=None, iterations: int = 3,
-                  n_init: int = 100, progress=None) -> MimoFit:
+def identify_mimo(records, structure: str, order: int = 28, lines=None, thresholds=None, iterations: int | None = None,
+                  n_init: int = 100, progress=None, fs: float = 1.0) -> MimoFit:
     """``structure`` in STRUCTURES from training records; the report holds the training figures."""
     s = structure.strip().lower()
     if s not in STRUCTURES:
@@ -213,15 +219,21 @@ def identify_mimo(records, structure: str, order: int = 28, lines=None, threshol
     nu = records[0].u.shape[1]
     if any(r.u.shape[1] != nu or r.y.shape[1] != records[0].y.shape[1] for r in records):
         raise DataError("the records differ in their numbers of inputs or outputs")
-    hist = []
+    hist, extra = [], {}
+    iterations = ITERATIONS.get(s, 0) if iterations is None else int(iterations)
     if s == "linear-mimo":
         model = Series([fit_linear(records, lines, order)])
-    else:
+    elif s == "hysteresis+linear-mimo":
         model, hist = fit_hammerstein(records, lines, order, thresholds, iterations, progress=progress)
+    else:
+        low = min(records, key=lambda r: float(np.std(r.u)))
+        fb, extra = fit_feedback_hysteresis(records, fit_linear([low], lines, order), iterations, fs=fs, progress=progress)
+        model = Series([fb])
     fit_s = time.perf_counter() - t0
     train = {rec.name: score(model, rec, n_init)["rmse"] for rec in records}
     rep = {"structure": s, "order": int(order), "lines": [int(lines[0]), int(lines[-1]), int(lines.size)],
-           "fit_s": round(fit_s, 2), "train_rmse": train, "weighted_residual": hist}
+           "fit_s": round(fit_s, 2), "train_rmse": train, "weighted_residual": hist,
+           **{k: v for k, v in extra.items() if k not in ("structure", "order", "fit_s")}}
     return MimoFit(model, s, lines, rep)
 
 
