@@ -400,3 +400,39 @@ def test_chain_reuses_a_prefix_of_blocks_with_the_same_numbers():
     c.simulate(u, None, [creep, lp(2000.0)], H=H)
     for effects in ([creep, lp(900.0)], [{**creep, "gains": [0.02, 0.02]}, lp(900.0)], [lp(900.0)]):
         np.testing.assert_array_equal(c.simulate(u, None, effects, H=H), Chain(m, fs).simulate(u, None, effects))
+
+
+def _linear_nominal(fs=10000.0):
+    """The seed-000 nominal with its mpi replaced by the mpi's large-signal gain: a model with no hysteresis."""
+    import copy
+    m = load_model("model_seed000_nominal.yaml")
+    m["sample_rate_hz"] = fs
+    lin = copy.deepcopy(m)
+    i = [b["type"] for b in lin["blocks"]].index("mpi")
+    mpi = lin["blocks"][i]
+    lin["blocks"][i] = {"type": "linear", "num": [float(np.sum(mpi["weights"])) * mpi["poly"][1]], "den": [1.0]}
+    return m, lin
+
+
+def test_hysteresis_is_named_for_a_linear_nominal_on_bouc_wen_truth_and_offered_only_to_nominals_without_one():
+    """The catalog's ``hysteresis`` (issue 16) on a record whose loop comes from tools.independent's Bouc-Wen
+    (RK4; another family than the play operators fitted) after the linear nominal; a null record on the
+    same nominal stays consistent; and an mpi nominal is never offered the effect."""
+    from piezo_control.tools.identification.data import Record
+    from piezo_control.tools.independent import BoucWen
+    fs = 10000.0
+    m, lin = _linear_nominal(fs)
+    u = two_part(fs, 2.0, 3)
+    d = BoucWen(d_p=1.0, A=0.2, beta=0.15, gamma=0.05, fs=fs).run(Chain(lin, fs).simulate(u))
+    rec = Record(t=np.arange(len(u)) / fs, u=u, d=d + 0.004 * np.random.default_rng(5).standard_normal(len(u)), fs=fs)
+    rep, aug, _ = diagnose(rec, lin, Options())
+    f = rep["findings"][0]
+    assert f["effect"] == "hysteresis"
+    assert f["heldout_rmse_after"] < 0.4 * f["heldout_rmse_before"]          # measured 0.165 / 0.603
+    assert "hysteresis" in [b["type"] for b in aug["blocks"]]
+    null, _, _ = diagnose(record(lin, [], u, fs, 0.004, seed=5), lin, Options())
+    assert null["verdict"] == "consistent" and not null["findings"]
+    rep_mpi, _, _ = diagnose(record(m, [{"type": "electrostriction", "coeff_per_um": 4e-4}], u, fs, 0.004, seed=5), m,
+                             Options())
+    offered = {c["effect"] for r in rep_mpi["candidates"] for c in r["candidates"]}
+    assert "hysteresis" not in offered and "electrostriction" in offered

@@ -27,6 +27,7 @@ SPECS = {
     "resonance": {"freq_hz": 1500.0, "damping": 0.03, "gain": 0.5},
     "slew_rate_limit": {"max_rate_v_per_s": 2.0e4},
     "gain_drift": {"rate_per_s": 0.02, "step": 0.05, "time_constant_s": 0.05},
+    "hysteresis": {"thresholds_um": [0.2, 0.5], "weights": [0.1, 0.05]},
 }
 
 
@@ -204,7 +205,7 @@ def _gain_formula(k, rate=0.0, step=0.0, tau=1.0, fs=FS):
 
 
 def test_gain_drift_registered_after_the_mpi():
-    assert EFFECT_NAMES[-1] == "gain_drift" and "gain_drift" in BLOCK_TYPES
+    assert "gain_drift" in EFFECT_NAMES and "gain_drift" in BLOCK_TYPES
     assert EFFECT_STAGE["gain_drift"] == "displacement"
     b = build_block({"type": "gain_drift"}, FS)          # every parameter has a default
     assert (b.rate, b.step_amplitude, b.tau) == (0.0, 0.0, 1.0)
@@ -342,3 +343,21 @@ def test_gain_drift_described():
     assert f"changes by {pct:+.2g} %" in s and "first-order -0.5 % with a 1.2 s time constant" in s
     assert "drifting gain" in describe("gain_drift", {"step": 0.01}, None)
     assert describe("gain_drift", {}, Dg()) == "The simulation leaves out gain drift."
+
+
+def test_hysteresis_is_a_loop_of_width_two_w_r_with_the_nominal_large_signal_gain():
+    """The catalog's hysteresis (for nominals without one): y = (1 - w) x + w F_r[x]; on a sine larger than
+    2 r, rising below falling by 2 w r at mid-stroke, and y = x wherever the operator slides."""
+    b = build_block({"type": "hysteresis", "thresholds_um": [0.5], "weights": [0.2]}, FS)
+    t = np.arange(4000) / FS
+    x = 5.0 * np.sin(2 * np.pi * 25 * t)
+    y = b.run(x)
+    b.reset()
+    np.testing.assert_allclose(np.array([b.step(v) for v in x]), y, rtol=0, atol=1e-12)
+    k_up, k_dn = 2000, 2500                  # 1000 samples a period: rising through 0, then falling through 0
+    assert y[k_dn] - y[k_up] == pytest.approx(2 * 0.2 * 0.5, rel=0.02)
+    for bad, words in (({"thresholds_um": [0.5], "weights": [1.2]}, "sum to less than 1"),
+                       ({"thresholds_um": [-0.5], "weights": [0.2]}, ">= 0"),
+                       ({"thresholds_um": [0.5, 1.0], "weights": [0.2]}, "one length")):
+        with pytest.raises(ValueError, match=words):
+            build_block({"type": "hysteresis", **bad}, FS)

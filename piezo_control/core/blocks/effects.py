@@ -23,7 +23,7 @@ import math
 import numpy as np
 from scipy import signal
 
-from piezo_control.core.models.prandtl_ishlinskii import play_operators
+from piezo_control.core.models.prandtl_ishlinskii import play_operators, play_step
 from piezo_control.core.numeric import is_scalar
 
 from piezo_control.core.blocks.base import Block, _finite, register
@@ -31,14 +31,14 @@ from piezo_control.core.blocks.standard import DigitalFilter
 
 EFFECT_NAMES = ("amplifier_dynamics", "time_delay", "sensor_lowpass", "creep", "thermal_drift",
                 "rate_dependent_hysteresis", "asymmetric_saturation", "electrostriction", "resonance",
-                "slew_rate_limit", "gain_drift")
+                "slew_rate_limit", "gain_drift", "hysteresis")
 
 #: where each effect sits: "voltage" (before the mpi), "displacement" (after it), "sensor" (last)
 EFFECT_STAGE = {"amplifier_dynamics": "voltage", "slew_rate_limit": "voltage", "time_delay": "displacement",
                 "electrostriction": "displacement", "asymmetric_saturation": "displacement",
                 "rate_dependent_hysteresis": "displacement", "creep": "displacement",
                 "resonance": "displacement", "thermal_drift": "displacement", "sensor_lowpass": "sensor",
-                "gain_drift": "displacement"}
+                "gain_drift": "displacement", "hysteresis": "displacement"}
 
 
 def _nyquist_check(name, f, fs):
@@ -615,3 +615,48 @@ class RateDependentHysteresis(Block):
 
 # the play operators over a whole sequence (Eq. 4): one implementation, in core/models
 play_operators_fast = play_operators
+
+
+@register("hysteresis")
+class Hysteresis(Block):
+    """Rate-independent hysteresis on the displacement, for a nominal that has none (a linear model):
+    ``y = (1 - sum_i w_i) x + sum_i w_i F_ri[x]`` with the play operators F_r of seed 000 Eq. 4
+    (``play_step``), at rest at x = 0.
+
+    After a reversal each operator holds until the input has moved 2 r_i, so the slope drops to
+    1 - sum w_i and recovers to 1: a loop as wide as 2 sum_i w_i r_i (an excursion larger than every 2 r_i)
+    whose large-signal gain is 1, the nominal's.  The CubeSpec diagnosis (issue 16) names it per actuator;
+    this is the single-axis catalog's form.
+
+    Spec: ``thresholds_um`` r_i >= 0 and ``weights`` w_i >= 0 (one per threshold, sum < 1).
+    """
+
+    def __init__(self, spec: dict, fs: float, seed: int = 0):
+        try:
+            r = np.array([float(v) for v in spec["thresholds_um"]])
+            w = np.array([float(v) for v in spec["weights"]])
+        except (TypeError, ValueError):
+            raise ValueError("hysteresis: thresholds_um and weights must be lists of numbers") from None
+        if r.size == 0 or r.shape != w.shape:
+            raise ValueError("hysteresis: thresholds_um and weights must be non-empty lists of one length")
+        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(w)) and np.all(r >= 0) and np.all(w >= 0)):
+            raise ValueError("hysteresis: thresholds_um and weights must be finite and >= 0")
+        if w.sum() >= 1.0:
+            raise ValueError(f"hysteresis: the weights must sum to less than 1 (got {w.sum():.4g})")
+        self.r, self.w = r, w
+        self.reset()
+
+    def reset(self):
+        self.h = np.zeros((1, self.r.size))
+
+    def step(self, x):
+        self.h = play_step(np.array([float(x)]), self.r, self.h)
+        return (1.0 - self.w.sum()) * x + float(self.w @ self.h[0])
+
+    def run(self, xs):
+        xs = np.asarray(xs, dtype=float)
+        if xs.size == 0:
+            return xs.copy()
+        H = play_operators(xs, self.r, h0=self.h[0])
+        self.h = H[-1:].copy()
+        return (1.0 - self.w.sum()) * xs + H @ self.w

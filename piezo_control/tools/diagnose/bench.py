@@ -138,7 +138,8 @@ def main(a) -> int:
         return bench_independent.main(a)
     t_all = time.perf_counter()
     quick = a.quick
-    effects = [e for e in (a.effects.split(",") if a.effects else EFFECT_NAMES)]
+    # the bench's nominal has an mpi: the catalog's hysteresis is for nominals that lack one (test_diagnose)
+    effects = [e for e in (a.effects.split(",") if a.effects else EFFECT_NAMES) if a.effects or e != "hysteresis"]
     sweep_db = [float(x) for x in np.arange(-60.0, 12.1, 6.0 if not quick else 12.0)]
     n_sweep = a.sweep_seeds or (4 if not quick else 2)
     n_test = a.test_seeds or (8 if not quick else 3)

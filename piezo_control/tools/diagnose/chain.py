@@ -26,10 +26,13 @@ from piezo_control.core.models.prandtl_ishlinskii import MPIParams, play_operato
 from piezo_control.core.plant import Plant
 
 SENSOR_TYPES = ("sensor", "sensor_lowpass")
+#: block types that hold a hysteresis: a nominal with none of them may be offered the catalog's ``hysteresis``
+HYSTERESIS_TYPES = frozenset({"mpi", "bouc_wen", "preisach_lssvm", "one_sided_hysteresis", "rate_dependent_hysteresis",
+                              "hysteresis"})
 NOMINAL_PARAMS = ("gain", "width", "cubic")
 #: order of the effect blocks within a stage (creep is also a nominal block type)
-STAGE_ORDER = {n: i for i, n in enumerate(("amplifier_dynamics", "slew_rate_limit", "time_delay", "electrostriction",
-                                           "gain_drift", "asymmetric_saturation", "rate_dependent_hysteresis", "creep",
+STAGE_ORDER = {n: i for i, n in enumerate(("amplifier_dynamics", "slew_rate_limit", "time_delay", "hysteresis",
+                                           "electrostriction", "gain_drift", "asymmetric_saturation", "rate_dependent_hysteresis", "creep",
                                            "resonance", "thermal_drift", "sensor_lowpass"))}
 
 
@@ -86,6 +89,7 @@ class Chain:
         self._cache = {}
         self._blocks = {}
         self._xkey = None
+        self.lacks_hysteresis = not any(b.get("type") in HYSTERESIS_TYPES for b in self.model["blocks"])
 
     # --- the pieces -----------------------------------------------------------------------------
     def voltage(self, u: np.ndarray) -> np.ndarray:

@@ -53,6 +53,12 @@ def describe(effect: str, spec: dict, dg=None) -> str:
         if effect == "asymmetric_saturation":
             return (f"The simulation leaves out soft travel limits that differ up and down: the stage stiffens towards "
                     f"{s['upper_um']:.4g} µm at the top and {s['lower_um']:.4g} µm at the bottom (knee {s['knee_um']:.2g} µm).")
+        if effect == "hysteresis":
+            w, r = [float(x) for x in s["weights"]], [float(x) for x in s["thresholds_um"]]
+            return (f"The simulation leaves out hysteresis: the displacement lags each reversal of the motion, a loop "
+                    f"{2 * sum(a * b for a, b in zip(w, r)) * 1e3:.3g} nm wide on a large excursion (play operators of thresholds "
+                    f"{', '.join(f'{x:.3g}' for x in r)} µm, weights {', '.join(f'{x:.3g}' for x in w)}); the nominal "
+                    "has no hysteresis of its own.")
         if effect == "electrostriction":
             x = dg.arrays["d"].max() - dg.arrays["d"].min() if dg is not None else 10.0
             return (f"The simulation leaves out electrostriction, a displacement quadratic in the voltage: "

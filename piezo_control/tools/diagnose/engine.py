@@ -722,6 +722,19 @@ class Diagnosis:
             out.append(Variant("electrostriction", [p], lambda v: {"type": "electrostriction", "coeff_per_um": float(v[0])},
                                lambda v: (abs(v[0]) < 0.049 and abs(v[0]) * max(abs(F["xmax"]), abs(F["xmin"])) < 0.1,
                                           "more than 10 % of the stroke: implausibly large")))
+        if "hysteresis" in names and self.chain.lacks_hysteresis:
+            # play operators on the displacement, for a nominal without hysteresis (a linear model): five
+            # thresholds r_i = rho x (0.25, 0.5, 1, 2, 4) of equal weight w / 5, so two parameters (the
+            # weights one by one are not identifiable, their sum is); a loop 2 w mean(r) wide on a large
+            # excursion, rho from 0.2 % to 20 % of the span
+            mult = (0.25, 0.5, 1.0, 2.0, 4.0)
+            pw = Param("weight", "-", 0.1, 1e-3, 0.8, log=True, null=0.0)
+            pr = Param("threshold_um", "µm", 0.02 * span, 2e-3 * span, 0.2 * span, log=True)
+            out.append(Variant("hysteresis", [pw, pr],
+                               lambda v, mult=mult: {"type": "hysteresis", "thresholds_um": [float(v[1]) * m for m in mult],
+                                                     "weights": [float(v[0]) / len(mult)] * len(mult)},
+                               lambda v, pw=pw, pr=pr: (ok_bounds(pw, v[0]) and ok_bounds(pr, v[1]),
+                                                        "weight or threshold at a bound")))
         if "resonance" in names:
             for fr in self._resonance_guesses(F):
                 pf = Param("freq_hz", "Hz", fr, max(fmin, 5.0), fmax, log=True)
