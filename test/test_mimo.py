@@ -316,6 +316,7 @@ def test_bad_mimo_input_is_one_error_line_and_no_model(tmp_path, capsys, argv, w
     assert not (tmp_path / "m.yaml").exists()
 
 
+@pytest.mark.timeout(900)      # a benchmark: 70 s idle, about 3x that with both cores busy
 def test_piezo_bench_fsm_writes_its_contract_beside_the_published_baselines(tmp_path, capsys):
     from piezo_control.ros import bench
     out = tmp_path / "fsm"

@@ -41,7 +41,7 @@ NLLFR = {"100mV": 0.0866, "300mV": 0.1686}
 BLA_100_AT_300 = 1.319
 GOAL = {"100mV": 0.1, "300mV": 0.2}
 STRUCTURES = ("linear-mimo", "hysteresis+linear-mimo", "hysteresis-feedback+linear-mimo")
-QUICK_ITERATIONS = {"hysteresis+linear-mimo": 1, "hysteresis-feedback+linear-mimo": 3}
+QUICK_ITERATIONS = {"hysteresis+linear-mimo": 1, "hysteresis-feedback+linear-mimo": 2}
 
 
 def load_level(data_dir: Path, level: str, part: str):
@@ -240,7 +240,7 @@ def plot(res: dict, out: Path) -> list[str]:
 def add_arguments(ap):
     ap.add_argument("--out", help="write DIR/fsm.json, fsm.md and the figures")
     ap.add_argument("--quick", action="store_true",
-                    help="one alternation of the Hammerstein fit (not three), three Levenberg-Marquardt steps of the "
+                    help="one alternation of the Hammerstein fit (not three), two Levenberg-Marquardt steps of the "
                          "feedback model's (not 22)")
     ap.add_argument("--data", default=str(DEFAULT_DATA), metavar="DIR",
                     help="the benchmark's arrays {u,y}_{100,300}mV_{train,test}.npy (default: the copy in test/data)")
