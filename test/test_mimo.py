@@ -272,6 +272,12 @@ def test_identify_predict_and_diagnose_on_a_slice_of_the_real_cubespec_arrays(tm
     assert z["y_pred"].shape == yt.shape
     assert float(z["rmse_um"]) == pytest.approx(fig, abs=5e-5)
     assert float(z["rmse_um"]) == pytest.approx(1e6 * benchmark_rmse(yt, z["y_pred"])[0], rel=1e-12)
+    # the same arrays in um (--output-unit um): the same figure, y_pred in um
+    np.save(tmp_path / "yt_um.npy", yt * 1e6)
+    assert sim_cli.main(["predict", str(model), "--mimo", str(REAL / "u_100mV_test.npy"), str(tmp_path / "yt_um.npy"),
+                         "--output-unit", "um", "--out", str(tmp_path / "pred_um.npz")]) == 0
+    assert capsys.readouterr().out.split("benchmark RMSE:")[1].split()[0] == f"{fig:.4f}"
+    np.testing.assert_allclose(np.load(tmp_path / "pred_um.npz")["y_pred"], 1e6 * z["y_pred"], rtol=1e-12)
     d = tmp_path / "diag"
     assert diagnose_cli.main(["--mimo", str(REAL / "u_300mV_train.npy"), str(REAL / "y_300mV_train.npy"),
                               "--mimo", str(REAL / "u_300mV_test.npy"), str(REAL / "y_300mV_test.npy"),

@@ -102,14 +102,16 @@ def identify_main(a, prog: str = "piezo-identify") -> int:
 
 
 def predict_main(a, prog: str = "piezo-sim") -> int:
-    """``piezo-sim predict MODEL --mimo U Y``: the benchmark's RMSE per output and the figure; --out PRED.npz."""
+    """``piezo-sim predict MODEL --mimo U Y``: the benchmark's RMSE per output and the figure; --out PRED.npz
+    (``y_pred`` in the arrays' layout and unit, ``--output-unit``, default m)."""
     try:
         if a.data is not None:
             raise DataError("--mimo takes the arrays; give no DATA beside it")
         if len(a.mimo) != 1:
             raise DataError("predict takes one --mimo pair")
         model = load_mimo_model(a.model)
-        rec = load_pair(*a.mimo[0])
+        scale = _um_per(a.output_unit or DEFAULT_OUTPUT_UNIT) / _um_per(model.units["output"])   # data -> model unit
+        rec = load_pair(*a.mimo[0], output_scale=scale)
         if rec.u.shape[1] != model.nu or rec.y.shape[1] != model.ny:
             raise DataError(f"the arrays have {rec.u.shape[1]} inputs and {rec.y.shape[1]} outputs, the model "
                             f"{model.nu} and {model.ny}")
@@ -121,7 +123,7 @@ def predict_main(a, prog: str = "piezo-sim") -> int:
         if a.out:
             with output_files(a.out) as (tmp,):
                 with open(tmp, "wb") as f:
-                    np.savez(f, y_pred=s["y_pred"], rmse_um=s["rmse"] * _um_per(model.units["output"]),
+                    np.savez(f, y_pred=s["y_pred"] / scale, rmse_um=s["rmse"] * _um_per(model.units["output"]),
                              per_output_um=s["per_output"] * _um_per(model.units["output"]))
     except (DataError, ModelFileError, ValueError, OSError) as exc:
         msg = f"cannot write {exc.filename}: {exc.strerror}" if isinstance(exc, OSError) and exc.filename else exc
