@@ -392,3 +392,31 @@ def test_the_feedback_hysteresis_fit_on_a_slice_of_the_real_arrays_improves_on_i
     t3 = load_pair(REAL / "u_300mV_test.npy", REAL / "y_300mV_test.npy", output_scale=1e6)
     assert score(fit.model, t3)["rmse"] < 0.8 * 1.333
     assert len(rep["weights"]) == 3 and rep["thresholds_V"][0] == 0.0
+
+
+def test_ctrl_c_during_a_long_mimo_fit_is_one_line_exit_130_and_no_model(tmp_path):
+    import os
+    import signal as sig
+    import subprocess
+    import sys
+    import time
+    exe = str(Path(sys.executable).parent / "piezo-identify")
+    out = tmp_path / "m.yaml"
+    p = subprocess.Popen([exe, "--mimo", str(REAL / "u_100mV_train.npy"), str(REAL / "y_100mV_train.npy"),
+                          "--mimo", str(REAL / "u_300mV_train.npy"), str(REAL / "y_300mV_train.npy"), "--sample-rate",
+                          "6400", "--structure", "hysteresis-feedback+linear-mimo", "--out", str(out), "--quiet"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    try:
+        time.sleep(6.0)                        # in the fit (it takes minutes)
+        assert p.poll() is None
+        t0 = time.monotonic()
+        p.send_signal(sig.SIGINT)
+        _, err = p.communicate(timeout=30)
+        assert time.monotonic() - t0 < 10
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130
+    assert err.strip().splitlines() == ["piezo-identify: interrupted: nothing written"], err
+    assert not out.exists() and not any(tmp_path.iterdir())

@@ -30,7 +30,7 @@ import json
 import sys
 from pathlib import Path
 
-from piezo_control.tools.cli_util import ArgumentParser, finite, positive, positive_int
+from piezo_control.tools.cli_util import ArgumentParser, Interrupt, finite, positive, positive_int
 from piezo_control.core.modelfile import ModelFileError, dump_model
 from piezo_control.tools.outputs import check_output_files, output_files
 from piezo_control.tools.identification.data import Columns, DataError, load_record
@@ -167,7 +167,9 @@ def run(a) -> int:
 def main(argv=None) -> int:
     ap = build_parser()
     a = ap.parse_intermixed_args(argv)
-    return run(a)
+    # the outputs are written all or nothing at the end: Ctrl-C during a fit (minutes for some structures)
+    # leaves nothing, and says so in one line
+    return Interrupt("piezo-identify: interrupted: nothing written").run(run, a)
 
 
 if __name__ == "__main__":
