@@ -27,7 +27,7 @@ import numpy as np
 
 from piezo_control.core.models.mimo import PlayHysteresisBank
 from piezo_control.tools.bench_records import bench_main, fmt
-from piezo_control.tools.diagnose.mimo import diagnose_mimo
+from piezo_control.tools.diagnose.mimo import diagnose_mimo, sine_loop
 from piezo_control.tools.identification.mimo_fit import excited_lines_of, identify_mimo, load_pair, score
 from piezo_control.tools.parallel import one_blas_thread_here
 
@@ -220,11 +220,7 @@ def plot(res: dict, out: Path) -> list[str]:
     for j, ax in enumerate(np.atleast_1d(axes)):
         for label, bank in banks:
             for amp in (0.4, 1.2):
-                u = np.zeros((800, nu))
-                u[:, j] = amp * np.sin(2 * np.pi * np.arange(800) / 400)
-                bank.reset()
-                v = bank.run(u)
-                ax.plot(u[400:, j], v[400:, j] - u[400:, j], label=f"{label}, {amp:g} V")
+                ax.plot(*sine_loop(bank, j, amp), label=f"{label}, {amp:g} V")
         ax.set_xlabel(f"u{j + 1} (V)")
         ax.set_ylabel("h(u) - u (V)")
         ax.set_title(f"actuator {j + 1}")

@@ -14,16 +14,12 @@ from pathlib import Path
 import numpy as np
 
 from piezo_control.core.mimo_modelfile import MimoModel, dump_mimo_model, load_mimo_model
-from piezo_control.core.modelfile import LENGTH_UM, ModelFileError
-from piezo_control.tools.identification.data import DataError
+from piezo_control.core.modelfile import ModelFileError
+from piezo_control.tools.identification.data import OUTPUT_UNITS, DataError
 from piezo_control.tools.identification.mimo_fit import STRUCTURES, identify_mimo, load_pair, score
 from piezo_control.tools.outputs import check_output_files, output_files
 
 DEFAULT_OUTPUT_UNIT = "m"
-
-
-def _um_per(unit: str) -> float:
-    return 1.0 if unit in ("um", "µm") else float(LENGTH_UM[unit])
 
 
 def add_mimo_options(ap, identify: bool) -> None:
@@ -80,7 +76,7 @@ def identify_main(a, prog: str = "piezo-identify") -> int:
         return 1
     model = MimoModel(fit.model.blocks, a.sample_rate, {"input": "V", "output": unit})
     rep = dict(fit.report)
-    rep["train_rmse_um"] = {k: v * _um_per(unit) for k, v in rep.pop("train_rmse").items()}
+    rep["train_rmse_um"] = {k: v * OUTPUT_UNITS[unit] for k, v in rep.pop("train_rmse").items()}
     rep["data"] = [[str(u), str(y)] for u, y in a.mimo]
     name = a.name or f"identified-{fit.structure}"
     try:
@@ -110,7 +106,7 @@ def predict_main(a, prog: str = "piezo-sim") -> int:
         if len(a.mimo) != 1:
             raise DataError("predict takes one --mimo pair")
         model = load_mimo_model(a.model)
-        scale = _um_per(a.output_unit or DEFAULT_OUTPUT_UNIT) / _um_per(model.units["output"])   # data -> model unit
+        scale = OUTPUT_UNITS[a.output_unit or DEFAULT_OUTPUT_UNIT] / OUTPUT_UNITS[model.units["output"]]   # data -> model unit
         rec = load_pair(*a.mimo[0], output_scale=scale)
         if rec.u.shape[1] != model.nu or rec.y.shape[1] != model.ny:
             raise DataError(f"the arrays have {rec.u.shape[1]} inputs and {rec.y.shape[1]} outputs, the model "
@@ -123,13 +119,13 @@ def predict_main(a, prog: str = "piezo-sim") -> int:
         if a.out:
             with output_files(a.out) as (tmp,):
                 with open(tmp, "wb") as f:
-                    np.savez(f, y_pred=s["y_pred"] / scale, rmse_um=s["rmse"] * _um_per(model.units["output"]),
-                             per_output_um=s["per_output"] * _um_per(model.units["output"]))
+                    np.savez(f, y_pred=s["y_pred"] / scale, rmse_um=s["rmse"] * OUTPUT_UNITS[model.units["output"]],
+                             per_output_um=s["per_output"] * OUTPUT_UNITS[model.units["output"]])
     except (DataError, ModelFileError, ValueError, OSError) as exc:
         msg = f"cannot write {exc.filename}: {exc.strerror}" if isinstance(exc, OSError) and exc.filename else exc
         print(f"{prog}: error: {msg}", file=sys.stderr)
         return 1
-    k = _um_per(model.units["output"])
+    k = OUTPUT_UNITS[model.units["output"]]
     for j, v in enumerate(s["per_output"]):
         print(f"output {j + 1}: RMSE {v * k:.4f} µm")
     print(f"benchmark RMSE: {s['rmse'] * k:.4f} µm (per output after the first {a.init_samples} samples, averaged over "

@@ -13,7 +13,14 @@ from __future__ import annotations
 import numpy as np
 from scipy import signal
 
-from piezo_control.core.models.prandtl_ishlinskii import play_step
+from piezo_control.core.models.prandtl_ishlinskii import play_operators, play_step
+
+
+def _thresholds(v) -> np.ndarray:
+    r = np.asarray(v, dtype=float).ravel()
+    if r.size == 0 or not np.all(np.isfinite(r)) or np.any(r < 0) or np.any(np.diff(r) <= 0):
+        raise ValueError("thresholds must be a non-empty increasing list of numbers >= 0")
+    return r
 
 
 def _matrix(name, v, shape=None) -> np.ndarray:
@@ -80,7 +87,7 @@ class DiscreteStateSpace:
 
 class PlayHysteresisBank:
     """Per-actuator Prandtl–Ishlinskii hysteresis, the Hammerstein part before the linear MIMO block:
-    ``v_j = u_j + sum_i w_ji F_ri[u_j]`` with the play operator F_r of seed 000 Eq. 4 (``play_step``), one
+    ``v_j = u_j + sum_i w_ji F_ri[u_j]`` with the play operator F_r of seed 000 Eq. 4 (``play_operators``), one
     set of thresholds r (in the input's unit, V) shared by the channels and a weight row per channel.
 
     A play operator of threshold r follows its input once the input has moved more than 2 r since its
@@ -97,9 +104,7 @@ class PlayHysteresisBank:
     """
 
     def __init__(self, thresholds, weights):
-        r = np.asarray(thresholds, dtype=float).ravel()
-        if r.size == 0 or not np.all(np.isfinite(r)) or np.any(r < 0) or np.any(np.diff(r) <= 0):
-            raise ValueError("thresholds must be a non-empty increasing list of numbers >= 0")
+        r = _thresholds(thresholds)
         W = _matrix("weights", weights)
         if W.shape[1] != r.size:
             raise ValueError(f"weights must have {r.size} columns, one per threshold (got {W.shape[1]})")
@@ -118,25 +123,17 @@ class PlayHysteresisBank:
         return u + np.sum(self.W * self.h, axis=1)
 
     def run(self, U) -> np.ndarray:
+        """``step`` over the rows of U (T, nu), by monotone runs (``play_operators``, the same numbers)."""
         U = np.asarray(U, dtype=float).reshape(-1, self.nu)
-        out = np.empty_like(U)
-        h, r, W = self.h, self.r, self.W
-        for k in range(U.shape[0]):
-            h = play_step(U[k], r, h)
-            out[k] = U[k] + np.sum(W * h, axis=1)
-        self.h = h
-        return out
+        return U + np.einsum("tji,ji->tj", self.operators(U), self.W)
 
     def operators(self, U) -> np.ndarray:
         """The play outputs F_ri[u_j] (T, nu, n_r) along U (T, nu) from the present state (the
         regressors of the weights: v is linear in them)."""
         U = np.asarray(U, dtype=float).reshape(-1, self.nu)
-        out = np.empty(U.shape + (self.r.size,))
-        h = self.h
-        for k in range(U.shape[0]):
-            h = play_step(U[k], self.r, h)
-            out[k] = h
-        self.h = h
+        out = np.stack([play_operators(U[:, j], self.r, h0=self.h[j]) for j in range(self.nu)], axis=1)
+        if len(U):
+            self.h = out[-1].copy()
         return out
 
 
@@ -202,11 +199,8 @@ class FeedbackHysteresisStateSpace:
         self.nu, self.ny, self.n = self.B.shape[1], self.C.shape[0], n
         self.D = _matrix("D", D, (self.ny, self.nu))
         self.F = _matrix("F", F, (self.nu, n))
-        r = np.asarray(thresholds, dtype=float).ravel()
-        if r.size == 0 or not np.all(np.isfinite(r)) or np.any(r < 0) or np.any(np.diff(r) <= 0):
-            raise ValueError("thresholds must be a non-empty increasing list of numbers >= 0")
-        self.r = r
-        self.W = _matrix("weights", weights, (self.nu, r.size))
+        self.r = _thresholds(thresholds)
+        self.W = _matrix("weights", weights, (self.nu, self.r.size))
         self.reset()
 
     def reset(self):

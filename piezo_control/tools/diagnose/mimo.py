@@ -61,7 +61,9 @@ def _gain_model(G: DiscreteStateSpace, g) -> DiscreteStateSpace:
     return DiscreteStateSpace(G.A, G.B * g[None, :], G.C, G.D * g[None, :])
 
 
-def _spectra(rec: MimoRecord):
+def spectra(rec: MimoRecord):
+    """The outputs' DFT (F, ny, R, P) and the noise's power per line and output (F, ny): what differs between
+    the last two periods, |Y_P - Y_(P-1)|^2 / 2 averaged over realisations (None with one period)."""
     Y = np.fft.rfft(rec.y, axis=0)                                  # (F, ny, R, P)
     noise = np.mean(np.abs(Y[..., -1] - Y[..., -2]) ** 2 / 2, axis=2) if rec.y.shape[3] > 1 else None
     return Y, noise
@@ -72,7 +74,7 @@ def noise_and_distortion(rec: MimoRecord, fs: float, lines) -> dict:
     if rec.y.shape[3] < 2:
         raise DataError("the noise is measured between periods: the records need at least 2 periods")
     N = rec.y.shape[0]
-    Y, noise = _spectra(rec)
+    Y, noise = spectra(rec)
     sig = np.mean(np.abs(Y[..., -1]) ** 2, axis=2)                  # (F, ny)
     f = np.fft.rfftfreq(N, 1.0 / fs)
     non = np.ones(f.size, dtype=bool)
@@ -101,7 +103,7 @@ def residual_bands(G, rec: MimoRecord, fs: float, lines) -> list:
     Y = np.fft.fft(rec.y[:, :, :, -1], axis=0)[lines]
     U = np.fft.fft(rec.u[:, :, :, -1], axis=0)[lines]
     E = np.mean(np.abs(Y - Gk @ U) ** 2, axis=2)                    # (K, ny)
-    _, noise = _spectra(rec)
+    _, noise = spectra(rec)
     f = np.asarray(lines) * fs / N
     out = []
     for a, b in BANDS_HZ:
@@ -194,14 +196,20 @@ def _fit_band(G, fs: float, lines, N: int) -> float:
     return min(0.5 * min(light), top) if light else top
 
 
-def loop_width(bank: PlayHysteresisBank, j: int, amplitude: float) -> float:
-    """The width (V, at u = 0) of actuator j's loop h_j(u) - u for a sine of ``amplitude`` V."""
-    n = 400
+def sine_loop(bank: PlayHysteresisBank, j: int, amplitude: float, n: int = 400):
+    """Actuator j's loop: (u_j, h_j(u) - u_j) over the second of two periods (n samples each) of a sine of
+    ``amplitude`` V from rest, starting at u = 0 rising."""
     u = np.zeros((2 * n, bank.nu))
     u[:, j] = amplitude * np.sin(2 * np.pi * np.arange(2 * n) / n)
     bank.reset()
-    v = bank.run(u)[n:, j]
-    return float(abs(v[0] - v[n // 2]))                         # rising through 0 and falling through 0
+    v = bank.run(u)
+    return u[n:, j], v[n:, j] - u[n:, j]
+
+
+def loop_width(bank: PlayHysteresisBank, j: int, amplitude: float, n: int = 400) -> float:
+    """The width (V, at u = 0) of actuator j's loop h_j(u) - u for a sine of ``amplitude`` V."""
+    _, h = sine_loop(bank, j, amplitude, n)
+    return float(abs(h[0] - h[n // 2]))                         # rising through 0 and falling through 0
 
 
 def diagnose_mimo(records, nominal, fs: float, heldout=None, thresholds=None, order: int | None = None,
@@ -297,29 +305,27 @@ def diagnose_mimo(records, nominal, fs: float, heldout=None, thresholds=None, or
     rep["detectability"] = {c["effect"]: {"improvement_over_gain": c["improvement_over_gain"],
                                           "material": MATERIAL_NONLINEAR,
                                           "detected": bool(c is best and nonlinear)} for c in nl}
-    if named is not None:
-        best = named
     finding = None
     if named is not None:
-        finding = {"effect": best["effect"], "heldout_rmse_before": base, "heldout_rmse_after": best["heldout_rmse"],
-                   "improvement": best["improvement"], "heldout_rmse_full_band_before": float(base_full.mean()),
-                   "heldout_rmse_full_band_after": best["heldout_rmse_full_band"], "params": best["params"]}
-        if best["effect"] == "hysteresis":
-            bank = best["_model"].blocks[0]
+        finding = {"effect": named["effect"], "heldout_rmse_before": base, "heldout_rmse_after": named["heldout_rmse"],
+                   "improvement": named["improvement"], "heldout_rmse_full_band_before": float(base_full.mean()),
+                   "heldout_rmse_full_band_after": named["heldout_rmse_full_band"], "params": named["params"]}
+        if named["effect"] == "hysteresis":
+            bank = named["_model"].blocks[0]
             acts = []
             for j in range(nu):
                 Wj = bank.W.copy()
                 Wj[j] = 0
-                without = float(_per_realisation(Series([PlayHysteresisBank(r_th, Wj), best["_model"].blocks[1]]), ho,
+                without = float(_per_realisation(Series([PlayHysteresisBank(r_th, Wj), named["_model"].blocks[1]]), ho,
                                                  fs, f_band)[1].mean())
                 amp = float(max(np.max(np.abs(r.u[:, j])) for r in fit_recs))
                 acts.append({"actuator": j + 1, "loop_width_V": loop_width(bank, j, amp), "at_amplitude_V": amp,
-                             "heldout_loss_without": without - best["heldout_rmse"],
-                             "heldout_share": (without - best["heldout_rmse"]) / max(base - best["heldout_rmse"], 1e-300)})
+                             "heldout_loss_without": without - named["heldout_rmse"],
+                             "heldout_share": (without - named["heldout_rmse"]) / max(base - named["heldout_rmse"], 1e-300)})
             finding["actuators"] = acts
             finding["named_actuators"] = [a["actuator"] for a in acts if a["heldout_share"] > 0.1]
-        if best["effect"] != "gain":        # a gain misfit is the nominal's own: re-identify it, add nothing
-            rep["_augmented"] = best["_model"]
+        if named["effect"] != "gain":       # a gain misfit is the nominal's own: re-identify it, add nothing
+            rep["_augmented"] = named["_model"]
     rep["finding"] = finding
     rep["verdict"] = _verdict(rep, nl, gain, base, um_per_unit)
     return rep
@@ -357,4 +363,4 @@ def _verdict(rep, nl, gain, base, k) -> str:
 
 
 __all__ = ["EFFECTS", "amplitude_dependence", "diagnose_mimo", "loop_width", "noise_and_distortion",
-           "residual_bands"]
+           "residual_bands", "sine_loop", "spectra"]

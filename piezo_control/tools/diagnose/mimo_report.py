@@ -17,16 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from piezo_control.core.mimo_modelfile import MimoModel, dump_mimo_model, load_mimo_model
-from piezo_control.core.modelfile import LENGTH_UM, ModelFileError
+from piezo_control.core.modelfile import ModelFileError
 from piezo_control.core.models.mimo import PlayHysteresisBank
-from piezo_control.tools.diagnose.mimo import diagnose_mimo, loop_width
-from piezo_control.tools.identification.data import DataError
+from piezo_control.tools.diagnose.mimo import diagnose_mimo, loop_width, sine_loop, spectra
+from piezo_control.tools.identification.data import OUTPUT_UNITS, DataError
 from piezo_control.tools.identification.mimo_fit import load_pair, score
 from piezo_control.tools.outputs import OutputError, check_output_dir, staged_dir
-
-
-def _um(unit: str) -> float:
-    return 1.0 if unit in ("um", "µm") else float(LENGTH_UM[unit])
 
 
 def markdown(rep: dict) -> str:
@@ -82,8 +78,8 @@ def figures(rep: dict, rec, model, out: Path) -> None:
     f = np.fft.rfftfreq(N, 1 / fs)
     e = rec.y - score(model, rec)["y_pred"]
     E = np.sqrt(np.mean(np.abs(np.fft.rfft(e[:, :, :, -1], axis=0)) ** 2, axis=2)) * k
-    Y = np.fft.rfft(rec.y, axis=0)
-    noise = np.sqrt(np.mean(np.abs(Y[..., -1] - Y[..., -2]) ** 2 / 2, axis=2)) * k
+    Y, noise = spectra(rec)
+    noise = np.sqrt(noise) * k
     out_ = np.sqrt(np.mean(np.abs(Y[..., -1]) ** 2, axis=2)) * k
     fig, axes = plt.subplots(rec.y.shape[1], 1, figsize=(9, 8), sharex=True)
     for j, ax in enumerate(np.atleast_1d(axes)):
@@ -107,12 +103,7 @@ def figures(rep: dict, rec, model, out: Path) -> None:
         fig, axes = plt.subplots(1, bank.nu, figsize=(11, 3.6))
         for j, ax in enumerate(np.atleast_1d(axes)):
             amp = fnd["actuators"][j]["at_amplitude_V"]
-            n = 400
-            u = np.zeros((2 * n, bank.nu))
-            u[:, j] = amp * np.sin(2 * np.pi * np.arange(2 * n) / n)
-            bank.reset()
-            v = bank.run(u)
-            ax.plot(u[n:, j], v[n:, j] - u[n:, j])
+            ax.plot(*sine_loop(bank, j, amp))
             ax.set_title(f"actuator {j + 1}: width {loop_width(bank, j, amp):.3g} V")
             ax.set_xlabel(f"u{j + 1} (V)")
             ax.set_ylabel("h(u) - u (V)")
@@ -142,14 +133,14 @@ def run(a, prog: str = "piezo-diagnose") -> int:
         if abs(nominal.fs - a.sample_rate) > 1e-9 * a.sample_rate:
             raise DataError(f"the records are sampled at {a.sample_rate:g} Hz, the model {a.model} is for {nominal.fs:g} Hz")
         unit = nominal.units["output"]
-        scale = _um(a.output_unit or "m") / _um(unit)          # the data's unit to the model's
+        scale = OUTPUT_UNITS[a.output_unit or "m"] / OUTPUT_UNITS[unit]          # the data's unit to the model's
         recs = [load_pair(u, y, output_scale=scale) for u, y in a.mimo]
         for r, (u, y) in zip(recs, a.mimo):
             r.name = Path(y).stem
         ref = [load_pair(u, y, output_scale=scale) for u, y in (a.reference or [])]
         rep = diagnose_mimo(recs[:1], nominal, a.sample_rate, heldout=recs[1:] or None, reference=ref or None,
-                            um_per_unit=_um(unit))
-        rep["um_per_unit"] = _um(unit)
+                            um_per_unit=OUTPUT_UNITS[unit])
+        rep["um_per_unit"] = OUTPUT_UNITS[unit]
         rep["data"] = {"diagnosed": str(a.mimo[0]), "heldout": [str(p) for p in a.mimo[1:]],
                        "reference": [str(p) for p in (a.reference or [])], "model": str(a.model)}
         rep["wall_s"] = time.perf_counter() - t0
@@ -159,8 +150,7 @@ def run(a, prog: str = "piezo-diagnose") -> int:
             if not a.no_figures:
                 figures(rep, recs[0], nominal, tmp)
             if rep.get("_augmented") is not None:
-                aug = MimoModel(rep["_augmented"].blocks if hasattr(rep["_augmented"], "blocks") else [rep["_augmented"]],
-                                nominal.fs, nominal.units)
+                aug = MimoModel(rep["_augmented"].blocks, nominal.fs, nominal.units)
                 dump_mimo_model(aug, tmp / "augmented.yaml", f"{nominal.name or 'nominal'}+{rep['finding']['effect']}",
                                 identification={"diagnosis": rep["verdict"]})
                 load_mimo_model(tmp / "augmented.yaml")             # loadable as written

@@ -48,12 +48,8 @@ class MimoRecord:
     y: np.ndarray
     name: str = "record"
 
-    @property
-    def shape(self):
-        return self.u.shape
 
-
-def check_pair(u, y, name: str = "record", min_realisations: int | None = None) -> MimoRecord:
+def check_pair(u, y, name: str = "record") -> MimoRecord:
     """Arrays in the benchmark's layout, finite, one layout for u and y; one-line DataError otherwise."""
     u = np.asarray(u, dtype=float)
     y = np.asarray(y, dtype=float)
@@ -68,13 +64,10 @@ def check_pair(u, y, name: str = "record", min_realisations: int | None = None) 
             raise DataError(f"{name}: {what} holds {bad} NaN/inf values")
     if u.shape[0] < 64:
         raise DataError(f"{name}: {u.shape[0]} samples per period is too few (need at least 64)")
-    if min_realisations is not None and u.shape[2] < min_realisations:
-        raise DataError(f"{name}: {u.shape[2]} realisations cannot separate {u.shape[1]} inputs (need at least "
-                        f"{min_realisations}, orthogonal)")
     return MimoRecord(u, y, name)
 
 
-def load_pair(u_path, y_path, output_scale: float = 1.0, min_realisations: int | None = None) -> MimoRecord:
+def load_pair(u_path, y_path, output_scale: float = 1.0) -> MimoRecord:
     """U.npy and Y.npy (``output_scale`` multiplies y: the data's unit to the model's)."""
     arrs = []
     for p in (u_path, y_path):
@@ -82,7 +75,7 @@ def load_pair(u_path, y_path, output_scale: float = 1.0, min_realisations: int |
             arrs.append(np.load(p, allow_pickle=False))
         except (OSError, ValueError) as exc:
             raise DataError(f"{p}: cannot read as .npy ({getattr(exc, 'strerror', None) or exc})") from None
-    return check_pair(arrs[0], arrs[1] * output_scale, name=f"{u_path}", min_realisations=min_realisations)
+    return check_pair(arrs[0], arrs[1] * output_scale, name=f"{u_path}")
 
 
 def excited_lines_of(records, rel: float = 1e-6) -> np.ndarray:
