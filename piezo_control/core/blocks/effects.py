@@ -360,6 +360,21 @@ class _MaxwellBatch:
         return x * x / self.v_ref
 
 
+def _operator_lists(name: str, spec: dict, r_key: str):
+    """A play-operator block's thresholds (``spec[r_key]``) and weights: non-empty lists of one length,
+    finite and >= 0; one-line ValueError naming the block otherwise."""
+    try:
+        r = np.array([float(v) for v in spec[r_key]])
+        w = np.array([float(v) for v in spec["weights"]])
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: {r_key} and weights must be lists of numbers") from None
+    if r.size == 0 or r.shape != w.shape:
+        raise ValueError(f"{name}: {r_key} and weights must be non-empty lists of one length")
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(w)) and np.all(r >= 0) and np.all(w >= 0)):
+        raise ValueError(f"{name}: {r_key} and weights must be finite and >= 0")
+    return r, w
+
+
 @register("one_sided_hysteresis")
 class OneSidedHysteresis(Block):
     """Hysteresis whose loops close where the input comes back to 0: ``y = a x + sum_i w_i z_i`` with
@@ -379,16 +394,7 @@ class OneSidedHysteresis(Block):
     """
 
     def __init__(self, spec: dict, fs: float, seed: int = 0):
-        try:
-            r = np.array([float(v) for v in spec["thresholds"]])
-            w = np.array([float(v) for v in spec["weights"]])
-        except (TypeError, ValueError):
-            raise ValueError("one_sided_hysteresis: thresholds and weights must be lists of numbers") from None
-        if r.size == 0 or r.shape != w.shape:
-            raise ValueError("one_sided_hysteresis: thresholds and weights must be non-empty lists of one length")
-        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(w)) and np.all(r >= 0) and np.all(w >= 0)):
-            raise ValueError("one_sided_hysteresis: thresholds and weights must be finite and >= 0")
-        self.r, self.w = r, w
+        self.r, self.w = _operator_lists("one_sided_hysteresis", spec, "thresholds")
         self.a = _finite("linear", spec.get("linear", 0.0), 0, 1e9)
         self.reset()
 
@@ -632,15 +638,7 @@ class Hysteresis(Block):
     """
 
     def __init__(self, spec: dict, fs: float, seed: int = 0):
-        try:
-            r = np.array([float(v) for v in spec["thresholds_um"]])
-            w = np.array([float(v) for v in spec["weights"]])
-        except (TypeError, ValueError):
-            raise ValueError("hysteresis: thresholds_um and weights must be lists of numbers") from None
-        if r.size == 0 or r.shape != w.shape:
-            raise ValueError("hysteresis: thresholds_um and weights must be non-empty lists of one length")
-        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(w)) and np.all(r >= 0) and np.all(w >= 0)):
-            raise ValueError("hysteresis: thresholds_um and weights must be finite and >= 0")
+        r, w = _operator_lists("hysteresis", spec, "thresholds_um")
         if w.sum() >= 1.0:
             raise ValueError(f"hysteresis: the weights must sum to less than 1 (got {w.sum():.4g})")
         self.r, self.w = r, w
